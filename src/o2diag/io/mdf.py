@@ -1,0 +1,122 @@
+"""ASAM MDF 4 files (``.mf4``) through asammdf.
+
+Layout written by o2diag: one data group per segment (its comment ``segment i``), the canonical
+channels with their units, and the recording's metadata as JSON in the header comment. The
+header start time and the one file-history block carry a fixed time stamp, so the same recording
+gives a byte-identical file.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from o2diag._files import atomic_path
+from o2diag.exceptions import FileFormatError
+from o2diag.io._common import decode_metadata, encode_metadata, storage_array
+from o2diag.recording import Recording, Segment
+
+__all__ = ["read_mdf", "write_mdf"]
+
+_EPOCH = datetime(2000, 1, 1, tzinfo=UTC)
+_TX = re.compile(r"<TX>(.*?)</TX>", re.S)
+
+
+def _xml_escape(text: str) -> str:
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def _xml_unescape(text: str) -> str:
+    return text.replace("&lt;", "<").replace("&gt;", ">").replace("&amp;", "&")
+
+
+def write_mdf(recording: Recording, path: str | os.PathLike[str], compression: int = 2) -> Path:
+    """Write ``recording`` as MDF 4.10, atomically.
+
+    Parameters
+    ----------
+    recording : Recording
+        What to write.
+    path : path-like
+        Target ``.mf4`` file.
+    compression : int
+        asammdf's compression: 0 none, 1 deflate, 2 transposed deflate (default; standard MDF
+        4.1 DZ blocks that every MDF 4.1 reader opens).
+    """
+    from asammdf import MDF, Signal
+    from asammdf.blocks.v4_blocks import FileHistory
+
+    mdf = MDF(version="4.10")
+    mdf.header.start_time = _EPOCH
+    meta = encode_metadata(recording.metadata, recording.raster)
+    mdf.header.comment = f"<HDcomment><TX>{_xml_escape(meta)}</TX></HDcomment>"
+    for i, seg in enumerate(recording.segments):
+        signals = [
+            Signal(storage_array(name, seg.data[name]), seg.time, name=name,
+                   unit=recording.units[name])
+            for name in recording.channels
+        ]
+        mdf.append(signals, comment=f"segment {i}")
+    fh = FileHistory(abs_time=int(_EPOCH.timestamp()) * 10**9, tz_offset=0,
+                     daylight_save_time=0)
+    fh.comment = ("<FHcomment><TX>created</TX><tool_id>o2diag</tool_id>"
+                  "<tool_vendor>o2diag</tool_vendor><tool_version>1</tool_version></FHcomment>")
+    mdf.file_history = [fh]
+    target = Path(path)
+    try:
+        with atomic_path(target) as tmp:
+            mdf.save(tmp, overwrite=True, compression=compression, add_history_block=False)
+    except OSError as exc:
+        raise FileFormatError(f"{target}: cannot write ({exc.strerror or exc})") from exc
+    finally:
+        mdf.close()
+    return target
+
+
+def read_mdf(path: str | os.PathLike[str]) -> Recording:
+    """Read an MDF 4 file with o2diag's layout (one data group per segment).
+
+    Every data group with a master time channel becomes a segment, in time order; the
+    channels must be the same in every group.
+    """
+    from asammdf import MDF
+
+    try:
+        mdf = MDF(str(path))
+    except Exception as exc:  # asammdf raises many types on a damaged file
+        raise FileFormatError(f"{path}: not a readable MDF file ({exc})") from exc
+    try:
+        match = _TX.search(mdf.header.comment or "")
+        metadata, raster = decode_metadata(_xml_unescape(match.group(1)) if match else None)
+        segments: list[Segment] = []
+        units: dict[str, str] = {}
+        for gi, group in enumerate(mdf.groups):
+            names = [ch.name for ch in group.channels]
+            master = mdf.masters_db.get(gi)
+            data: dict[str, Any] = {}
+            time = None
+            for ci, name in enumerate(names):
+                if ci == master:
+                    continue
+                sig = mdf.get(name, group=gi, index=ci, raw=False)
+                data[name] = np.asarray(sig.samples, dtype=np.float64)
+                units[name] = sig.unit or "-"
+                time = np.asarray(sig.timestamps, dtype=np.float64)
+            if time is None or time.size == 0:
+                continue
+            segments.append(Segment(time, data))
+    except FileFormatError:
+        raise
+    except Exception as exc:
+        raise FileFormatError(f"{path}: cannot read MDF content ({exc})") from exc
+    finally:
+        mdf.close()
+    if not segments:
+        raise FileFormatError(f"{path}: no data group with samples")
+    segments.sort(key=lambda s: s.start)
+    return Recording(segments, units, metadata, raster, origin=str(path))
