@@ -9,10 +9,11 @@ gives a byte-identical file.
 from __future__ import annotations
 
 import os
-import re
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
+from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -24,15 +25,17 @@ from o2diag.recording import Recording, Segment
 __all__ = ["read_mdf", "write_mdf"]
 
 _EPOCH = datetime(2000, 1, 1, tzinfo=UTC)
-_TX = re.compile(r"<TX>(.*?)</TX>", re.S)
 
 
-def _xml_escape(text: str) -> str:
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-
-
-def _xml_unescape(text: str) -> str:
-    return text.replace("&lt;", "<").replace("&gt;", ">").replace("&amp;", "&")
+def _comment_text(comment: str | None) -> str | None:
+    """The <TX> text of an MDF 4 XML comment (None when absent or not XML)."""
+    if not comment:
+        return None
+    try:
+        node = ElementTree.fromstring(comment).find("TX")
+    except ElementTree.ParseError:
+        return None
+    return node.text if node is not None else None
 
 
 def write_mdf(recording: Recording, path: str | os.PathLike[str], compression: int = 2) -> Path:
@@ -54,7 +57,7 @@ def write_mdf(recording: Recording, path: str | os.PathLike[str], compression: i
     mdf = MDF(version="4.10")
     mdf.header.start_time = _EPOCH
     meta = encode_metadata(recording.metadata, recording.raster)
-    mdf.header.comment = f"<HDcomment><TX>{_xml_escape(meta)}</TX></HDcomment>"
+    mdf.header.comment = f"<HDcomment><TX>{escape(meta)}</TX></HDcomment>"
     for i, seg in enumerate(recording.segments):
         signals = [
             Signal(storage_array(name, seg.data[name]), seg.time, name=name,
@@ -62,8 +65,8 @@ def write_mdf(recording: Recording, path: str | os.PathLike[str], compression: i
             for name in recording.channels
         ]
         mdf.append(signals, comment=f"segment {i}")
-    fh = FileHistory(abs_time=int(_EPOCH.timestamp()) * 10**9, tz_offset=0,
-                     daylight_save_time=0)
+    fh = FileHistory()
+    fh.time_stamp = _EPOCH  # the constructor stamps "now"; a fixed stamp keeps files identical
     fh.comment = ("<FHcomment><TX>created</TX><tool_id>o2diag</tool_id>"
                   "<tool_vendor>o2diag</tool_vendor><tool_version>1</tool_version></FHcomment>")
     mdf.file_history = [fh]
@@ -91,21 +94,17 @@ def read_mdf(path: str | os.PathLike[str]) -> Recording:
     except Exception as exc:  # asammdf raises many types on a damaged file
         raise FileFormatError(f"{path}: not a readable MDF file ({exc})") from exc
     try:
-        match = _TX.search(mdf.header.comment or "")
-        metadata, raster = decode_metadata(_xml_unescape(match.group(1)) if match else None)
+        metadata, raster = decode_metadata(_comment_text(mdf.header.comment))
         segments: list[Segment] = []
         units: dict[str, str] = {}
         for gi, group in enumerate(mdf.groups):
-            names = [ch.name for ch in group.channels]
             master = mdf.masters_db.get(gi)
+            wanted = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master]
             data: dict[str, Any] = {}
             time = None
-            for ci, name in enumerate(names):
-                if ci == master:
-                    continue
-                sig = mdf.get(name, group=gi, index=ci, raw=False)
-                data[name] = np.asarray(sig.samples, dtype=np.float64)
-                units[name] = sig.unit or "-"
+            for sig in mdf.select(wanted) if wanted else []:
+                data[sig.name] = np.asarray(sig.samples, dtype=np.float64)
+                units[sig.name] = sig.unit or "-"
                 time = np.asarray(sig.timestamps, dtype=np.float64)
             if time is None or time.size == 0:
                 continue

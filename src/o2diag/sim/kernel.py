@@ -170,7 +170,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         # --- ECU: torque request → air-charge set point → throttle and boost --------------
         t_man_k = t_man + 273.15
         fric = friction_torque(n, coolant, fmep[0], fmep[1], fmep[2], vd)
-        reserve = 0.85 if gear[k] == 0 else 1.0
+        reserve = E.idle_spark_efficiency if gear[k] == 0 else 1.0
         eps = C.air_charge_error * (0.6 * math.sin(2.0 * math.pi * n / 2300.0 + ecu_phase[0])
                                     + 0.4 * math.sin(2.0 * math.pi * map_meas / 45000.0
                                                      + ecu_phase[1]))

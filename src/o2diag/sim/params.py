@@ -87,6 +87,7 @@ class EngineParams:
     compressor_pressure_ratio_max : compressor limit (altitude) [-]
     turbo_time_constant : boost build-up at 30 g/s exhaust flow [s]
     indicated_efficiency : peak indicated efficiency [-]
+    idle_spark_efficiency : efficiency factor of the idle torque reserve (retarded spark) [-]
     fuel_lhv : lower heating value of the fuel [J/kg]
     friction_mep : friction mean effective pressure at 0 rpm, per 1000 rpm, per (1000 rpm)² [Pa]
     film_fraction_warm, film_fraction_cold : x of the x-τ fuel film, warm / cold [-]
@@ -118,6 +119,7 @@ class EngineParams:
     compressor_pressure_ratio_max: float = 2.3
     turbo_time_constant: float = 0.8
     indicated_efficiency: float = 0.385
+    idle_spark_efficiency: float = 0.8
     fuel_lhv: float = 42.5e6
     friction_mep: tuple[float, float, float] = (0.85e5, 0.12e5, 0.06e5)
     film_fraction_warm: float = 0.10
@@ -128,8 +130,8 @@ class EngineParams:
     rail_pressure_min: float = 45.0
     rail_pressure_max: float = 200.0
     rail_time_constant: float = 0.15
-    combustion_delay: float = 720.0
-    exhaust_volume: float = 1.6e-3
+    combustion_delay: float = 540.0
+    exhaust_volume: float = 1.0e-3
     mixing_volume: float = 0.35e-3
     coolant_heat_capacity: float = 45e3
     coolant_heat_fraction: float = 0.30

@@ -1,0 +1,220 @@
+"""The ``o2diag`` command line: composes the stages, holds no numerics.
+
+Every command takes ``--json`` (machine-readable output on stdout). Any o2diag error, bad
+option or unreadable file ends in one line on stderr and exit code 2 (DESIGN.md §4).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import click
+import typer
+
+from o2diag.exceptions import O2DiagError, ParameterError
+
+app = typer.Typer(
+    name="o2diag",
+    help="Model-based diagnosis of wideband exhaust oxygen sensors (UEGO) for OBD.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")]
+T = TypeVar("T")
+
+
+def _emit_json(payload: Any) -> None:
+    sys.stdout.write(json.dumps(payload, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def _check_output(path: Path) -> None:
+    """Fail before any work when ``path`` cannot be written."""
+    from o2diag.io import format_of
+
+    format_of(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ParameterError(f"{path}: cannot write, folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise ParameterError(f"{path}: cannot write, folder {parent} is not writable")
+    if path.is_dir():
+        raise ParameterError(f"{path}: is a folder, expected a file name")
+
+
+def _progress(items: Sequence[T], label: str, quiet: bool) -> Iterable[T]:
+    """Iterate with a rich progress bar on a terminal; silent otherwise or with --json."""
+    if quiet or not sys.stderr.isatty():
+        yield from items
+        return
+    from rich.progress import Progress
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task(label, total=len(items))
+        for item in items:
+            yield item
+            bar.advance(task)
+
+
+def _parse_aged(text: str | None) -> tuple[float, float]:
+    if text is None:
+        return 1.0, 0.0
+    k, sep, delay = text.partition(":")
+    try:
+        return float(k), float(delay) if sep else 0.0
+    except ValueError:
+        raise ParameterError(f"--aged {text!r} must read FACTOR[:DELAY], e.g. 1.4:0.03") from None
+
+
+@app.command()
+def simulate(
+    output: Annotated[Path, typer.Option("-o", "--output",
+                                         help="File to write: .mf4, .csv or .parquet.")],
+    cycle: Annotated[str, typer.Option(help="wltc, nedc, steady_map, sweep, urban, "
+                                            "idle_heavy, highway, or a CSV speed trace "
+                                            "(time_s, speed_kmh).")] = "wltc",
+    fault: Annotated[str | None, typer.Option(
+        help="PATTERN:SEVERITY, e.g. lean_to_rich_delay:0.3 (ΔT in s) or symmetric_slow:3 "
+             "(factor k on τ_nom).")] = None,
+    fault_onset: Annotated[float, typer.Option(help="Fault active from this time [s].")] = 0.0,
+    seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+    raster: Annotated[float, typer.Option(help="Logging raster [s].")] = 0.01,
+    dt: Annotated[float, typer.Option(help="Internal step, ≤ 0.01 s [s].")] = 0.005,
+    ambient_temperature: Annotated[float, typer.Option(help="[°C]")] = 20.0,
+    altitude: Annotated[float, typer.Option(help="[m]; sets the ambient pressure.")] = 0.0,
+    ambient_pressure: Annotated[float | None, typer.Option(help="[hPa]; overrides altitude.")]
+    = None,
+    start: Annotated[str, typer.Option(help="warm or cold.")] = "warm",
+    part_variation: Annotated[bool, typer.Option(
+        help="Draw a healthy production sensor (τ0 within ±25 %, offset, gain) and injector "
+             "bias from the seed.")] = False,
+    tau0: Annotated[float | None, typer.Option(help="This sensor's time constant [s].")] = None,
+    aged: Annotated[str | None, typer.Option(
+        help="Aged within specification: FACTOR[:DELAY], τ = FACTOR·τ_nom, extra dead time "
+             "DELAY [s].")] = None,
+    lean_limit: Annotated[float, typer.Option(help="Lean clamp of the λ reading [-].")] = 2.0,
+    disturbance: Annotated[float, typer.Option(
+        help="Amplitude of a narrow-band disturbance on λ [-] (0 = off).")] = 0.0,
+    disturbance_frequency: Annotated[float, typer.Option(help="[Hz]")] = 2.45,
+    json_out: JsonOpt = False,
+) -> None:
+    """Simulate one trip of the car with a healthy or faulty sensor and write it."""
+    from dataclasses import replace
+
+    from o2diag.io import write_recording
+    from o2diag.sim import EngineParams, Environment, Fault, SensorParams, parse_fault
+    from o2diag.sim import simulate as run
+    from o2diag.sim.summary import summarize_trip
+
+    _check_output(output)
+    flt = parse_fault(fault) if fault else None
+    if flt is not None and fault_onset:
+        flt = Fault(flt.pattern, flt.severity, fault_onset)
+    k_aged, d_aged = _parse_aged(aged)
+    sensor = SensorParams()
+    engine = EngineParams()
+    if part_variation:
+        sensor = sensor.sample(seed + 7919)
+        engine = engine.sample(seed + 104729)
+    sensor = replace(sensor, lean_limit=lean_limit, disturbance_amplitude=disturbance,
+                     disturbance_frequency=disturbance_frequency, aged_tau_factor=k_aged,
+                     aged_extra_delay=d_aged, **({"tau0": tau0} if tau0 is not None else {}))
+    env = Environment(ambient_temperature=ambient_temperature, altitude=altitude,
+                      ambient_pressure=ambient_pressure, start=start)
+    recording = run(cycle, fault=flt, sensor=sensor, engine=engine, environment=env,
+                    raster=raster, dt=dt, random_state=seed)
+    write_recording(recording, output)
+    summary = summarize_trip(recording, lean_limit=lean_limit).to_dict()
+    result = {"file": str(output), "cycle": recording.metadata["cycle"], "seed": seed,
+              "fault": recording.metadata["fault"], "raster": raster,
+              "samples": recording.n_samples, "channels": len(recording.channels),
+              "summary": summary}
+    if json_out:
+        _emit_json(result)
+    else:
+        typer.echo(f"wrote {output}: {recording.metadata['cycle']}, "
+                   f"{summary['duration']:.0f} s, {summary['distance']:.2f} km, "
+                   f"λ within ±3 % for {100 * (summary['lambda_within_3pct'] or 0):.1f} % of "
+                   f"closed-loop time, {summary['fuel_cuts']} fuel cut-offs")
+
+
+@app.command()
+def demo(
+    workdir: Annotated[Path, typer.Option(help="Folder for the demo's files.")]
+    = Path("o2diag-demo"),
+    seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
+    raster: Annotated[float, typer.Option(help="Logging raster of the trips [s].")] = 0.01,
+    json_out: JsonOpt = False,
+) -> None:
+    """The whole job on the embedded default: simulate training data and healthy, aged and
+    faulty WLTC trips, measure each sensor's response with forced fuel steps, summarise."""
+    from o2diag.pipeline import run_demo
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    if not os.access(workdir, os.W_OK):
+        raise ParameterError(f"{workdir}: folder is not writable")
+    result = run_demo(workdir, seed=seed, raster=raster,
+                      progress=lambda items, label: _progress(items, label, json_out))
+    if json_out:
+        _emit_json(result)
+        return
+    _print_demo(result)
+
+
+def _print_demo(result: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    trips = Table(title="Simulated trips")
+    for col in ("file", "fault", "km", "λ ±3 % [%]", "fuel cuts", "idle air [mg]"):
+        trips.add_column(col)
+    for t in result["trips"]:
+        s = t["summary"]
+        trips.add_row(t["file"], t["label"], f"{s['distance']:.2f}",
+                      f"{100 * (s['lambda_within_3pct'] or 0):.1f}", str(s["fuel_cuts"]),
+                      "-" if s["idle_air_mass"] is None else f"{s['idle_air_mass']:.0f}")
+    console.print(trips)
+    steps = Table(title="Forced fuel steps at 1500 rpm, 60 N·m: measured from λ")
+    for col in ("sensor", "delay L→R [s]", "delay R→L [s]", "τ L→R [s]", "τ R→L [s]"):
+        steps.add_column(col)
+    for row in result["step_tests"]:
+        steps.add_row(row["label"], *(f"{row[k]:.3f}" for k in
+                                      ("delay_lean_to_rich", "delay_rich_to_lean",
+                                       "tau_lean_to_rich", "tau_rich_to_lean")))
+    console.print(steps)
+    console.print(f"files and summary in {result['workdir']}")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``o2diag`` console script; returns the exit code."""
+    command: Callable[..., Any] = typer.main.get_command(app)
+    try:
+        command.main(args=list(argv) if argv is not None else None, prog_name="o2diag",
+                     standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except click.exceptions.UsageError as exc:
+        sys.stderr.write(f"o2diag: error: {_one_line(click.unstyle(exc.format_message()))}\n")
+        return 2
+    except click.exceptions.Abort:
+        sys.stderr.write("o2diag: aborted\n")
+        return 130
+    except O2DiagError as exc:
+        sys.stderr.write(f"o2diag: error: {_one_line(exc)}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
