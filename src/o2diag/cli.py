@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
-import click
 import typer
 
 from o2diag.exceptions import O2DiagError, ParameterError
@@ -25,6 +25,11 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+# typer ≥ 0.20 vendors its own click; find the usage-error base class either way
+_USAGE_ERROR: type[Exception] = next(c for c in typer.BadParameter.__mro__
+                                     if c.__name__ == "UsageError")
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")]
 T = TypeVar("T")
@@ -202,12 +207,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         command.main(args=list(argv) if argv is not None else None, prog_name="o2diag",
                      standalone_mode=False)
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         return int(exc.exit_code)
-    except click.exceptions.UsageError as exc:
-        sys.stderr.write(f"o2diag: error: {_one_line(click.unstyle(exc.format_message()))}\n")
+    except _USAGE_ERROR as exc:
+        text = _ANSI.sub("", exc.format_message())  # type: ignore[attr-defined]
+        sys.stderr.write(f"o2diag: error: {_one_line(text)}\n")
         return 2
-    except click.exceptions.Abort:
+    except typer.Abort:
         sys.stderr.write("o2diag: aborted\n")
         return 130
     except O2DiagError as exc:

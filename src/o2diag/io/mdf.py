@@ -8,7 +8,9 @@ gives a byte-identical file.
 
 from __future__ import annotations
 
+import gc
 import os
+import sys
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -36,6 +38,21 @@ def _comment_text(comment: str | None) -> str | None:
     except ElementTree.ParseError:
         return None
     return node.text if node is not None else None
+
+
+def _collect_quietly() -> None:
+    """gc.collect(), ignoring the AttributeError a half-built asammdf object's __del__ raises."""
+    previous = sys.unraisablehook
+
+    def hook(info: Any) -> None:
+        if not (isinstance(info.exc_value, AttributeError) and "MDF" in repr(info.object)):
+            previous(info)
+
+    sys.unraisablehook = hook
+    try:
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
 
 
 def write_mdf(recording: Recording, path: str | os.PathLike[str], compression: int = 2) -> Path:
@@ -89,10 +106,17 @@ def read_mdf(path: str | os.PathLike[str]) -> Recording:
     """
     from asammdf import MDF
 
+    message = None
     try:
         mdf = MDF(str(path))
     except Exception as exc:  # asammdf raises many types on a damaged file
-        raise FileFormatError(f"{path}: not a readable MDF file ({exc})") from exc
+        message = f"{path}: not a readable MDF file ({' '.join(str(exc).split())})"
+    if message is not None:
+        # finalize the half-built MDF object (held in a reference cycle) now: left to a
+        # later garbage collection, its __del__ can run inside an unrelated compile() and
+        # trip CPython 3.11.7's AST check ("AST constructor recursion depth mismatch")
+        _collect_quietly()
+        raise FileFormatError(message)
     try:
         metadata, raster = decode_metadata(_comment_text(mdf.header.comment))
         segments: list[Segment] = []

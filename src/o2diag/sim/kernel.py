@@ -55,8 +55,9 @@ def _decay(dt: float, tau: float) -> float:
 
 @njit(cache=True)
 def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type: ignore[no-untyped-def]  # noqa: C901
-               fmep, boost_speeds, boost_pressures, ambient, fault, ecu_phase):
-    """Simulate every step; returns an array (n_steps, len(OUTPUTS)).
+               fmep, boost_speeds, boost_pressures, ambient, fault, ecu_phase, log_every):
+    """Simulate every step; returns an array (len(OUTPUTS), n_logged) holding every
+    ``log_every``-th step.
 
     ``ambient`` = (pressure [Pa], temperature [°C], coolant at start [°C]);
     ``fault`` = (code, severity, onset [s]); ``noise`` (n_steps, 5) standard normals for the
@@ -65,7 +66,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
     """
     n_steps = t.size
     dt = t[1] - t[0]
-    out = np.empty((n_steps, _N_OUT))
+    out = np.empty((_N_OUT, (n_steps - 1) // log_every + 1))
     p_amb, t_amb, coolant = ambient[0], ambient[1], ambient[2]
     code = int(fault[0])
     severity = fault[1]
@@ -129,7 +130,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             else max(n_drive[k], 0.85 * idle)
         n += (target - n) * a_speed
         f_cyc = n / 120.0
-        p_exh = 1.02 * p_amb + 1.2e4 * (m_exh / 0.1) ** 2
+        p_exh = 1.02 * p_amb + 1.2e6 * m_exh * m_exh
 
         # --- overrun fuel cut-off ----------------------------------------------------------
         released = torque_req[k] < 0.0
@@ -160,12 +161,12 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             lam_sp = min(lam_sp, 1.0 - C.cold_start_enrichment * cold_start * math.exp(-tk / 30.0))
         boost_max = min(boost_limit(n, boost_speeds, boost_pressures),
                         E.compressor_pressure_ratio_max * p_amb)
-        full_charge = cylinder_charge(n, boost_max, t_man + 273.15, p_exh, vd, ncyl,
-                                      E.volumetric_efficiency_peak)
-        load = m_air_est / full_charge
-        enrich = (1.0 - C.full_load_lambda) * _clip((n - 3800.0) / 1200.0, 0.0, 1.0) \
-            * _clip((load - 0.85) / 0.15, 0.0, 1.0)
-        lam_sp = min(lam_sp, 1.0 - enrich)
+        if n > 3800.0:  # component protection at high speed and load
+            full_charge = cylinder_charge(n, boost_max, t_man + 273.15, p_exh, vd, ncyl,
+                                          E.volumetric_efficiency_peak)
+            enrich = (1.0 - C.full_load_lambda) * _clip((n - 3800.0) / 1200.0, 0.0, 1.0) \
+                * _clip((m_air_est / full_charge - 0.85) / 0.15, 0.0, 1.0)
+            lam_sp = min(lam_sp, 1.0 - enrich)
 
         # --- ECU: torque request → air-charge set point → throttle and boost --------------
         t_man_k = t_man + 273.15
@@ -174,7 +175,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         eps = C.air_charge_error * (0.6 * math.sin(2.0 * math.pi * n / 2300.0 + ecu_phase[0])
                                     + 0.4 * math.sin(2.0 * math.pi * map_meas / 45000.0
                                                      + ecu_phase[1]))
-        p_amb_eff = p_amb - 2500.0 * (maf_s / 0.1) ** 2
+        p_amb_eff = p_amb - 2.5e5 * maf_s * maf_s
         if released or cut:
             area_cmd = E.throttle_area_overrun
             p_up_target = p_amb_eff
@@ -312,26 +313,29 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         coolant += dt * (heat - loss) / E.coolant_heat_capacity
 
         # --- log ------------------------------------------------------------------------------------
-        out[k, 0] = n
-        out[k, 1] = torque + 0.8 * noise[k, 4]
-        out[k, 2] = m_air_est * 1e6
-        out[k, 3] = m_inj * 1e6
-        out[k, 4] = max(maf_s * (1.0 + 0.01 * noise[k, 1]), 0.0) * 3600.0
-        out[k, 5] = p_rail + 1.0 * noise[k, 3]
-        out[k, 6] = map_read / 100.0
-        out[k, 7] = t_man
+        if k % log_every:
+            continue
+        j = k // log_every
+        out[0, j] = n
+        out[1, j] = torque + 0.8 * noise[k, 4]
+        out[2, j] = m_air_est * 1e6
+        out[3, j] = m_inj * 1e6
+        out[4, j] = max(maf_s * (1.0 + 0.01 * noise[k, 1]), 0.0) * 3600.0
+        out[5, j] = p_rail + 1.0 * noise[k, 3]
+        out[6, j] = map_read / 100.0
+        out[7, j] = t_man
         span = E.throttle_area_max - E.throttle_area_min
-        out[k, 8] = 100.0 * 2.0 / math.pi * math.acos(
+        out[8, j] = 100.0 * 2.0 / math.pi * math.acos(
             _clip(1.0 - (area - E.throttle_area_min) / span, -1.0, 1.0))
-        out[k, 9] = factor
-        out[k, 10] = lam_meas
-        out[k, 11] = coolant
-        out[k, 12] = lam_sp
-        out[k, 13] = 1.0 if closed else 0.0
-        out[k, 14] = 1.0 if cut else 0.0
-        out[k, 15] = 1.0 if ready else 0.0
-        out[k, 16] = p_up / 100.0
-        out[k, 17] = m_air * 1e6
-        out[k, 18] = min(1.0 / max(phi_eo, 1e-9), TRUE_LAMBDA_MAX)
-        out[k, 19] = min(1.0 / max(phi_mix, 1e-9), TRUE_LAMBDA_MAX)
+        out[9, j] = factor
+        out[10, j] = lam_meas
+        out[11, j] = coolant
+        out[12, j] = lam_sp
+        out[13, j] = 1.0 if closed else 0.0
+        out[14, j] = 1.0 if cut else 0.0
+        out[15, j] = 1.0 if ready else 0.0
+        out[16, j] = p_up / 100.0
+        out[17, j] = m_air * 1e6
+        out[18, j] = min(1.0 / max(phi_eo, 1e-9), TRUE_LAMBDA_MAX)
+        out[19, j] = min(1.0 / max(phi_mix, 1e-9), TRUE_LAMBDA_MAX)
     return out

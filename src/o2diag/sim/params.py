@@ -122,7 +122,7 @@ class EngineParams:
     idle_spark_efficiency: float = 0.8
     fuel_lhv: float = 42.5e6
     friction_mep: tuple[float, float, float] = (0.85e5, 0.12e5, 0.06e5)
-    film_fraction_warm: float = 0.10
+    film_fraction_warm: float = 0.12
     film_fraction_cold: float = 0.35
     film_time_constant_warm: float = 0.25
     film_time_constant_cold: float = 0.9
@@ -177,7 +177,7 @@ class EcuParams:
     map_prediction: float = 0.8
     torque_rise_time: float = 0.12
     torque_fall_time: float = 0.04
-    film_fraction_factor: float = 0.6
+    film_fraction_factor: float = 0.5
     film_time_factor: float = 0.75
     controller_gain: float = 2.0
     controller_proportional: float = 0.1

@@ -118,6 +118,8 @@ def simulate(
     code = FAULT_CODES[fault.pattern] if fault else 0
     fault_arr = np.array([code, fault.severity if fault else 0.0, fault.onset if fault else 0.0])
     engine_speed = line.engine_speed + np.where(line.gear == 0, idle_wobble, 0.0)
+    stride = raster / dt
+    log_every = int(round(stride)) if abs(stride - round(stride)) < 1e-9 else 1
     out = run_kernel(
         line.time, engine_speed, line.torque_request + accessory, line.gear, line.fuel_trim,
         noise,
@@ -125,18 +127,19 @@ def simulate(
         np.asarray(engine.friction_mep, dtype=np.float64),
         np.asarray(engine.boost_limit_speeds, dtype=np.float64),
         np.asarray(engine.boost_limit_pressures, dtype=np.float64),
-        ambient, fault_arr, ecu_phase,
+        ambient, fault_arr, ecu_phase, log_every,
     )
-    columns: dict[str, np.ndarray] = {name: out[:, i] for i, (name, _) in enumerate(OUTPUTS)}
-    columns["vehicle_speed"] = line.vehicle_speed
-    columns["gear"] = line.gear
-    columns["ambient_temperature"] = np.full(n_steps, environment.ambient_temperature)
-    columns["ambient_pressure"] = np.full(n_steps, environment.pressure)
+    columns: dict[str, np.ndarray] = {name: out[i] for i, (name, _) in enumerate(OUTPUTS)}
+    columns["vehicle_speed"] = line.vehicle_speed[::log_every]
+    columns["gear"] = line.gear[::log_every]
+    n_logged = out.shape[1]
+    columns["ambient_temperature"] = np.full(n_logged, environment.ambient_temperature)
+    columns["ambient_pressure"] = np.full(n_logged, environment.pressure)
     units = {name: unit for name, unit in OUTPUTS}
     units.update({c.name: c.unit for c in CANONICAL_CHANNELS})
     units.update({name: unit for name, (unit, _) in EXTRA_CHANNELS.items()})
     order = [c.name for c in CANONICAL_CHANNELS] + list(EXTRA_CHANNELS)
-    time, logged = _log(line.time, columns, raster, dt)
+    time, logged = _log(line.time[::log_every], columns, raster, dt * log_every)
     metadata: dict[str, Any] = {
         "source": "o2diag.sim",
         "o2diag_version": __version__,
@@ -169,11 +172,9 @@ def _ornstein_uhlenbeck(white: np.ndarray, dt: float, tau: float, std: float) ->
 def _log(time: np.ndarray, columns: dict[str, np.ndarray], raster: float,
          dt: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The logger: point samples on the raster, as an ECU measurement does (no filter)."""
-    stride = raster / dt
-    if abs(stride - round(stride)) < 1e-9:
-        idx = np.arange(0, time.size, int(round(stride)))
-        # exact multiples of the raster, independent of accumulated rounding
-        return idx // int(round(stride)) * raster, {k: v[idx] for k, v in columns.items()}
+    if abs(raster / dt - 1.0) < 1e-9:  # the kernel already logged on the raster
+        # time stamps: exact multiples of the raster, independent of accumulated rounding
+        return np.arange(time.size) * raster, columns
     grid = np.arange(int(np.floor(time[-1] / raster + 1e-9)) + 1) * raster
     pos = np.searchsorted(time, grid, side="right") - 1
     logged = {}

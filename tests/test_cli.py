@@ -1,0 +1,70 @@
+import json
+
+import pytest
+
+from o2diag.cli import main
+from o2diag.conventions import CANONICAL_CHANNELS
+
+
+def test_simulate_writes_mf4_with_canonical_channels(tmp_path, capsys):
+    from asammdf import MDF
+
+    out = tmp_path / "t.mf4"
+    code = main(["simulate", "--cycle", "wltc", "--fault", "rich_to_lean_slow:4", "--seed", "3",
+                 "-o", str(out), "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["fault"] == {"pattern": "rich_to_lean_slow", "severity": 4.0, "onset_s": 0.0}
+    assert result["summary"]["distance"] == pytest.approx(23.27, rel=0.005)
+    with MDF(str(out)) as mdf:
+        names = {ch.name for group in mdf.groups for ch in group.channels}
+        for spec in CANONICAL_CHANNELS:
+            assert spec.name in names
+            assert mdf.get(spec.name).unit == spec.unit
+
+
+def test_same_seed_identical_file(tmp_path):
+    a, b = tmp_path / "a.parquet", tmp_path / "b.parquet"
+    for path in (a, b):
+        assert main(["simulate", "--cycle", "urban", "--seed", "5", "--raster", "0.1",
+                     "-o", str(path)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    c = tmp_path / "c.parquet"
+    assert main(["simulate", "--cycle", "urban", "--seed", "6", "--raster", "0.1",
+                 "-o", str(c)]) == 0
+    assert c.read_bytes() != a.read_bytes()
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--fault", "sticky_delay:0.3"], "unknown fault pattern 'sticky_delay'"),
+    (["--fault", "symmetric_delay:-0.2"], "extra delay -0.2 s must be within"),
+    (["--cycle", "ftp75"], "unknown cycle 'ftp75'"),
+    (["--start", "lukewarm"], "start 'lukewarm'"),
+    (["--raster", "0.001"], "raster 0.001 s must be at least"),
+    (["--aged", "x"], "--aged 'x' must read FACTOR"),
+    (["--seed", "abc"], "--seed"),
+    (["--no-such-option"], "--no-such-option"),
+])
+def test_bad_options_one_line_exit_2_no_file(tmp_path, capsys, args, message):
+    out = tmp_path / "t.mf4"
+    code = main(["simulate", "-o", str(out), *args])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err
+    assert err.count("\n") == 1 and err.startswith("o2diag: error: ")
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("target", ["missing/dir/t.mf4", "t.xlsx", "."])
+def test_unwritable_output(tmp_path, capsys, monkeypatch, target):
+    monkeypatch.chdir(tmp_path)
+    code = main(["simulate", "-o", target])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_help_exits_zero(capsys):
+    assert main(["--help"]) == 0
+    assert "simulate" in capsys.readouterr().out
