@@ -110,11 +110,11 @@ def test_csv_layout_header_then_units(tmp_path, two_segments):
 def test_damaged_files_raise_typed_errors(tmp_path):
     bad = tmp_path / "bad.mf4"
     bad.write_bytes(b"MDF     4.10" + b"\0" * 50)
-    with pytest.raises(FileFormatError, match="bad.mf4"):
+    with pytest.raises(FileFormatError, match=r"bad\.mf4"):
         read_recording(bad)
     bad_pq = tmp_path / "bad.parquet"
     bad_pq.write_bytes(b"PAR1garbage")
-    with pytest.raises(FileFormatError, match="bad.parquet"):
+    with pytest.raises(FileFormatError, match=r"bad\.parquet"):
         read_recording(bad_pq)
     empty = tmp_path / "empty.csv"
     empty.write_text("")

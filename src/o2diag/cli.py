@@ -10,7 +10,7 @@ import json
 import os
 import re
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -197,13 +197,13 @@ def _print_demo(result: dict[str, Any]) -> None:
     console.print(f"files and summary in {result['workdir']}")
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
+def _one_line(what: object) -> str:
+    return " ".join(str(what).split()) or type(what).__name__
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``o2diag`` console script; returns the exit code."""
-    command: Callable[..., Any] = typer.main.get_command(app)
+    command: Any = typer.main.get_command(app)
     try:
         command.main(args=list(argv) if argv is not None else None, prog_name="o2diag",
                      standalone_mode=False)

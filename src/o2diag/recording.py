@@ -9,6 +9,7 @@ channel; metadata (source, seed, fault, parameters) is a JSON-serialisable dict.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -200,7 +201,7 @@ class Recording:
         bounds = np.r_[0, cuts, t.size]
         segments = [
             Segment(t[a:b], {k: v[a:b] for k, v in arrays.items()})
-            for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+            for a, b in itertools.pairwise(bounds)
         ]
         return cls(segments, units, metadata, raster, origin)
 

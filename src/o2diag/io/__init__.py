@@ -9,6 +9,7 @@ rename). Round trips are exact: samples are stored as ``float64`` (flags as ``ui
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from o2diag.exceptions import FileFormatError
@@ -46,6 +47,7 @@ def write_recording(recording: Recording, path: str | os.PathLike[str]) -> Path:
         The written file.
     """
     fmt = format_of(path)
+    writer: Callable[[Recording, str | os.PathLike[str]], Path]
     if fmt == "mdf":
         from o2diag.io.mdf import write_mdf as writer
     elif fmt == "csv":

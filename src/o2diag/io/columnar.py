@@ -7,6 +7,7 @@ One table: ``time`` [s], then the channels (``float64``, flags ``uint8``), a ``s
 
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 
@@ -86,6 +87,6 @@ def read_parquet(path: str | os.PathLike[str]) -> Recording:
         cuts = np.flatnonzero(np.diff(seg)) + 1
         bounds = np.r_[0, cuts, time.size]
         segments = [Segment(time[a:b], {k: v[a:b] for k, v in data.items()})
-                    for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+                    for a, b in itertools.pairwise(bounds)]
         return Recording(segments, units, metadata, raster, origin=str(path))
     return Recording.from_arrays(time, data, units, metadata, raster, origin=str(path))

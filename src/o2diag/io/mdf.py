@@ -13,7 +13,7 @@ import os
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 from xml.etree import ElementTree
 from xml.sax.saxutils import escape
 
@@ -55,7 +55,8 @@ def _collect_quietly() -> None:
         sys.unraisablehook = previous
 
 
-def write_mdf(recording: Recording, path: str | os.PathLike[str], compression: int = 2) -> Path:
+def write_mdf(recording: Recording, path: str | os.PathLike[str],
+              compression: Literal[0, 1, 2] = 2) -> Path:
     """Write ``recording`` as MDF 4.10, atomically.
 
     Parameters
@@ -121,7 +122,8 @@ def read_mdf(path: str | os.PathLike[str]) -> Recording:
         metadata, raster = decode_metadata(_comment_text(mdf.header.comment))
         segments: list[Segment] = []
         units: dict[str, str] = {}
-        for gi, group in enumerate(mdf.groups):
+        groups: list[Any] = list(mdf.groups)
+        for gi, group in enumerate(groups):
             master = mdf.masters_db.get(gi)
             wanted = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master]
             data: dict[str, Any] = {}

@@ -80,7 +80,8 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
             body_start += 1
     try:
         frame = pd.read_csv(io.StringIO("\n".join(lines[body_start:])), header=None,
-                            names=header, dtype=np.float64, **_ROUND_TRIP)
+                            names=header, dtype=np.float64,
+                            **_ROUND_TRIP)  # type: ignore[call-overload]
     except ValueError as exc:
         raise FileFormatError(f"{path}: non-numeric value in the data rows ({exc})") from exc
     if frame.empty:

@@ -54,7 +54,7 @@ def _decay(dt: float, tau: float) -> float:
 
 
 @njit(cache=True)
-def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type: ignore[no-untyped-def]  # noqa: C901
+def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type: ignore[no-untyped-def]
                fmep, boost_speeds, boost_pressures, ambient, fault, ecu_phase, log_every):
     """Simulate every step; returns an array (len(OUTPUTS), n_logged) holding every
     ``log_every``-th step.
@@ -122,7 +122,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
 
     for k in range(n_steps):
         tk = t[k]
-        # --- engine speed: idle control with the clutch open, else the driveline --------
+        # --- engine speed: idle control with the clutch open, else the driveline ----------------
         warmth = _clip((90.0 - coolant) / 70.0, 0.0, 1.0)
         idle = C.idle_speed + C.idle_speed_cold_increase * warmth
         # n_drive carries the idle-control error: with the clutch open it moves the idle speed
@@ -132,7 +132,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         f_cyc = n / 120.0
         p_exh = 1.02 * p_amb + 1.2e6 * m_exh * m_exh
 
-        # --- overrun fuel cut-off ----------------------------------------------------------
+        # --- overrun fuel cut-off ---------------------------------------------------------------
         released = torque_req[k] < 0.0
         step = torque_req[k] - request
         request += step * (a_rise if step > 0.0 else a_fall)  # drivability filter
@@ -152,7 +152,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             overrun = 0.0
         since_exit += dt
 
-        # --- λ set point ---------------------------------------------------------------------
+        # --- λ set point ------------------------------------------------------------------------
         lam_sp = 1.0
         if purge_left > 0.0:
             lam_sp = C.purge_lambda
@@ -168,7 +168,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
                 * _clip((m_air_est / full_charge - 0.85) / 0.15, 0.0, 1.0)
             lam_sp = min(lam_sp, 1.0 - enrich)
 
-        # --- ECU: torque request → air-charge set point → throttle and boost --------------
+        # --- ECU: torque request → air-charge set point → throttle and boost --------------------
         t_man_k = t_man + 273.15
         fric = friction_torque(n, coolant, fmep[0], fmep[1], fmep[2], vd)
         reserve = E.idle_spark_efficiency if gear[k] == 0 else 1.0
@@ -199,7 +199,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             area_cmd = _clip(area_cmd, E.throttle_area_min, E.throttle_area_max)
         area += (area_cmd - area) * a_throttle
 
-        # --- air path physics ------------------------------------------------------------------
+        # --- air path physics -------------------------------------------------------------------
         p_up_target = max(p_up_target, p_amb_eff)
         if p_up_target < p_up:
             a_turbo = a_blowoff  # blow-off valve
@@ -231,7 +231,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         eta_v_ecu = volumetric_efficiency(n, map_read, p_exh, E.volumetric_efficiency_peak)
         m_air_est = eta_v_ecu * (1.0 + eps) * map_read * vd / ncyl / (R_AIR * t_man_k)
 
-        # --- fuel: ECU command with film compensation, true film ---------------------------------
+        # --- fuel: ECU command with film compensation, true film --------------------------------
         x_true, tau_true = film_parameters(n, coolant, E.film_fraction_warm, E.film_fraction_cold,
                                            E.film_time_constant_warm, E.film_time_constant_cold)
         x_est = x_true * C.film_fraction_factor
@@ -247,7 +247,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         film += dt * (x_true * m_inj_true * f_cyc - film / tau_true)
         phi_eo = m_fuel * AFR / m_air
 
-        # --- torque ------------------------------------------------------------------------------
+        # --- torque -----------------------------------------------------------------------------
         eta_i = indicated_efficiency(n, m_air, E.indicated_efficiency) * reserve
         work = eta_i * E.fuel_lhv * min(m_fuel, m_air / AFR)
         torque = ncyl * work / (4.0 * math.pi) - fric - (p_exh - p_man) * vd / (4.0 * math.pi)
@@ -265,7 +265,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         phi_tip, j2 = delayed_value(volume, phi_ev_hist, k, volume[k] - E.exhaust_volume, j2)
         phi_mix += (phi_tip - phi_mix) * (1.0 - math.exp(-dt * flow / E.mixing_volume))
 
-        # --- sensor element, faults, reading ------------------------------------------------------
+        # --- sensor element, faults, reading ----------------------------------------------------
         active = tk >= onset
         tau_lr, tau_rl = sensor_time_constants(S.tau0, S.tau_nominal, S.aged_tau_factor, code,
                                                severity, active)
@@ -302,7 +302,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         else:
             factor = 1.0 + integral
 
-        # --- rail pressure, coolant -----------------------------------------------------------------
+        # --- rail pressure, coolant -------------------------------------------------------------
         rail_sp = _clip(E.rail_pressure_min + 150.0 * _clip(m_air_est / 700e-6, 0.0, 1.0)
                         + 25.0 * n / 6000.0, E.rail_pressure_min, E.rail_pressure_max)
         p_rail += (rail_sp - p_rail) * a_rail
@@ -312,7 +312,7 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             loss += 5000.0 * (coolant - E.thermostat_temperature)
         coolant += dt * (heat - loss) / E.coolant_heat_capacity
 
-        # --- log ------------------------------------------------------------------------------------
+        # --- log --------------------------------------------------------------------------------
         if k % log_every:
             continue
         j = k // log_every

@@ -104,7 +104,7 @@ def simulate(
     from o2diag.sim.vehicle import drive
 
     rng = np.random.default_rng(random_state)
-    idle = np.full(int(round(programme.duration / dt)) + 1, ecu.idle_speed)
+    idle = np.full(round(programme.duration / dt) + 1, ecu.idle_speed)
     line = drive(programme, dt, vehicle, idle)
     n_steps = line.time.size
     noise = rng.standard_normal((n_steps, 5))
@@ -119,7 +119,7 @@ def simulate(
     fault_arr = np.array([code, fault.severity if fault else 0.0, fault.onset if fault else 0.0])
     engine_speed = line.engine_speed + np.where(line.gear == 0, idle_wobble, 0.0)
     stride = raster / dt
-    log_every = int(round(stride)) if abs(stride - round(stride)) < 1e-9 else 1
+    log_every = round(stride) if abs(stride - round(stride)) < 1e-9 else 1
     out = run_kernel(
         line.time, engine_speed, line.torque_request + accessory, line.gear, line.fuel_trim,
         noise,

@@ -96,7 +96,7 @@ def _find_steps(t: NDArray[np.float64], f: NDArray[np.float64], threshold: float
     """Indices where ``f`` jumps by more than ``threshold`` (relative) and stays there: the
     medians over 0.1 s before and after differ by that much; one index per ``spacing``."""
     raster = float(t[1] - t[0]) if t.size > 1 else 1.0
-    half = max(int(round(0.1 / raster)), 2)
+    half = max(round(0.1 / raster), 2)
     rel = np.abs(np.diff(f)) / np.maximum(np.abs(f[:-1]), 1e-9)
     found: list[int] = []
     for i in np.flatnonzero(rel > threshold / 2) + 1:

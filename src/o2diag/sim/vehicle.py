@@ -158,7 +158,7 @@ def drive(
     idle_speed : array
         Idle speed on the grid (from the ECU, depends on coolant). [rpm]
     """
-    t = np.arange(int(round(programme.duration / dt)) + 1) * dt
+    t = np.arange(round(programme.duration / dt) + 1, dtype=np.float64) * dt
     ratios = np.asarray(vehicle.gear_ratios, dtype=np.float64)
     trim = (np.ones_like(t) if programme.fuel_trim is None else
             np.asarray(programme.fuel_trim)[np.searchsorted(programme.time, t, "right") - 1])
@@ -168,10 +168,11 @@ def drive(
         v = np.maximum(spline(t), 0.0)
         a = spline(t, 1)
         n, q, gear = _gearbox(v, a, dt, as_kernel_tuple(vehicle), ratios, idle_speed)
-        return DrivelineTrace(t, v * 3.6, n, q, gear, trim)
+        return DrivelineTrace(t, v * 3.6, n, q, gear, np.asarray(trim, dtype=np.float64))
     assert programme.engine_speed is not None and programme.torque is not None
     n = np.interp(t, programme.time, programme.engine_speed)
     q = np.interp(t, programme.time, programme.torque)
     ratio = ratios[programme.gear - 1] * vehicle.final_drive
     v = n / ratio * 2.0 * np.pi / 60.0 * vehicle.wheel_radius * 3.6
-    return DrivelineTrace(t, v, n, q, np.full_like(t, float(programme.gear)), trim)
+    return DrivelineTrace(t, v, n, q, np.full_like(t, float(programme.gear)),
+                          np.asarray(trim, dtype=np.float64))
