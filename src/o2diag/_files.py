@@ -24,6 +24,11 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
 
     The temporary keeps the target's suffix (some writers choose the format from it). On any
     exception the temporary is removed and ``target`` is left as it was.
+
+    Parameters
+    ----------
+    target : path-like
+        The file to write.
     """
     target = Path(target)
     parent = target.parent if str(target.parent) else Path(".")
@@ -47,6 +52,13 @@ def clean_stale_temporaries(folder: str | os.PathLike[str], min_age_s: float = 6
 
     A temporary is stale when the process id in its name no longer runs, or when it is older
     than ``min_age_s`` seconds and its process is not this one. Returns the removed paths.
+
+    Parameters
+    ----------
+    folder : path-like
+        Where to look.
+    min_age_s : float
+        Age above which a temporary of a running process counts as stale too. [s]
     """
     removed = []
     for path in Path(folder).glob(f".*{TMP_MARKER}*"):

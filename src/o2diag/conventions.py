@@ -92,12 +92,24 @@ SLOW_PATTERNS: tuple[str, ...] = FAULT_PATTERNS[3:]
 
 
 def canonical_unit(name: str) -> str | None:
-    """Unit of canonical channel ``name`` after conversion, or None for a non-canonical one."""
+    """Unit of a canonical channel after conversion, or None for a non-canonical one.
+
+    Parameters
+    ----------
+    name : str
+        Channel name.
+    """
     spec = _BY_NAME.get(name)
     return spec.unit if spec else None
 
 
 def is_flag(name: str) -> bool:
-    """True for the canonical flag channels (0/1 values, held rather than interpolated)."""
+    """True for the canonical flag channels (0/1 values, held rather than interpolated).
+
+    Parameters
+    ----------
+    name : str
+        Channel name.
+    """
     spec = _BY_NAME.get(name)
     return spec is not None and spec.kind == "flag"

@@ -230,12 +230,24 @@ class Recording:
         return name in self.channels
 
     def segment_values(self, name: str) -> list[FloatArray]:
-        """Values of channel ``name``, one array per segment."""
+        """Values of a channel, one array per segment.
+
+        Parameters
+        ----------
+        name : str
+            Channel name.
+        """
         self._check_channel(name)
         return [s.data[name] for s in self.segments]
 
     def select(self, channels: Iterable[str]) -> Recording:
-        """A recording with only ``channels`` (same segments and metadata)."""
+        """A recording with only some channels (same segments and metadata).
+
+        Parameters
+        ----------
+        channels : iterable of str
+            The channels to keep, in this order.
+        """
         names = list(channels)
         for n in names:
             self._check_channel(n)
@@ -244,7 +256,13 @@ class Recording:
                          self.origin)
 
     def equals(self, other: Recording) -> bool:
-        """True when both hold bit-identical samples, channels, units, raster and metadata."""
+        """True when both hold bit-identical samples, channels, units, raster and metadata.
+
+        Parameters
+        ----------
+        other : Recording
+            The recording to compare with.
+        """
         if (self.channels != other.channels or self.units != other.units
                 or self.metadata != other.metadata or len(self.segments) != len(other.segments)
                 or self.raster != other.raster):

@@ -57,7 +57,12 @@ def write_parquet(recording: Recording, path: str | os.PathLike[str]) -> Path:
 
 
 def read_parquet(path: str | os.PathLike[str]) -> Recording:
-    """Read a Parquet file with a ``time`` column [s] (and optionally ``segment``)."""
+    """Read a Parquet file with a ``time`` column [s] (and optionally ``segment``).
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    """
     import pyarrow.parquet as pq
 
     try:

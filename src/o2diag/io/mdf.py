@@ -104,6 +104,11 @@ def read_mdf(path: str | os.PathLike[str]) -> Recording:
 
     Every data group with a master time channel becomes a segment, in time order; the
     channels must be the same in every group.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.mf4`` file.
     """
     from asammdf import MDF
 

@@ -52,7 +52,12 @@ def write_csv(recording: Recording, path: str | os.PathLike[str]) -> Path:
 
 
 def read_csv(path: str | os.PathLike[str]) -> Recording:
-    """Read a CSV with a header row, an optional unit row and a ``time`` column [s]."""
+    """Read a CSV with a header row, an optional unit row and a ``time`` column [s].
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    """
     try:
         text = Path(path).read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:

@@ -127,7 +127,13 @@ def nedc() -> DriveProgramme:
 
 
 def from_speed_file(path: str | os.PathLike[str]) -> DriveProgramme:
-    """A road programme from a CSV speed trace with columns ``time_s, speed_kmh``."""
+    """A road programme from a CSV speed trace.
+
+    Parameters
+    ----------
+    path : path-like
+        CSV with a header row and the columns ``time_s`` [s] and ``speed_kmh`` [km/h].
+    """
     return _read_trace(Path(path), Path(path).stem)
 
 
@@ -164,9 +170,21 @@ def steady_state_map(
 ) -> DriveProgramme:
     """Grid of engine-speed × torque points held ``hold`` seconds (thesis Fig 4.4).
 
-    Within a speed the torque rises in fast steps (tip-ins, 0.3 s) and, every second point,
-    falls back (tip-outs); each speed row ends with an overrun fuel cut-off (4 s), and the next
-    speed is reached by a 3 s ramp. Torques above 90 % of full load are skipped.
+    Within a speed the torque rises in steps (0.3 s) and, every second point, falls back; each
+    speed row ends with a large tip-out and tip-in (lowest ↔ highest torque) and an overrun fuel
+    cut-off (4 s); the next speed is reached by a 3 s ramp. Torques above 90 % of full load
+    are skipped.
+
+    Parameters
+    ----------
+    speeds : tuple of float
+        Engine speeds of the grid, by default the thesis's operating points. [rpm]
+    torques : tuple of float
+        Brake torques of the grid. [N·m]
+    hold : float
+        Time at each point. [s]
+    gear : int
+        Gear on the chassis dynamometer.
     """
     b = _Builder(speeds[0], torques[0])
     b.hold(hold)
@@ -183,6 +201,10 @@ def steady_state_map(
                 b.hold(hold / 2)
                 b.to(0.3, torque=q)
                 b.hold(hold / 2)
+        b.to(0.3, torque=feasible[0])  # tip-out
+        b.hold(hold / 2)
+        b.to(0.3, torque=feasible[-1])  # tip-in
+        b.hold(hold / 2)
         b.to(0.4, torque=-20.0)
         b.hold(4.0)
         b.to(0.3, torque=torques[0])
@@ -200,6 +222,19 @@ def speed_torque_sweep(
     """Speed ramps at constant torque and torque ramps at constant speed (thesis Fig 4.3).
 
     Between the ramps: tip-ins to 90 % of full load, tip-outs, and overrun fuel cut-offs.
+
+    Parameters
+    ----------
+    torques : tuple of float
+        Brake torques of the speed ramps. [N·m]
+    speeds : tuple of float
+        Engine speeds of the torque ramps. [rpm]
+    n_range : tuple of float
+        Lowest and highest engine speed of the speed ramps. [rpm]
+    ramp : float
+        Duration of one speed ramp (a torque ramp takes half of it each way). [s]
+    gear : int
+        Gear on the chassis dynamometer.
     """
     lo, hi = n_range
     b = _Builder(lo, torques[0])
@@ -243,7 +278,13 @@ def _accel_time(dv_kmh: float, accel: float) -> float:
 
 
 def urban_trip(random_state: int | np.random.Generator | None = 0) -> DriveProgramme:
-    """A short urban trip: 4–7 stop-and-go legs up to 30–50 km/h, stops of 5–40 s (IUMPR)."""
+    """A short urban trip: 4–7 stop-and-go legs up to 30–50 km/h, stops of 5–40 s (IUMPR).
+
+    Parameters
+    ----------
+    random_state : int or Generator, optional
+        Seed of the trip's random choices.
+    """
     rng = np.random.default_rng(random_state)
     phases: list[tuple[float, float]] = [(rng.uniform(10, 25), 0.0)]
     for _ in range(int(rng.integers(4, 8))):
@@ -256,7 +297,13 @@ def urban_trip(random_state: int | np.random.Generator | None = 0) -> DriveProgr
 
 
 def idle_heavy_trip(random_state: int | np.random.Generator | None = 0) -> DriveProgramme:
-    """Congested driving: long idles (40–150 s) and short crawls up to 15–30 km/h (IUMPR)."""
+    """Congested driving: long idles (40–150 s) and short crawls up to 15–30 km/h (IUMPR).
+
+    Parameters
+    ----------
+    random_state : int or Generator, optional
+        Seed of the trip's random choices.
+    """
     rng = np.random.default_rng(random_state)
     phases: list[tuple[float, float]] = [(rng.uniform(30, 60), 0.0)]
     for _ in range(int(rng.integers(5, 9))):
@@ -270,7 +317,13 @@ def idle_heavy_trip(random_state: int | np.random.Generator | None = 0) -> Drive
 
 def highway_trip(random_state: int | np.random.Generator | None = 0) -> DriveProgramme:
     """A highway trip: on-ramp, 100–130 km/h cruise with speed changes and an overtaking,
-    off-ramp, 12–20 min (IUMPR)."""
+    off-ramp, 12–20 min (IUMPR).
+
+    Parameters
+    ----------
+    random_state : int or Generator, optional
+        Seed of the trip's random choices.
+    """
     rng = np.random.default_rng(random_state)
     phases: list[tuple[float, float]] = [(15.0, 0.0), (12.0, 50.0), (rng.uniform(20, 60), 50.0)]
     cruise = rng.uniform(100, 130)

@@ -138,7 +138,13 @@ class EngineParams:
     thermostat_temperature: float = 90.0
 
     def sample(self, random_state: int | np.random.Generator | None) -> EngineParams:
-        """A production part: injector bias drawn with σ = 2 %."""
+        """A production part: injector bias drawn with σ = 2 % (limited to ±5 %).
+
+        Parameters
+        ----------
+        random_state : int or Generator, optional
+            Seed of the draw.
+        """
         rng = np.random.default_rng(random_state)
         return _replace(self, injector_bias=float(np.clip(rng.normal(0, 0.02), -0.05, 0.05)))
 
@@ -251,7 +257,13 @@ class SensorParams:
 
     def sample(self, random_state: int | np.random.Generator | None) -> SensorParams:
         """A healthy production part: τ0 uniform within ±25 % of τ_nom, offset σ = 0.004,
-        gain error σ = 2 %."""
+        gain error σ = 2 %.
+
+        Parameters
+        ----------
+        random_state : int or Generator, optional
+            Seed of the draw.
+        """
         rng = np.random.default_rng(random_state)
         return _replace(
             self,

@@ -1,0 +1,72 @@
+"""Documentation checked by tests (python-control's habit): doctests run, every public
+function's parameters are documented, and none swallows unknown keywords."""
+
+import doctest
+import importlib
+import inspect
+import pkgutil
+import re
+
+import pytest
+
+import o2diag
+
+MODULES = sorted(m.name for m in pkgutil.walk_packages(o2diag.__path__, "o2diag."))
+
+
+def _public_callables():
+    for name in MODULES:
+        module = importlib.import_module(name)
+        for attr in getattr(module, "__all__", []):
+            obj = getattr(module, attr)
+            if inspect.isfunction(obj) and obj.__module__ == name:
+                yield f"{name}.{attr}", obj
+            elif inspect.isclass(obj) and obj.__module__ == name:
+                for meth_name, meth in vars(obj).items():
+                    if inspect.isfunction(meth) and not meth_name.startswith("_"):
+                        yield f"{name}.{attr}.{meth_name}", meth
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_doctests(name):
+    module = importlib.import_module(name)
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.failed == 0
+
+
+def _documented(doc: str) -> set[str]:
+    """Names on numpydoc parameter lines: ``name : type`` or ``a, b : type``."""
+    names = set()
+    for line in doc.splitlines():
+        head, sep, _ = line.strip().partition(" : ")
+        if sep and re.fullmatch(r"[\w, ]+", head):
+            names.update(n.strip() for n in head.split(","))
+    return names
+
+
+def test_every_parameter_is_documented():
+    missing = []
+    for qualname, func in _public_callables():
+        documented = _documented(inspect.getdoc(func) or "")
+        for p in inspect.signature(func).parameters.values():
+            if p.name not in ("self", "cls") and p.name not in documented:
+                missing.append(f"{qualname}({p.name})")
+    assert not missing, "undocumented parameters: " + ", ".join(missing)
+
+
+def test_no_keyword_swallowing():
+    swallowing = [q for q, f in _public_callables()
+                  if any(p.kind is p.VAR_KEYWORD for p in inspect.signature(f).parameters.values())]
+    assert not swallowing
+
+
+def test_import_is_light():
+    import subprocess
+    import sys
+
+    code = ("import sys, o2diag, o2diag.recording, o2diag.conventions;"
+            "print(sorted(m for m in ('asammdf', 'numba', 'matplotlib', 'pyarrow', 'typer')"
+            " if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    assert out.stderr == ""

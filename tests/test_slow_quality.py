@@ -1,0 +1,65 @@
+"""Heavy quality checks of the simulator (``pytest -m slow``; run by .ci/run)."""
+
+import numpy as np
+import pytest
+
+from o2diag.conventions import FAULT_PATTERNS
+from o2diag.sim import EngineParams, Environment, Fault, SensorParams, simulate
+from o2diag.sim.steptest import fuel_step_programme, step_responses
+from o2diag.sim.summary import summarize_trip
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_healthy_production_parts_hold_lambda(seed):
+    """Part-to-part sensors and injectors, warm or cold, hot or cold day, sea level or
+    altitude: with a warm engine the closed loop keeps λ within ±3 % for ≥ 95 % of
+    closed-loop time; during a cold start's warm-up (larger, worse compensated fuel film) for
+    ≥ 85 %."""
+    rng = np.random.default_rng(seed)
+    env = Environment(ambient_temperature=float(rng.uniform(-5, 35)),
+                      altitude=float(rng.uniform(0, 1500)),
+                      start="cold" if seed % 2 else "warm")
+    rec = simulate("wltc", sensor=SensorParams().sample(seed), engine=EngineParams().sample(seed),
+                   environment=env, random_state=seed)
+    s = summarize_trip(rec)
+    closed = rec["closed_loop_active"] > 0.5
+    warm = rec["coolant_temperature"] >= 70.0
+    inside = np.abs(rec["lambda_sensor"] / rec["lambda_setpoint"] - 1.0) <= 0.03
+    assert np.mean(inside[closed & warm]) >= 0.95, s
+    if env.start == "cold":
+        assert np.mean(inside[closed & ~warm]) >= 0.85, s
+    assert s.distance == pytest.approx(23.266, rel=0.005)
+
+
+@pytest.mark.parametrize(("speed", "torque"), [(1000.0, 30.0), (2500.0, 120.0)])
+@pytest.mark.parametrize("pattern", FAULT_PATTERNS)
+def test_patterns_at_other_operating_points(pattern, speed, torque):
+    severity = 0.3 if "delay" in pattern else 3.0
+    fault = Fault(pattern, severity)
+
+    def measure(f):
+        fits = [s for s in step_responses(simulate(fuel_step_programme(speed, torque), fault=f))
+                if s.time > 15.5]
+        return {d: (np.median([s.delay for s in fits if s.direction == d]),
+                    np.median([s.time_constant for s in fits if s.direction == d]))
+                for d in ("lean_to_rich", "rich_to_lean")}
+
+    healthy, faulty = measure(None), measure(fault)
+    for d, acts in zip(("lean_to_rich", "rich_to_lean"), fault.directions, strict=True):
+        idx = 0 if fault.kind == "delay" else 1
+        change = faulty[d][idx] - healthy[d][idx]
+        if acts:
+            assert change > (0.2 if fault.kind == "delay" else 0.08), (d, change)
+        else:
+            assert abs(change) < 0.03, (d, change)
+
+
+def test_every_cycle_simulates_plausibly():
+    for name in ("nedc", "urban", "idle_heavy", "highway", "sweep"):
+        rec = simulate(name, random_state=2)
+        s = summarize_trip(rec)
+        assert np.all(np.isfinite(rec["lambda_sensor"])), name
+        assert s.lambda_within_3pct >= 0.95, (name, s)
+        assert np.nanmax(rec["air_mass"]) < 900 and np.nanmin(rec["air_mass"]) > 30, name
