@@ -87,3 +87,11 @@ def test_healthy_part_variation_within_specification():
     assert ratios.min() >= 0.75 and ratios.max() <= 1.25
     assert ratios.std() > 0.1
     assert SensorParams().sample(4) == SensorParams().sample(4)
+
+
+def test_aged_within_specification_acts_in_both_directions(healthy):
+    aged = SensorParams(aged_tau_factor=1.5, aged_extra_delay=0.05)
+    m = _measure(None, sensor=aged)
+    for d in DIRECTIONS:
+        assert m[d][0] - healthy[d][0] == pytest.approx(0.05, abs=0.02)
+        assert m[d][1] > healthy[d][1] + 0.02

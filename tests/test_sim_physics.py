@@ -112,14 +112,17 @@ def test_fuel_to_lambda_delay_identified(speed, torque, lo, hi):
     assert np.all((taus > 0.04) & (taus < 0.25))  # installed sensor, mixing included
 
 
-def test_delay_shrinks_with_load():
-    delays = []
+def test_delay_and_lag_shrink_with_exhaust_flow():
+    delays, taus = [], []
     for speed, torque in [(1000.0, 30.0), (2500.0, 120.0), (4000.0, 200.0)]:
         fits = [s for s in step_responses(simulate(fuel_step_programme(speed, torque)))
                 if s.time > 12.5]
         delays.append(np.median([s.delay for s in fits]))
+        taus.append(np.median([s.time_constant for s in fits]))
     assert delays[0] > delays[1] > delays[2]
     assert 0.02 <= delays[2] <= 0.06  # high load, DESIGN.md ≈ 0.03–0.05 s
+    assert taus[0] > taus[1] > taus[2]  # the sensor (and mixing) answer faster at high flow
+    assert 0.04 < taus[2] < 0.075
 
 
 def _peak_frequency(rec):
@@ -185,3 +188,15 @@ def test_user_speed_trace(tmp_path):
     rec = simulate(str(path), raster=0.1)
     assert rec.metadata["cycle"] == "trace"
     assert np.max(rec["vehicle_speed"]) == pytest.approx(50.0, abs=0.5)
+
+
+def test_narrow_band_disturbance_line():
+    sensor = replace(SensorParams(), disturbance_amplitude=0.01)
+    rec = simulate(_hold(2000.0, 80.0, 40.0), sensor=sensor, random_state=2)
+    lam = rec["lambda_sensor"][rec.time > 5]
+    f, p = welch(lam - lam.mean(), fs=100.0, nperseg=2048)
+    assert abs(f[np.argmax(p)] - 2.45) < 0.05
+    plain = simulate(_hold(2000.0, 80.0, 40.0), random_state=2)["lambda_sensor"][rec.time > 5]
+    _, p0 = welch(plain - plain.mean(), fs=100.0, nperseg=2048)
+    line = np.argmin(np.abs(f - 2.45))
+    assert p[line] > 30 * p0[line]
