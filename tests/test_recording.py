@@ -19,7 +19,7 @@ def test_gaps_split_into_segments():
     assert [s.n_samples for s in rec.segments] == [10, 5]
     assert rec.raster == pytest.approx(0.1)
     assert rec.n_samples == 15
-    assert rec.duration == pytest.approx(1.5)
+    assert rec.duration == pytest.approx(0.9 + 0.4)
     np.testing.assert_array_equal(rec["engine_speed"], np.arange(15.0))
     assert [v.size for v in rec.segment_values("engine_speed")] == [10, 5]
 

@@ -213,8 +213,9 @@ class Recording:
 
     @property
     def duration(self) -> float:
-        """Summed duration of the segments (gaps excluded). [s]"""
-        return sum(s.n_samples for s in self.segments) * self.raster
+        """Summed duration of the segments, last minus first time stamp each (gaps
+        excluded). [s]"""
+        return float(sum(s.stop - s.start for s in self.segments))
 
     @property
     def time(self) -> FloatArray:
