@@ -172,6 +172,84 @@ def demo(
     _print_demo(result)
 
 
+@app.command()
+def inspect(
+    files: Annotated[list[Path], typer.Argument(help="Measurement files: .mf4, .mdf, .dat, "
+                                                     ".csv, .parquet, .msl, .mlg.")],
+    channels: Annotated[Path | None, typer.Option("--channels",
+                                                  help="TOML channel map.")] = None,
+    raster: Annotated[float | None, typer.Option(help="Target raster [s] (default: the "
+                                                      "map's, else 0.1 s).")] = None,
+    channel: Annotated[str, typer.Option(help="Channel whose spectrum is analysed.")]
+    = "lambda_sensor",
+    plots: Annotated[Path | None, typer.Option(help="Folder for the figures.")] = None,
+    workdir: Annotated[Path | None, typer.Option(help="Also write inspect.json here.")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Channels, units and ranges, sample rates and logging gaps, narrow-band lines, PCA."""
+    from o2diag.pipeline import inspect_file
+
+    for folder in (plots, workdir):
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+    results = [inspect_file(f, channels, raster, channel, plots)
+               for f in _progress(files, "inspecting", json_out)]
+    if workdir is not None:
+        from o2diag._files import atomic_path
+
+        with atomic_path(workdir / "inspect.json") as tmp:
+            tmp.write_text(json.dumps(results, indent=2, sort_keys=True, allow_nan=False)
+                           + "\n", encoding="utf-8")
+    if json_out:
+        _emit_json(results)
+        return
+    for r in results:
+        _print_inspection(r)
+
+
+def _print_inspection(r: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"[bold]{r['file']}[/bold]: {r['segments']} segment(s), "
+                  f"{r['duration']:.1f} s at {r['raster']:g} s, {len(r['gaps'])} gap(s), "
+                  f"{r['markers']} marker(s)")
+    for g in r["gaps"][:10]:
+        console.print(f"  gap {g['start']:.2f} → {g['end']:.2f} s ({g['length']:.2f} s)")
+    if len(r["gaps"]) > 10:
+        console.print(f"  … {len(r['gaps']) - 10} more gaps")
+    table = Table(title="channels")
+    for col in ("channel", "unit", "min", "max", "mean", "source rate [Hz]", "NaN %"):
+        table.add_column(col)
+    for c in r["channels"]:
+        def fmt(v: float | None) -> str:
+            return "-" if v is None else f"{v:.4g}"
+        table.add_row(c["name"], c["unit"], fmt(c["min"]), fmt(c["max"]), fmt(c["mean"]),
+                      f"{c['source_rate_hz']:.1f}", f"{100 * c['nan_share']:.1f}")
+    console.print(table)
+    for key, title in (("derived", "derived"), ("fallbacks", "fallback")):
+        for name, how in r[key].items():
+            console.print(f"  {title}: {name} = {how}")
+    for ln in r["lines"]:
+        moving = {True: "moves with engine speed", False: "fixed across engine speed",
+                  None: "not tracked"}[ln["moves_with_operating_point"]]
+        console.print(f"  line {ln['frequency']:.3f} Hz, {ln['amplitude']:.3g}, "
+                      f"{ln['prominence_db']:.1f} dB above the floor, {moving}")
+    if r["pca"] is not None:
+        pca = Table(title="PCA on the correlation matrix (cf. thesis Table 4.1)")
+        rows = r["pca"]["table"]
+        pca.add_column("input")
+        for k in range(len(rows[0]) - 1):
+            pca.add_column(f"PC{k + 1}")
+        for row in rows:
+            pca.add_row(str(row[0]), *(f"{v:.3f}" if row[0] != "explained %" else f"{v:.1f}"
+                                       for v in row[1:]))
+        console.print(pca)
+    for rk in r["ranking"][:6]:
+        console.print(f"  {rk['channel']}: {rk['reason']}")
+
+
 def _print_demo(result: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table

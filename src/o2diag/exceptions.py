@@ -7,6 +7,7 @@ from __future__ import annotations
 
 __all__ = [
     "ChannelError",
+    "UnitError",
     "FileFormatError",
     "O2DiagError",
     "ParameterError",
@@ -30,3 +31,7 @@ class ChannelError(O2DiagError, KeyError):
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it one plain line
         return str(self.args[0]) if self.args else ""
+
+
+class UnitError(O2DiagError, ValueError):
+    """A unit is unknown or cannot be converted to the one expected (names file and channel)."""

@@ -18,8 +18,9 @@ import numpy as np
 
 from o2diag._files import atomic_path
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+from o2diag.exceptions import ParameterError as O2DiagErrorAlias
 
-__all__ = ["DEMO_SEVERITY", "run_demo"]
+__all__ = ["DEMO_SEVERITY", "inspect_file", "run_demo"]
 
 #: Must-detect severities of DESIGN.md §1: ΔT = 0.30 s, k = 3.
 DEMO_SEVERITY = {p: (0.30 if p in DELAY_PATTERNS else 3.0) for p in FAULT_PATTERNS}
@@ -115,3 +116,109 @@ def _write_labels(path: Path, trips: list[dict[str, Any]]) -> None:
         lines.append(f"{t['file']},{t['fault'] or ''},{sev},{str(t['aged']).lower()},")
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _noise_stretches(recording: Any, channel: str, min_duration: float) -> Any:
+    """Where the spectrum of λ means something: closed loop (or a ready sensor off its
+    clamps), in stretches of at least ``min_duration`` seconds."""
+    from o2diag.prep import select_runs
+
+    if "closed_loop_active" in recording.channels:
+        mask = recording["closed_loop_active"] > 0.5
+    else:
+        x = recording[channel]
+        lo, hi = np.nanmin(x), np.nanmax(x)
+        mask = np.isfinite(x) & (x > lo) & (x < hi)
+        if "sensor_ready" in recording.channels:
+            mask &= recording["sensor_ready"] > 0.5
+    return select_runs(recording, mask, min_duration)
+
+
+def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None = None,
+                 channel: str = "lambda_sensor", plots: Path | None = None) -> dict[str, Any]:
+    """Load one measurement and describe it: channels and ranges, rates and gaps, narrow-band
+    lines of ``channel`` (and whether they move with engine speed), PCA and input ranking.
+
+    Parameters
+    ----------
+    path : path-like
+        The measurement.
+    channel_map : ChannelMap or path-like, optional
+        See :func:`o2diag.io.load_measurement`.
+    raster : float, optional
+        Target raster [s]; files o2diag wrote keep theirs by default.
+    channel : str
+        The channel whose spectrum is analysed.
+    plots : Path, optional
+        Folder for the figures (spectrum, PCA explained variance, loadings).
+    """
+    from o2diag.io import load_measurement
+    from o2diag.io.channelmap import ChannelMap, load_channel_map
+    from o2diag.prep import add_derived_channels, recording_spectrum, track_lines
+    from o2diag.select import principal_components, rank_inputs
+
+    cmap = channel_map
+    if cmap is not None and not isinstance(cmap, ChannelMap):
+        cmap = load_channel_map(cmap)
+    rec = load_measurement(path, cmap, raster)
+    if cmap is not None:
+        rec = add_derived_channels(rec, cmap.engine.displacement, cmap.engine.cylinders,
+                                   cmap.engine.volumetric_efficiency)
+    checks = rec.metadata.get("time_checks", {})
+    channels = []
+    for c in rec.channels:
+        x = rec[c]
+        finite = np.isfinite(x)
+        channels.append({
+            "name": c, "unit": rec.units[c],
+            "min": float(np.min(x[finite])) if finite.any() else None,
+            "max": float(np.max(x[finite])) if finite.any() else None,
+            "mean": float(np.mean(x[finite])) if finite.any() else None,
+            "nan_share": float(1 - finite.mean()),
+            "source_rate_hz": (1.0 / checks["channels"][c]["median_step"]
+                               if c in checks.get("channels", {}) else 1.0 / rec.raster),
+        })
+    gaps = checks.get("gaps") or [[a.stop, b.start] for a, b in
+                                  zip(rec.segments[:-1], rec.segments[1:], strict=True)]
+    result: dict[str, Any] = {
+        "file": str(path), "raster": rec.raster, "segments": len(rec.segments),
+        "duration": rec.duration, "samples": rec.n_samples,
+        "gaps": [{"start": g[0], "end": g[1], "length": g[1] - g[0]} for g in gaps],
+        "channels": channels, "notes": rec.metadata.get("notes", []),
+        "derived": rec.metadata.get("derived", {}),
+        "fallbacks": rec.metadata.get("fallbacks", {}),
+        "markers": len(rec.metadata.get("markers", [])),
+        "lines": [], "pca": None, "ranking": [],
+    }
+    stem = Path(path).stem
+    if channel in rec.channels:
+        stretches = _noise_stretches(rec, channel, 20.0)
+        if stretches is not None:
+            n = int(round(20.0 / rec.raster))
+            lines = track_lines(stretches, channel, min_duration=20.0)
+            result["lines"] = [{"frequency": ln.frequency, "amplitude": ln.amplitude,
+                                "prominence_db": ln.prominence_db,
+                                "moves_with_operating_point": ln.moves_with_operating_point,
+                                "by_operating_point": ln.by_operating_point} for ln in lines]
+            if plots is not None:
+                from o2diag.report.figures import plot_spectrum
+
+                spec = recording_spectrum(stretches, channel, nperseg=n)
+                plot_spectrum(spec, lines, plots / f"{stem}_spectrum.png",
+                              f"{stem}: {channel}", rec.units[channel])
+    try:
+        pca = principal_components(rec)
+    except O2DiagErrorAlias:
+        pca = None
+    if pca is not None:
+        result["pca"] = {**pca.to_dict(), "table": pca.table()}
+        if plots is not None:
+            from o2diag.report.figures import plot_explained_variance, plot_loadings
+
+            plot_explained_variance(pca, plots / f"{stem}_pca_explained.png")
+            plot_loadings(pca, plots / f"{stem}_pca_loadings.png")
+    if channel in rec.channels:
+        result["ranking"] = [{"channel": r.channel, "correlation": r.correlation,
+                              "lag": r.lag, "reason": r.reason}
+                             for r in rank_inputs(rec, channel)]
+    return result

@@ -1,24 +1,31 @@
 """Measurement files: read and write a :class:`~o2diag.recording.Recording`.
 
-The format follows the file extension: ``.mf4`` / ``.mdf`` (ASAM MDF 4, asammdf), ``.csv``
-(header row + unit row), ``.parquet``. Writes are atomic (a temporary beside the target, then a
-rename). Round trips are exact: samples are stored as ``float64`` (flags as ``uint8``), time as
-``float64``, and units and metadata are kept.
+The format follows the file extension: ``.mf4`` / ``.mdf`` / ``.dat`` (ASAM MDF 3 and 4,
+asammdf), ``.csv``, ``.parquet``, and MegaLogViewer's ``.msl`` / ``.mlg``.
+
+- :func:`write_recording` / :func:`read_recording`: o2diag's own layout, atomic writes, exact
+  round trips (samples ``float64``, flags ``uint8``, units and metadata kept).
+- :func:`load_measurement`: any measurement, through a channel map
+  (:mod:`o2diag.io.channelmap`), with unit conversion (:mod:`o2diag.io.units`), time checks and
+  resampling onto one raster (:mod:`o2diag.io.raw`, :mod:`o2diag.io.resample`).
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from typing import Any
 from pathlib import Path
 
 from o2diag.exceptions import FileFormatError
 from o2diag.recording import Recording
 
-__all__ = ["FORMATS", "read_recording", "write_recording"]
+__all__ = ["FORMATS", "load_measurement", "read_raw", "read_recording", "write_recording"]
 
 #: File extension → format name.
-FORMATS = {".mf4": "mdf", ".mdf": "mdf", ".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
+FORMATS = {".mf4": "mdf", ".mdf": "mdf", ".dat": "mdf", ".csv": "csv", ".parquet": "parquet",
+           ".pq": "parquet", ".msl": "msl", ".mlg": "mlg"}
+_WRITABLE = ("mdf", "csv", "parquet")
 
 
 def format_of(path: str | os.PathLike[str]) -> str:
@@ -47,6 +54,8 @@ def write_recording(recording: Recording, path: str | os.PathLike[str]) -> Path:
         The written file.
     """
     fmt = format_of(path)
+    if fmt not in _WRITABLE:
+        raise FileFormatError(f"{path}: o2diag writes .mf4, .csv and .parquet, not {fmt}")
     writer: Callable[[Recording, str | os.PathLike[str]], Path]
     if fmt == "mdf":
         from o2diag.io.mdf import write_mdf as writer
@@ -68,6 +77,8 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     fmt = format_of(path)
     if not Path(path).is_file():
         raise FileFormatError(f"{path}: no such file")
+    if fmt not in _WRITABLE:
+        raise FileFormatError(f"{path}: a {fmt} log; read it with load_measurement")
     if fmt == "mdf":
         from o2diag.io.mdf import read_mdf as reader
     elif fmt == "csv":
@@ -75,3 +86,95 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     else:
         from o2diag.io.columnar import read_parquet as reader
     return reader(path)
+
+
+def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,
+             decimal: str | None = None, time: str | None = None) -> Any:
+    """Every numeric channel of a file on its own time base (a :class:`~o2diag.io.raw.RawLog`).
+
+    Parameters
+    ----------
+    path : path-like
+        Any supported file.
+    delimiter, decimal : str, optional
+        CSV only: column separator and decimal mark (detected by default).
+    time : str, optional
+        CSV and Parquet: the time column.
+    """
+    fmt = format_of(path)
+    if not Path(path).is_file():
+        raise FileFormatError(f"{path}: no such file")
+    if Path(path).stat().st_size == 0:
+        raise FileFormatError(f"{path}: empty file")
+    if fmt == "mdf":
+        from o2diag.io.foreign import read_raw_mdf
+
+        return read_raw_mdf(path)
+    if fmt == "csv":
+        from o2diag.io.foreign import read_raw_csv
+
+        return read_raw_csv(path, delimiter=delimiter, decimal=decimal, time=time)
+    if fmt == "parquet":
+        from o2diag.io.foreign import read_raw_parquet
+
+        return read_raw_parquet(path, time=time)
+    from o2diag.io.megalog import read_raw_mlg, read_raw_msl
+
+    return read_raw_msl(path) if fmt == "msl" else read_raw_mlg(path)
+
+
+def _is_own(path: str | os.PathLike[str], fmt: str) -> bool:
+    """True for a file o2diag wrote (its metadata key is present)."""
+    try:
+        if fmt == "csv":
+            with open(path, encoding="utf-8", errors="replace") as fh:
+                return fh.readline().startswith("# o2diag ")
+        if fmt == "parquet":
+            import pyarrow.parquet as pq
+
+            return b"o2diag" in (pq.read_schema(path).metadata or {})
+        if fmt == "mdf":
+            with open(path, "rb") as fh:
+                head = fh.read(1 << 16)
+            return b"o2diag_version" in head or b"o2diag" in head
+    except Exception:
+        return False
+    return False
+
+
+def load_measurement(
+    path: str | os.PathLike[str],
+    channel_map: Any = None,
+    raster: float | None = None,
+    delimiter: str | None = None,
+    decimal: str | None = None,
+) -> Recording:
+    """Load any measurement as a Recording on one raster.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.mf4`` / ``.mdf`` / ``.dat``, ``.csv``, ``.parquet``, ``.msl`` or ``.mlg``.
+    channel_map : ChannelMap or path-like, optional
+        Source channel and conventions per target channel (a TOML file or a parsed
+        :class:`~o2diag.io.channelmap.ChannelMap`). Without one, channel names are kept.
+    raster : float, optional
+        Target raster T_s [s]; default the map's, else 0.1 s. A file o2diag wrote, loaded
+        without map and raster, is read exactly at its own raster.
+    delimiter, decimal : str, optional
+        CSV only; detected by default.
+    """
+    from o2diag.io.channelmap import ChannelMap, load_channel_map
+    from o2diag.io.raw import build_recording
+
+    fmt = format_of(path)
+    if not Path(path).is_file():
+        raise FileFormatError(f"{path}: no such file")
+    cmap = channel_map
+    if cmap is not None and not isinstance(cmap, ChannelMap):
+        cmap = load_channel_map(cmap)
+    if cmap is None and raster is None and fmt in _WRITABLE and _is_own(path, fmt):
+        return read_recording(path)
+    raw = read_raw(path, delimiter=delimiter, decimal=decimal,
+                   time=cmap.time if cmap is not None else None)
+    return build_recording(raw, cmap, raster)

@@ -1,0 +1,235 @@
+"""Raw logs, as files hold them, and their conversion into a Recording.
+
+A reader returns a :class:`RawLog`: every numeric channel with its own time base and unit.
+:func:`build_recording` then checks time (monotonic, duplicates, gaps), maps channels through a
+:class:`~o2diag.io.channelmap.ChannelMap`, converts units and resamples everything onto one
+raster, split into segments at the logging gaps (never interpolated across).
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from o2diag.conventions import CANONICAL_CHANNELS, is_flag
+from o2diag.exceptions import ChannelError, FileFormatError
+from o2diag.io.channelmap import ChannelMap, ChannelSource
+from o2diag.io.resample import resample_continuous, resample_hold
+from o2diag.io.units import convert, normalize_unit
+from o2diag.recording import Recording, Segment
+
+__all__ = ["RawChannel", "RawLog", "TimeReport", "build_recording", "check_time"]
+
+FloatArray = NDArray[np.float64]
+
+#: A time step longer than this many median steps (and than 2 rasters) is a logging gap.
+GAP_STEPS = 5.0
+
+
+@dataclass
+class RawChannel:
+    """One channel as stored: its own time stamps [s], values and unit string."""
+
+    name: str
+    time: FloatArray
+    values: FloatArray
+    unit: str = ""
+
+
+@dataclass
+class RawLog:
+    """Everything numeric a file holds.
+
+    Attributes
+    ----------
+    path : the file, for messages
+    format : ``"mdf"``, ``"csv"``, ``"parquet"``, ``"msl"`` or ``"mlg"``
+    channels : name → :class:`RawChannel`
+    markers : (time [s], text) of logger marks
+    notes : what the reader noticed (renamed duplicates, non-numeric columns, ...)
+    """
+
+    path: str
+    format: str
+    channels: dict[str, RawChannel] = field(default_factory=dict)
+    markers: list[tuple[float, str]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class TimeReport:
+    """What the time checks of one time base found.
+
+    Attributes
+    ----------
+    median_step : median sample time of the source [s]
+    duplicates : samples dropped for a repeated time stamp [-]
+    gaps : (start, end) of each logging gap [s]
+    """
+
+    median_step: float
+    duplicates: int
+    gaps: tuple[tuple[float, float], ...]
+
+
+def check_time(time: FloatArray, where: str, raster: float) -> tuple[NDArray[np.bool_],
+                                                                     TimeReport]:
+    """Check one time base: finite, monotonic; find duplicates and gaps.
+
+    Parameters
+    ----------
+    time : array
+        Time stamps. [s]
+    where : str
+        ``"file: channel"`` for messages.
+    raster : float
+        Target raster; a gap is longer than both 2 rasters and 5 median steps. [s]
+
+    Returns
+    -------
+    keep : bool array
+        Samples to keep (duplicates dropped, the first of each kept).
+    report : TimeReport
+    """
+    if time.size == 0:
+        raise FileFormatError(f"{where}: no samples")
+    if not np.all(np.isfinite(time)):
+        bad = int(np.flatnonzero(~np.isfinite(time))[0])
+        raise FileFormatError(f"{where}: time stamp {bad} is not a number")
+    step = np.diff(time)
+    back = np.flatnonzero(step < 0)
+    if back.size:
+        i = int(back[0])
+        raise FileFormatError(f"{where}: time goes backwards at sample {i + 1} "
+                              f"({time[i]:.6g} s → {time[i + 1]:.6g} s)")
+    keep = np.r_[True, step > 0]
+    positive = step[step > 0]
+    median = float(np.median(positive)) if positive.size else raster
+    limit = max(GAP_STEPS * median, 2.0 * raster)
+    kept = time[keep]
+    jumps = np.flatnonzero(np.diff(kept) > limit)
+    gaps = tuple((float(kept[j]), float(kept[j + 1])) for j in jumps)
+    return keep, TimeReport(median, int((~keep).sum()), gaps)
+
+
+def _covered(time: FloatArray, gaps: tuple[tuple[float, float], ...]) -> list[tuple[float,
+                                                                                     float]]:
+    spans, start = [], float(time[0])
+    for a, b in gaps:
+        spans.append((start, a))
+        start = b
+    spans.append((start, float(time[-1])))
+    return spans
+
+
+def _intersect(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> list[tuple[float,
+                                                                                       float]]:
+    out = []
+    for s1, e1 in a:
+        for s2, e2 in b:
+            lo, hi = max(s1, s2), min(e1, e2)
+            if hi > lo:
+                out.append((lo, hi))
+    return out
+
+
+def _closest(name: str, options: list[str]) -> str:
+    close = difflib.get_close_matches(name, options, n=3, cutoff=0.0)
+    return ", ".join(repr(c) for c in close) if close else "none"
+
+
+def _sources(raw: RawLog, channel_map: ChannelMap | None) -> list[ChannelSource]:
+    if channel_map is not None:
+        for src in channel_map.sources:
+            if src.name not in raw.channels:
+                raise ChannelError(
+                    f"{raw.path}: no channel {src.name!r} for {src.target} "
+                    f"(from {channel_map.origin}); closest: "
+                    f"{_closest(src.name, list(raw.channels))}")
+        return list(channel_map.sources)
+    canonical = {c.name: c.unit for c in CANONICAL_CHANNELS}
+    return [ChannelSource(name, name, None, canonical.get(name),
+                          kind="flag" if is_flag(name) or _is_step(ch.values) else "continuous")
+            for name, ch in raw.channels.items()]
+
+
+def _is_step(values: FloatArray) -> bool:
+    """Integer values with few levels (gear, mode and bit-field channels): hold, not filter."""
+    x = values[np.isfinite(values)]
+    return bool(x.size) and bool(np.all(x == np.round(x))) and np.unique(x).size <= 16
+
+
+def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
+                    raster: float | None = None) -> Recording:
+    """Map, convert and resample a raw log into a Recording.
+
+    Parameters
+    ----------
+    raw : RawLog
+        What a reader returned.
+    channel_map : ChannelMap, optional
+        Source channel per target channel; without one, every channel keeps its name and
+        canonical names are converted to their canonical units.
+    raster : float, optional
+        Target raster T_s [s]; default the map's, else 0.1 s (DESIGN.md §2.1).
+    """
+    raster = float(raster or (channel_map.raster if channel_map else None) or 0.1)
+    sources = _sources(raw, channel_map)
+    if not sources:
+        raise FileFormatError(f"{raw.path}: no numeric channel")
+    stoich = channel_map.stoichiometric_afr if channel_map else 14.7
+    prepared: dict[str, tuple[FloatArray, FloatArray, ChannelSource]] = {}
+    units: dict[str, str] = {}
+    reports: dict[str, Any] = {}
+    coverage: list[tuple[float, float]] | None = None
+    for src in sources:
+        ch = raw.channels[src.name]
+        where = f"{raw.path}: {src.name}"
+        keep, report = check_time(ch.time, where, raster)
+        file_unit = ch.unit.strip()
+        if src.unit and file_unit and normalize_unit(src.unit) != normalize_unit(file_unit):
+            raise ChannelError(f"{where}: the file gives unit {file_unit!r}, the channel map "
+                               f"{src.unit!r}")
+        unit = file_unit or (src.unit or "")
+        target_unit = src.target_unit or unit or "-"
+        values = convert(ch.values[keep], unit, target_unit, where=where,
+                         stoichiometric_afr=stoich, convention=src.convention)
+        prepared[src.target] = (ch.time[keep], values, src)
+        units[src.target] = target_unit if normalize_unit(target_unit) else "-"
+        reports[src.target] = {"source": src.name, "median_step": report.median_step,
+                               "duplicates": report.duplicates,
+                               "gaps": [list(g) for g in report.gaps]}
+        spans = _covered(ch.time[keep], report.gaps)
+        coverage = spans if coverage is None else _intersect(coverage, spans)
+    segments = []
+    for start, end in coverage or []:
+        first = np.ceil(start / raster - 1e-9)
+        last = np.floor(end / raster + 1e-9)
+        if last - first < 2:
+            continue
+        grid = np.arange(first, last + 1) * raster
+        data = {}
+        for target, (t, v, src) in prepared.items():
+            inside = (t >= start - 2 * raster) & (t <= end + 2 * raster)
+            if src.kind == "flag":
+                data[target] = resample_hold(t[inside], v[inside], grid)
+            else:
+                data[target] = resample_continuous(t[inside], v[inside], grid, raster)
+        segments.append(Segment(grid, data))
+    if not segments:
+        raise FileFormatError(f"{raw.path}: no stretch of at least 3 rasters ({raster} s) in "
+                              "which every mapped channel has samples")
+    all_gaps = sorted({tuple(g) for r in reports.values() for g in r["gaps"]})
+    metadata = {
+        "source": raw.path, "format": raw.format, "raster": raster,
+        "channel_map": channel_map.origin if channel_map else None,
+        "time_checks": {"gaps": [list(g) for g in all_gaps], "channels": reports},
+        "markers": [[t, m] for t, m in raw.markers], "notes": list(raw.notes),
+    }
+    from o2diag.io.fallbacks import add_fallbacks
+
+    return add_fallbacks(Recording(segments, units, metadata, raster, origin=raw.path))

@@ -1,0 +1,80 @@
+"""Resampling onto one raster without shifting any channel against another (DESIGN.md §2.1).
+
+Continuous channels: when the source is faster than the target, a zero-phase low-pass
+(Butterworth, second-order sections, forward and backward) at 0.8 × the target's Nyquist
+frequency removes what would alias, then linear interpolation samples the target instants;
+slower sources are interpolated linearly. Neither adds delay (a zero-order hold would add
+half a sample). Flags and steps are held: the last source value at or before each instant.
+Irregular sources (logger jitter) are first put on their own median raster by linear
+interpolation. The filtered signal is bounded by the source's own range within one target
+raster around each instant, so steps do not ring past what was measured: a sensor reading at
+its clamp stays exactly at the clamp, a ramp stays a ramp.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
+from scipy.signal import butter, sosfiltfilt
+
+__all__ = ["resample_continuous", "resample_hold"]
+
+FloatArray = NDArray[np.float64]
+
+
+def resample_hold(time: FloatArray, values: FloatArray, grid: FloatArray) -> FloatArray:
+    """Last value at or before each instant of ``grid`` (NaN before the first sample).
+
+    Parameters
+    ----------
+    time : array
+        Source time stamps, non-decreasing. [s]
+    values : array
+        Source values.
+    grid : array
+        Target instants. [s]
+    """
+    idx = np.searchsorted(time, grid + 1e-9 * max(1.0, float(np.abs(grid).max(initial=1.0))),
+                          side="right") - 1
+    out = np.where(idx >= 0, values[np.clip(idx, 0, None)], np.nan)
+    return np.asarray(out, dtype=np.float64)
+
+
+def resample_continuous(time: FloatArray, values: FloatArray, grid: FloatArray,
+                        raster: float) -> FloatArray:
+    """Anti-aliased, delay-free resampling of one contiguous stretch onto ``grid``.
+
+    Parameters
+    ----------
+    time : array
+        Source time stamps, strictly increasing, without gaps. [s]
+    values : array
+        Source values (NaN allowed; they are bridged for the filter and restored after).
+    grid : array
+        Target instants inside the source's span. [s]
+    raster : float
+        Target raster T_s. [s]
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if time.size < 2:
+        return np.full(grid.shape, x[0] if x.size else np.nan)
+    step = float(np.median(np.diff(time)))
+    finite = np.isfinite(x)
+    if not finite.any():
+        return np.full(grid.shape, np.nan)
+    if step < 0.5 * raster and time.size > 15:
+        regular = np.arange(time[0], time[-1] + 0.5 * step, step)
+        filled = np.interp(regular, time[finite], x[finite])
+        sos = butter(4, 0.8 * step / raster, output="sos")  # 0.8 × target Nyquist
+        smooth = sosfiltfilt(sos, filled)
+        width = 2 * int(np.ceil(raster / step)) + 1
+        lo = minimum_filter1d(filled, width, mode="nearest")
+        hi = maximum_filter1d(filled, width, mode="nearest")
+        out = np.interp(grid, regular, np.clip(smooth, lo, hi))
+        lost = np.interp(grid, time, (~finite).astype(np.float64)) > 0
+    else:
+        out = np.interp(grid, time[finite], x[finite])
+        lost = np.interp(grid, time, (~finite).astype(np.float64)) > 0
+    out[lost] = np.nan
+    return np.asarray(out, dtype=np.float64)

@@ -1,0 +1,112 @@
+"""Figures of the early stages: spectrum with its lines (Fig 4.7), PCA explained variance
+(Fig 4.5) and loading plot PC1 vs PC2 (Fig 4.6). Each writes one PNG (or SVG) atomically."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from o2diag._files import atomic_path
+from o2diag.prep.spectrum import Line, Spectrum
+from o2diag.select.pca import PCAResult
+
+__all__ = ["plot_explained_variance", "plot_loadings", "plot_spectrum"]
+
+
+def _figure(width: float = 7.0, height: float = 4.0) -> tuple[Any, Any]:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    return fig, fig.add_subplot()
+
+
+def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        fig.savefig(tmp, dpi=110)
+    return target
+
+
+def plot_spectrum(spectrum: Spectrum, lines: list[Line], path: str | os.PathLike[str],
+                  title: str = "Amplitude spectrum", unit: str = "-") -> Path:
+    """Amplitude spectrum with the detected lines marked (thesis Fig 4.7).
+
+    Parameters
+    ----------
+    spectrum : Spectrum
+        From :mod:`o2diag.prep.spectrum`.
+    lines : list of Line
+        Detected lines.
+    path : path-like
+        Target image.
+    title : str
+        Figure title.
+    unit : str
+        Unit of the signal.
+    """
+    fig, ax = _figure()
+    ax.semilogy(spectrum.frequency[1:], spectrum.amplitude[1:], lw=0.8, label="amplitude")
+    for ln in lines:
+        moving = {True: ", moves with operating point", False: ", fixed",
+                  None: ""}[ln.moves_with_operating_point]
+        ax.axvline(ln.frequency, color="C3", ls="--", lw=0.8)
+        ax.annotate(f"{ln.frequency:.2f} Hz{moving}", (ln.frequency, ln.amplitude),
+                    fontsize=8, xytext=(4, 4), textcoords="offset points")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel(f"amplitude [{unit}]")
+    ax.set_title(f"{title} (cf. thesis Fig 4.7)")
+    return _save(fig, path)
+
+
+def plot_explained_variance(result: PCAResult, path: str | os.PathLike[str]) -> Path:
+    """Explained variance per principal component and cumulative (thesis Fig 4.5).
+
+    Parameters
+    ----------
+    result : PCAResult
+        From :func:`o2diag.select.principal_components`.
+    path : path-like
+        Target image.
+    """
+    import numpy as np
+
+    fig, ax = _figure()
+    k = np.arange(1, result.explained_variance_ratio.size + 1)
+    ax.bar(k, 100 * result.explained_variance_ratio, label="per component")
+    ax.plot(k, 100 * np.cumsum(result.explained_variance_ratio), "o-", color="C1",
+            label="cumulative")
+    ax.set_xlabel("principal component")
+    ax.set_ylabel("explained variance [%]")
+    ax.set_title("PCA of the candidate inputs (cf. thesis Fig 4.5)")
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_loadings(result: PCAResult, path: str | os.PathLike[str]) -> Path:
+    """Loading plot PC1 vs PC2 (thesis Fig 4.6).
+
+    Parameters
+    ----------
+    result : PCAResult
+        From :func:`o2diag.select.principal_components`.
+    path : path-like
+        Target image.
+    """
+    fig, ax = _figure(6.0, 6.0)
+    for i, name in enumerate(result.channels):
+        x, y = result.loadings[i, 0], result.loadings[i, 1]
+        ax.arrow(0, 0, x, y, head_width=0.02, length_includes_head=True, color="C0")
+        ax.annotate(name, (x, y), fontsize=8)
+    ax.axhline(0, color="0.7", lw=0.5)
+    ax.axvline(0, color="0.7", lw=0.5)
+    ev = 100 * result.explained_variance_ratio
+    ax.set_xlabel(f"PC1 loading ({ev[0]:.1f} %)")
+    ax.set_ylabel(f"PC2 loading ({ev[1]:.1f} %)")
+    ax.set_xlim(-1, 1)
+    ax.set_ylim(-1, 1)
+    ax.set_title("Loadings PC1 vs PC2 (cf. thesis Fig 4.6)")
+    return _save(fig, path)
