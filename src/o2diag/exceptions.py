@@ -7,10 +7,10 @@ from __future__ import annotations
 
 __all__ = [
     "ChannelError",
-    "UnitError",
     "FileFormatError",
     "O2DiagError",
     "ParameterError",
+    "UnitError",
 ]
 
 

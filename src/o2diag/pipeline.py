@@ -194,7 +194,7 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
     if channel in rec.channels:
         stretches = _noise_stretches(rec, channel, 20.0)
         if stretches is not None:
-            n = int(round(20.0 / rec.raster))
+            n = round(20.0 / rec.raster)
             lines = track_lines(stretches, channel, min_duration=20.0)
             result["lines"] = [{"frequency": ln.frequency, "amplitude": ln.amplitude,
                                 "prominence_db": ln.prominence_db,

@@ -10,6 +10,7 @@ import csv
 import io
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ _TIME_NAMES = ("time", "t", "timestamp", "zeit", "time_s", "sec", "seconds")
 _DELIMITERS = (",", ";", "\t", "|")
 
 
-def _unique(name: str, taken: dict[str, object], notes: list[str]) -> str:
+def _unique(name: str, taken: Mapping[str, object], notes: list[str]) -> str:
     base = name.strip() or "unnamed"
     new, i = base, 2
     while new in taken:

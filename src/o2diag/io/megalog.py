@@ -155,7 +155,7 @@ def read_raw_mlg(path: str | os.PathLike[str]) -> RawLog:
                               f"header says records of {record_length}")
     if not offset + n_fields * desc_size <= begin <= size:
         raise FileFormatError(f"{path}: data start {begin} outside the file ({size} bytes)")
-    records = []
+    records: list[bytes] = []
     marks = []
     p = begin
     block = 4 + record_length + 1

@@ -196,6 +196,10 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
                                f"{src.unit!r}")
         unit = file_unit or (src.unit or "")
         target_unit = src.target_unit or unit or "-"
+        if not unit and normalize_unit(target_unit):
+            unit = target_unit  # neither file nor map says: the target unit is assumed
+            raw.notes.append(f"{src.name}: no unit in the file or the map; "
+                             f"{target_unit!r} assumed for {src.target}")
         values = convert(ch.values[keep], unit, target_unit, where=where,
                          stoichiometric_afr=stoich, convention=src.convention)
         prepared[src.target] = (ch.time[keep], values, src)
@@ -211,7 +215,7 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
         last = np.floor(end / raster + 1e-9)
         if last - first < 2:
             continue
-        grid = np.arange(first, last + 1) * raster
+        grid = np.arange(first, last + 1) * raster + 0.0  # no -0.0
         data = {}
         for target, (t, v, src) in prepared.items():
             inside = (t >= start - 2 * raster) & (t <= end + 2 * raster)

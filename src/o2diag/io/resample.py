@@ -67,7 +67,11 @@ def resample_continuous(time: FloatArray, values: FloatArray, grid: FloatArray,
         regular = np.arange(time[0], time[-1] + 0.5 * step, step)
         filled = np.interp(regular, time[finite], x[finite])
         sos = butter(4, 0.8 * step / raster, output="sos")  # 0.8 × target Nyquist
-        smooth = sosfiltfilt(sos, filled)
+        # filter the residual of a straight line and add the line back: exact for ramps,
+        # and the filter's edge transients stay small
+        line = np.polyval(np.polyfit(regular - regular[0], filled, 1), regular - regular[0])
+        pad = min(filled.size - 1, 3 * int(np.ceil(raster / step)) * 10)
+        smooth = sosfiltfilt(sos, filled - line, padlen=pad) + line
         width = 2 * int(np.ceil(raster / step)) + 1
         lo = minimum_filter1d(filled, width, mode="nearest")
         hi = maximum_filter1d(filled, width, mode="nearest")

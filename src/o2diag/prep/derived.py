@@ -52,7 +52,7 @@ def speed_density_air_mass(manifold_pressure: FloatArray, manifold_temperature: 
     Examples
     --------
     >>> round(float(speed_density_air_mass(1013.0, 20.0, 1.5e-3, 4, 1.0)), 1)
-    451.5
+    451.4
     """
     if not displacement > 0 or cylinders < 1:
         raise ParameterError("displacement must be > 0 m³ and cylinders ≥ 1")

@@ -67,8 +67,7 @@ def hampel(x: FloatArray, window: int = 7, n_sigmas: float = 3.0
     if window < 1:
         raise ParameterError(f"Hampel window {window} must be ≥ 1")
     x = np.asarray(x, dtype=np.float64)
-    padded = np.pad(x, window, mode="reflect") if x.size > window else np.pad(x, window,
-                                                                               mode="edge")
+    padded = np.pad(x, window, mode="edge")
     views = np.lib.stride_tricks.sliding_window_view(padded, 2 * window + 1)
     med = np.nanmedian(views, axis=1)
     mad = 1.4826 * np.nanmedian(np.abs(views - med[:, None]), axis=1)

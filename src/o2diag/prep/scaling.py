@@ -17,7 +17,7 @@ from o2diag.exceptions import ParameterError
 __all__ = ["MinMaxScaler", "ZScoreScaler", "scaler_from_dict"]
 
 
-class ZScoreScaler(_Standard):  # type: ignore[misc]
+class ZScoreScaler(_Standard):
     """z-score normalisation x' = (x − mean) / std (thesis eq. 4.4), per column."""
 
     def to_dict(self) -> dict[str, Any]:
@@ -25,7 +25,7 @@ class ZScoreScaler(_Standard):  # type: ignore[misc]
         return {"kind": "zscore", "mean": self.mean_.tolist(), "scale": self.scale_.tolist()}
 
 
-class MinMaxScaler(_MinMax):  # type: ignore[misc]
+class MinMaxScaler(_MinMax):
     """Min-max normalisation onto ``feature_range`` (thesis eq. 4.5: [0, 1]; MATLAB's
     mapminmax: [−1, 1]), per column."""
 

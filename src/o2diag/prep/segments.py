@@ -6,6 +6,7 @@ Every function keeps the segment structure: no lag, filter or window crosses a b
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 
 import numpy as np
@@ -66,8 +67,8 @@ def block_split_indices(n: int, fractions: tuple[float, float, float] = (0.7, 0.
     """
     if len(fractions) != 3 or min(fractions) < 0 or abs(sum(fractions) - 1) > 1e-9:
         raise ParameterError(f"fractions {fractions} must be three shares ≥ 0 summing to 1")
-    a = int(round(n * fractions[0]))
-    b = a + int(round(n * fractions[1]))
+    a = round(n * fractions[0])
+    b = a + round(n * fractions[1])
     return slice(0, a), slice(a, b), slice(b, n)
 
 
@@ -116,7 +117,7 @@ def select_runs(recording: Recording, mask: NDArray[np.bool_] | list[NDArray[np.
         if mask.shape != (bounds[-1],):
             raise ParameterError(f"mask has {mask.shape} values, the recording "
                                  f"{bounds[-1]} samples")
-        masks = [mask[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        masks = [mask[a:b] for a, b in itertools.pairwise(bounds)]
     else:
         masks = list(mask)
     min_samples = max(2, int(np.ceil(min_duration / recording.raster - 1e-9)) + 1)
@@ -158,7 +159,7 @@ def split_by_speed(recording: Recording, edges: tuple[float, ...] = SPEED_BIN_ED
     speed = recording[channel]
     bounds = [-np.inf, *edges, np.inf]
     out: dict[str, Recording | None] = {}
-    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+    for lo, hi in itertools.pairwise(bounds):
         label = (f"<{lo if np.isfinite(lo) else hi:g}" if not np.isfinite(lo)
                  else f">={lo:g}" if not np.isfinite(hi) else f"{lo:g}-{hi:g}")
         out[label] = select_runs(recording, (speed >= lo) & (speed < hi), min_duration)

@@ -96,12 +96,12 @@ def amplitude_spectrum(x: FloatArray, raster: float, method: str = "welch",
         w = get_window("hann", x.size)
         spec = np.fft.rfft((x - x.mean()) * w)
         amp = 2.0 * np.abs(spec) / w.sum()
-        return Spectrum(np.fft.rfftfreq(x.size, raster), amp, "fft")
+        return Spectrum(np.asarray(np.fft.rfftfreq(x.size, raster), np.float64), amp, "fft")
     if method != "welch":
         raise ParameterError(f"spectrum method {method!r} must be 'fft' or 'welch'")
     n = min(x.size, nperseg or 4096)
     f, p = welch(x, fs=fs, window="hann", nperseg=n, scaling="spectrum", detrend="constant")
-    return Spectrum(f, np.sqrt(2.0 * p), "welch")
+    return Spectrum(np.asarray(f, np.float64), np.sqrt(2.0 * p), "welch")
 
 
 def recording_spectrum(recording: Recording, channel: str, nperseg: int | None = None,
@@ -118,7 +118,7 @@ def recording_spectrum(recording: Recording, channel: str, nperseg: int | None =
         Welch segment length; default 40 s of samples, or the longest segment if shorter.
     """
     lengths = [s.n_samples for s in recording.segments]
-    n = nperseg or min(max(lengths), int(round(40.0 / recording.raster)))
+    n = nperseg or min(max(lengths), round(40.0 / recording.raster))
     powers, weights = [], []
     for seg in recording.segments:
         x = seg.data[channel]
@@ -154,7 +154,7 @@ def find_lines(spectrum: Spectrum, min_prominence_db: float = 10.0,
     """
     f, a = spectrum.frequency, spectrum.amplitude
     df = spectrum.resolution
-    width = max(5, int(round(floor_width / df)) | 1)
+    width = max(5, round(floor_width / df) | 1)
     floor = median_filter(a, size=width, mode="nearest")
     floor = np.maximum(floor, np.finfo(float).tiny)
     db = 20.0 * np.log10(np.maximum(a, np.finfo(float).tiny) / floor)
@@ -179,9 +179,10 @@ def track_lines(recording: Recording, channel: str = "lambda_sensor",
     """Lines of a channel, each marked as moving with the operating point or not.
 
     The spectrum of the whole recording gives the lines; the recording split into ranges of
-    ``by`` (:func:`o2diag.prep.segments.split_by_speed`) gives each range's lines. A line
-    moves when its frequency across the ranges spreads by more than three frequency steps
-    of the ranges' spectra (and 0.1 Hz).
+    ``by`` (:func:`o2diag.prep.segments.split_by_speed`) gives each range's lines; in each
+    range the line nearest in frequency (within ±40 %) is the same line. It moves when its
+    frequency across the ranges spreads by more than three frequency steps of the ranges'
+    spectra (and 0.1 Hz).
 
     Parameters
     ----------
@@ -209,7 +210,7 @@ def track_lines(recording: Recording, channel: str = "lambda_sensor",
     for label, part in parts.items():
         if part is None:
             continue
-        n = min(max(s.n_samples for s in part.segments), int(round(20.0 / part.raster)))
+        n = min(max(s.n_samples for s in part.segments), round(20.0 / part.raster))
         spec = recording_spectrum(part, channel, nperseg=n)
         resolution = max(resolution, spec.resolution)
         per_bin[label] = find_lines(spec, min_prominence_db - 3.0)
@@ -219,7 +220,8 @@ def track_lines(recording: Recording, channel: str = "lambda_sensor",
         for label, found in per_bin.items():
             near = [c for c in found if abs(c.frequency - line.frequency) < 0.4 * line.frequency]
             if near:
-                freqs[label] = max(near, key=lambda c: c.prominence_db).frequency
+                freqs[label] = min(near, key=lambda c: abs(c.frequency - line.frequency)
+                                   ).frequency
         spread = max(freqs.values()) - min(freqs.values()) if len(freqs) >= 2 else 0.0
         moves = len(freqs) >= 2 and spread > max(3.0 * resolution, 0.1)
         tracked.append(Line(line.frequency, line.amplitude, line.floor, line.prominence_db,

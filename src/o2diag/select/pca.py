@@ -186,7 +186,7 @@ def rank_inputs(recording: Recording, output: str = "lambda_sensor",
     """
     names = [c for c in (candidates or CANDIDATE_INPUTS) if c in recording.channels
              and c != output]
-    lags = int(round(max_lag / recording.raster))
+    lags = round(max_lag / recording.raster)
     ranks = []
     for c in names:
         xs = [np.diff(v) for v in recording.segment_values(c)]

@@ -1,0 +1,212 @@
+"""Reading foreign measurements: channel maps, units, time checks, gaps, rasters, errors."""
+
+import numpy as np
+import pytest
+
+from o2diag.cli import main
+from o2diag.exceptions import ChannelError, FileFormatError, ParameterError, UnitError
+from o2diag.io import load_measurement, read_raw
+from o2diag.io.channelmap import channel_map_from_dict, load_channel_map
+
+
+def _two_raster_mf4(path, fast=0.01, slow=0.05, duration=20.0):
+    from asammdf import MDF, Signal
+
+    tf = np.arange(0, duration + 1e-9, fast)
+    ts = np.arange(0, duration + 1e-9, slow)
+    with MDF(version="4.10") as mdf:
+        mdf.append([Signal(tf * 1.0, tf, name="rampA", unit="s"),
+                    Signal(100.0 + 0 * tf, tf, name="nEng", unit="1/min"),
+                    Signal(np.round(tf) % 2, tf, name="flag", unit="")])
+        mdf.append([Signal(2.0 * ts + 1.0, ts, name="rampB", unit="kPa"),
+                    Signal(np.sin(2 * np.pi * 0.2 * ts), ts, name="lamSnsUp", unit="-")])
+        mdf.save(path, overwrite=True)
+    return path
+
+
+def test_mf4_with_two_rasters_resamples_a_ramp_exactly(tmp_path):
+    path = _two_raster_mf4(tmp_path / "two.mf4")
+    cmap = channel_map_from_dict({"channels": {
+        "ramp_a": "rampA", "manifold_pressure": "rampB", "engine_speed": "nEng",
+        "lambda_sensor": "lamSnsUp", "mode": {"name": "flag", "kind": "flag"}}})
+    rec = load_measurement(path, cmap, raster=0.02)
+    t = rec.time
+    np.testing.assert_allclose(rec["ramp_a"], t, atol=1e-9)
+    np.testing.assert_allclose(rec["manifold_pressure"], (2.0 * t + 1.0) * 10.0, atol=1e-7)
+    assert rec.units["manifold_pressure"] == "hPa" and rec.units["engine_speed"] == "rpm"
+    assert set(np.unique(rec["mode"])) <= {0.0, 1.0}
+    # the slow channel is interpolated, the fast one anti-aliased; both on one raster
+    assert rec.raster == 0.02 and len(rec.segments) == 1
+
+
+@pytest.mark.parametrize("target", [0.1, 0.05])
+def test_resampling_adds_no_delay(tmp_path, target):
+    """A 10 ms signal resampled to 100 ms or 50 ms: shift against the true signal ≤ 1 ms."""
+    from asammdf import MDF, Signal
+
+    t = np.arange(0, 120.0 + 1e-9, 0.01)
+    rng = np.random.default_rng(1)
+    freqs, phases = rng.uniform(0.05, 1.0, 6), rng.uniform(0, 2 * np.pi, 6)
+
+    def signal(tt):
+        return np.sum([np.sin(2 * np.pi * f * tt + p) for f, p in zip(freqs, phases,
+                                                                        strict=True)], axis=0)
+
+    path = tmp_path / "fast.mf4"
+    with MDF(version="4.10") as mdf:
+        mdf.append([Signal(signal(t), t, name="x", unit="-"),
+                    Signal(t.copy(), t, name="ref", unit="s")])
+        mdf.save(path, overwrite=True)
+    rec = load_measurement(path, raster=target)
+    grid = rec.time
+    inner = (grid > 5) & (grid < 115)
+    err = rec["x"][inner] - signal(grid[inner])
+    slope = (signal(grid[inner] + 1e-4) - signal(grid[inner] - 1e-4)) / 2e-4
+    shift = -np.sum(err * slope) / np.sum(slope ** 2)  # x_res(t) ≈ x(t − shift)
+    assert abs(shift) < 1e-3
+    np.testing.assert_allclose(rec["ref"][inner], grid[inner], atol=1e-9)
+
+
+def test_csv_delimiter_decimal_units_and_gaps(tmp_path):
+    path = tmp_path / "export.csv"
+    t = np.r_[np.arange(0, 10, 0.1), np.arange(20, 30, 0.1)]
+    lines = ["Zeit;nMot;pSaug;lam", "s;U/min;mbar;-"]
+    lines += [f"{a:.1f};{2000 + a:.1f};{900 + a:.2f};1,0".replace(".", ",") for a in t]
+    path.write_text("\ufeff" + "\r\n".join(lines) + "\r\n", encoding="utf-8")
+    cmap = channel_map_from_dict({"channels": {"engine_speed": "nMot",
+                                               "manifold_pressure": "pSaug",
+                                               "lambda_sensor": "lam"}})
+    rec = load_measurement(path, cmap, raster=0.1)
+    assert len(rec.segments) == 2  # the 10 s logging gap splits, never interpolated across
+    assert rec.metadata["time_checks"]["gaps"] == [[pytest.approx(9.9), pytest.approx(20.0)]]
+    np.testing.assert_allclose(rec["engine_speed"], 2000 + rec.time, atol=1e-9)
+    np.testing.assert_allclose(rec["manifold_pressure"], 900 + rec.time, atol=1e-9)
+    # the same values with another delimiter and decimal mark load identically
+    other = tmp_path / "export2.csv"
+    lines2 = ["Zeit,nMot,pSaug,lam", "s,U/min,mbar,-"]
+    lines2 += [f"{a:.1f},{2000 + a:.1f},{900 + a:.2f},1.0" for a in t]
+    other.write_text("\n".join(lines2) + "\n")
+    assert load_measurement(other, cmap, raster=0.1).segments[1].data["engine_speed"].tolist() \
+        == rec.segments[1].data["engine_speed"].tolist()
+
+
+def test_duplicate_time_stamps_dropped_and_backwards_refused(tmp_path):
+    path = tmp_path / "dup.csv"
+    path.write_text("time,x\n0,1\n0.1,2\n0.1,2\n0.2,3\n0.3,4\n0.4,5\n")
+    rec = load_measurement(path, raster=0.1)
+    assert rec.metadata["time_checks"]["channels"]["x"]["duplicates"] == 1
+    back = tmp_path / "back.csv"
+    back.write_text("time,x\n0,1\n0.1,2\n0.05,2\n0.2,3\n")
+    with pytest.raises(FileFormatError, match=r"back\.csv: x: time goes backwards at sample 2"):
+        load_measurement(back, raster=0.1)
+
+
+def test_missing_channel_names_file_channel_and_three_closest(tmp_path):
+    path = _two_raster_mf4(tmp_path / "two.mf4")
+    cmap = channel_map_from_dict({"channels": {"lambda_sensor": "lamSnsUP1"}}, "map.toml")
+    with pytest.raises(ChannelError) as err:
+        load_measurement(path, cmap)
+    msg = str(err.value)
+    assert "two.mf4" in msg and "'lamSnsUP1'" in msg and "lambda_sensor" in msg
+    assert "closest: 'lamSnsUp'" in msg and msg.count("'") >= 8
+
+
+def test_unit_conflict_and_unknown_unit(tmp_path):
+    path = tmp_path / "u.csv"
+    path.write_text("time,p,q\ns,furlongs,kPa\n0,1,1\n0.1,2,2\n0.2,3,3\n0.3,4,4\n")
+    with pytest.raises(UnitError, match=r"u\.csv: p: cannot convert 'furlongs' to 'hPa'"):
+        load_measurement(path, channel_map_from_dict({"channels": {"manifold_pressure": "p"}}))
+    with pytest.raises(ChannelError, match="the file gives unit 'kPa', the channel map 'bar'"):
+        load_measurement(path, channel_map_from_dict(
+            {"channels": {"manifold_pressure": {"name": "q", "unit": "bar"}}}))
+
+
+def test_non_numeric_and_empty_files(tmp_path):
+    text = tmp_path / "text.csv"
+    text.write_text("time,mode\n0,auto\n0.1,auto\n0.2,manual\n")
+    with pytest.raises(ChannelError, match=r"no channel 'mode'"):
+        load_measurement(text, channel_map_from_dict({"channels": {"gear_mode": "mode"}}))
+    assert "column 'mode' is not numeric; skipped" in read_raw(text).notes
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(FileFormatError, match="empty file"):
+        load_measurement(empty)
+    head = tmp_path / "head.csv"
+    head.write_text("time,x\n")
+    with pytest.raises(FileFormatError, match="no data rows"):
+        load_measurement(head)
+
+
+def test_truncated_and_foreign_mlg(tmp_path, shared_dir):
+    data = (shared_dir / "data/logs/speeduino_mx5_2020-08-16_long.mlg").read_bytes()
+    cut = tmp_path / "cut.mlg"
+    cut.write_bytes(data[:200_000])
+    with pytest.raises(FileFormatError, match=r"cut\.mlg: truncated at byte 200000"):
+        read_raw(cut)
+    head = tmp_path / "head.mlg"
+    head.write_bytes(data[:500])
+    with pytest.raises(FileFormatError, match="truncated at byte 500"):
+        read_raw(head)
+    bad = tmp_path / "bad.mlg"
+    bad.write_bytes(b"NOTMLG" + data[6:1000])
+    with pytest.raises(FileFormatError, match="not an MLG file"):
+        read_raw(bad)
+    flipped = bytearray(data)
+    flipped[5000] ^= 0xFF
+    (tmp_path / "flip.mlg").write_bytes(bytes(flipped))
+    with pytest.raises(FileFormatError, match="checksum error in record"):
+        read_raw(tmp_path / "flip.mlg")
+
+
+def test_channel_map_errors(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[channels]\nengine_speed = 3\n")
+    with pytest.raises(ParameterError, match=r"bad\.toml: \[channels\] engine_speed: expected"):
+        load_channel_map(bad)
+    bad.write_text("[channels\n")
+    with pytest.raises(ParameterError, match="not valid TOML"):
+        load_channel_map(bad)
+    bad.write_text('[channels]\nlambda_controller = { name = "Gego", convention = "x" }\n')
+    with pytest.raises(ParameterError, match="convention 'x' must be one of"):
+        load_channel_map(bad)
+    bad.write_text('[channel]\nx = "y"\n')
+    with pytest.raises(ParameterError, match=r"unknown table\(s\) \['channel'\]"):
+        load_channel_map(bad)
+
+
+def test_cli_inspect_errors_exit_2(tmp_path, capsys):
+    path = _two_raster_mf4(tmp_path / "two.mf4")
+    cmap = tmp_path / "m.toml"
+    cmap.write_text('[channels]\nlambda_sensor = "lamSns"\n')
+    assert main(["inspect", str(path), "--channels", str(cmap)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "closest: 'lamSnsUp'" in err
+    empty = tmp_path / "e.csv"
+    empty.write_text("")
+    assert main(["inspect", str(empty)]) == 2
+    assert "empty file" in capsys.readouterr().err
+
+
+def test_own_files_load_exactly_and_inspect_finds_disturbance(tmp_path, capsys):
+    from dataclasses import replace
+
+    from o2diag.io import write_recording
+    from o2diag.sim import SensorParams, simulate
+
+    rec = simulate("wltc", sensor=replace(SensorParams(), disturbance_amplitude=0.005),
+                   random_state=4)
+    path = tmp_path / "w.mf4"
+    write_recording(rec, path)
+    assert load_measurement(path).equals(rec)
+    assert main(["inspect", str(path), "--raster", "0.1", "--json", "--workdir",
+                 str(tmp_path / "wd"), "--plots", str(tmp_path / "plots")]) == 0
+    import json
+
+    result = json.loads(capsys.readouterr().out)[0]
+    lines = result["lines"]
+    assert lines and abs(lines[0]["frequency"] - 2.45) < 0.05
+    assert lines[0]["moves_with_operating_point"] is False
+    assert result["pca"]["table"][-1][0] == "explained %"
+    assert (tmp_path / "wd" / "inspect.json").exists()
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {
+        "w_spectrum.png", "w_pca_explained.png", "w_pca_loadings.png"}

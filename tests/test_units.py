@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from o2diag.exceptions import UnitError
+from o2diag.io.units import convert, normalize_unit
+
+CASES = [  # value, from, value, to — each checked both ways
+    (1.0, "g/s", 3.6, "kg/h"),
+    (101.3, "kPa", 1013.0, "hPa"),
+    (0.1013, "MPa", 1.013, "bar"),
+    (1013.0, "mbar", 1013.0, "hPa"),
+    (300.0, "K", 26.85, "degC"),
+    (20.0, "°C", 20.0, "degC"),
+    (20.0, "grad C", 293.15, "K"),
+    (3000.0, "1/min", 3000.0, "rpm"),
+    (3000.0, "U/min", 3000.0, "rpm"),
+    (12.5, "mg/Hub", 12.5, "mg/stroke"),
+    (12.5, "mg/stroke", 0.0125, "g/stroke"),
+    (2.5, "ms", 0.0025, "s"),
+    (50.0, "%", 0.5, "-"),
+    (0.5, "1", 0.5, ""),
+    (100.0, "km/h", 62.1371192, "mph"),
+    (100.0, "Nm", 100.0, "N*m"),
+]
+
+
+@pytest.mark.parametrize(("a", "ua", "b", "ub"), CASES)
+def test_conversions_both_ways(a, ua, b, ub):
+    np.testing.assert_allclose(convert(np.array([a]), ua, ub), [b], rtol=1e-7)
+    np.testing.assert_allclose(convert(np.array([b]), ub, ua), [a], rtol=1e-7)
+
+
+def test_afr_to_lambda_with_configurable_stoichiometry():
+    np.testing.assert_allclose(convert(np.array([14.7, 22.05]), "AFR", "-"), [1.0, 1.5])
+    np.testing.assert_allclose(convert(np.array([14.0]), "O2", "-", stoichiometric_afr=14.0),
+                               [1.0])
+    with pytest.raises(UnitError, match="air/fuel ratio converts to λ only"):
+        convert(np.array([14.7]), "AFR", "hPa")
+
+
+def test_controller_conventions():
+    np.testing.assert_allclose(convert(np.array([85.0, 100.0, 110.0]), "%", "-",
+                                       convention="percent_neutral_100"), [0.85, 1.0, 1.1])
+    np.testing.assert_allclose(convert(np.array([-5.0, 0.0, 12.5]), "%", "-",
+                                       convention="fuel_trim_percent"), [0.95, 1.0, 1.125])
+    np.testing.assert_allclose(convert(np.array([0.97]), "-", "-", convention="factor"), [0.97])
+    with pytest.raises(UnitError, match="unknown controller convention 'ppm'"):
+        convert(np.array([1.0]), "%", "-", convention="ppm")
+
+
+def test_unit_errors_name_the_channel():
+    with pytest.raises(UnitError, match=r"trip\.csv: MAP: unknown unit 'blorp'"):
+        convert(np.array([1.0]), "blorp", "hPa", where="trip.csv: MAP")
+    with pytest.raises(UnitError, match=r"cannot convert 'kg/h' to 'hPa'"):
+        convert(np.array([1.0]), "kg/h", "hPa", where="trip.csv: MAP")
+
+
+def test_spellings():
+    assert normalize_unit("-") == normalize_unit("") == normalize_unit("1") == ""
+    assert normalize_unit("kpa") == "kPa"  # as MegaLogViewer writes it
+    assert normalize_unit("degC") == normalize_unit("°C") == "degC"
