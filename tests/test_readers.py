@@ -210,3 +210,18 @@ def test_own_files_load_exactly_and_inspect_finds_disturbance(tmp_path, capsys):
     assert (tmp_path / "wd" / "inspect.json").exists()
     assert {p.name for p in (tmp_path / "plots").iterdir()} == {
         "w_spectrum.png", "w_pca_explained.png", "w_pca_loadings.png"}
+
+
+def test_mdf3_file(tmp_path):
+    from asammdf import MDF, Signal
+
+    t = np.arange(0, 10, 0.02)
+    path = tmp_path / "old.mdf"
+    with MDF(version="3.30") as mdf:
+        mdf.append([Signal(1500 + 10 * t, t, name="N", unit="U/min"),
+                    Signal(np.full(t.size, 14.7), t, name="AFR", unit="AFR")])
+        mdf.save(path, overwrite=True)
+    cmap = channel_map_from_dict({"channels": {"engine_speed": "N", "lambda_sensor": "AFR"}})
+    rec = load_measurement(path, cmap, raster=0.1)
+    np.testing.assert_allclose(rec["engine_speed"], 1500 + 10 * rec.time, atol=1e-6)
+    np.testing.assert_allclose(rec["lambda_sensor"], 1.0)
