@@ -124,7 +124,7 @@ def test_unit_conflict_and_unknown_unit(tmp_path):
 def test_non_numeric_and_empty_files(tmp_path):
     text = tmp_path / "text.csv"
     text.write_text("time,mode\n0,auto\n0.1,auto\n0.2,manual\n")
-    with pytest.raises(ChannelError, match=r"no channel 'mode'"):
+    with pytest.raises(ChannelError, match=r"text\.csv: channel 'mode' for gear_mode is not"):
         load_measurement(text, channel_map_from_dict({"channels": {"gear_mode": "mode"}}))
     assert "column 'mode' is not numeric; skipped" in read_raw(text).notes
     empty = tmp_path / "empty.csv"

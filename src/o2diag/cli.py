@@ -184,6 +184,9 @@ def inspect(
     = "lambda_sensor",
     plots: Annotated[Path | None, typer.Option(help="Folder for the figures.")] = None,
     workdir: Annotated[Path | None, typer.Option(help="Also write inspect.json here.")] = None,
+    delimiter: Annotated[str | None, typer.Option(help="CSV column separator (detected).")]
+    = None,
+    decimal: Annotated[str | None, typer.Option(help="CSV decimal mark (detected).")] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Channels, units and ranges, sample rates and logging gaps, narrow-band lines, PCA."""
@@ -192,7 +195,7 @@ def inspect(
     for folder in (plots, workdir):
         if folder is not None:
             folder.mkdir(parents=True, exist_ok=True)
-    results = [inspect_file(f, channels, raster, channel, plots)
+    results = [inspect_file(f, channels, raster, channel, plots, delimiter, decimal)
                for f in _progress(files, "inspecting", json_out)]
     if workdir is not None:
         from o2diag._files import atomic_path

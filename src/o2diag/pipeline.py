@@ -135,7 +135,8 @@ def _noise_stretches(recording: Any, channel: str, min_duration: float) -> Any:
 
 
 def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None = None,
-                 channel: str = "lambda_sensor", plots: Path | None = None) -> dict[str, Any]:
+                 channel: str = "lambda_sensor", plots: Path | None = None,
+                 delimiter: str | None = None, decimal: str | None = None) -> dict[str, Any]:
     """Load one measurement and describe it: channels and ranges, rates and gaps, narrow-band
     lines of ``channel`` (and whether they move with engine speed), PCA and input ranking.
 
@@ -151,6 +152,8 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
         The channel whose spectrum is analysed.
     plots : Path, optional
         Folder for the figures (spectrum, PCA explained variance, loadings).
+    delimiter, decimal : str, optional
+        CSV only: column separator and decimal mark (detected by default).
     """
     from o2diag.io import load_measurement
     from o2diag.io.channelmap import ChannelMap, load_channel_map
@@ -160,7 +163,7 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
     cmap = channel_map
     if cmap is not None and not isinstance(cmap, ChannelMap):
         cmap = load_channel_map(cmap)
-    rec = load_measurement(path, cmap, raster)
+    rec = load_measurement(path, cmap, raster, delimiter=delimiter, decimal=decimal)
     if cmap is not None:
         rec = add_derived_channels(rec, cmap.engine.displacement, cmap.engine.cylinders,
                                    cmap.engine.volumetric_efficiency)

@@ -65,6 +65,7 @@ def read_raw_mdf(path: str | os.PathLike[str]) -> RawLog:
                 if samples.dtype.kind not in "biuf" or samples.ndim != 1:
                     log.notes.append(f"channel {sig.name!r} in group {gi} is not numeric; "
                                      "skipped")
+                    log.non_numeric.add(sig.name)
                     continue
                 name = _unique(sig.name, log.channels, log.notes)
                 log.channels[name] = RawChannel(name, np.asarray(sig.timestamps, np.float64),
@@ -179,6 +180,7 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
         values = matrix[good, j]
         if text_cells[j] > 0.5 * len(body):
             log.notes.append(f"column {name!r} is not numeric; skipped")
+            log.non_numeric.add(name)
             continue
         key = _unique(name, log.channels, log.notes)
         log.channels[key] = RawChannel(key, t, values, units[j])
@@ -221,6 +223,7 @@ def read_raw_parquet(path: str | os.PathLike[str], time: str | None = None) -> R
             values = table.column(fld.name).to_numpy().astype(np.float64)
         except Exception:
             log.notes.append(f"column {fld.name!r} is not numeric; skipped")
+            log.non_numeric.add(fld.name)
             continue
         unit = (fld.metadata or {}).get(b"unit", b"").decode()
         log.channels[fld.name] = RawChannel(fld.name, t, values, unit)

@@ -78,6 +78,7 @@ def read_raw_msl(path: str | os.PathLike[str]) -> RawLog:
         col = matrix[good, j]
         if np.all(np.isnan(col)):
             log.notes.append(f"column {name!r} holds no numbers; skipped")
+            log.non_numeric.add(name)
             continue
         key = name or f"field_{j}"
         if key in log.channels:

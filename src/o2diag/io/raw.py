@@ -51,6 +51,7 @@ class RawLog:
     channels : name → :class:`RawChannel`
     markers : (time [s], text) of logger marks
     notes : what the reader noticed (renamed duplicates, non-numeric columns, ...)
+    non_numeric : names of columns the reader skipped because they hold text
     """
 
     path: str
@@ -58,6 +59,7 @@ class RawLog:
     channels: dict[str, RawChannel] = field(default_factory=dict)
     markers: list[tuple[float, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    non_numeric: set[str] = field(default_factory=set)
 
 
 @dataclass(frozen=True)
@@ -145,6 +147,9 @@ def _closest(name: str, options: list[str]) -> str:
 def _sources(raw: RawLog, channel_map: ChannelMap | None) -> list[ChannelSource]:
     if channel_map is not None:
         for src in channel_map.sources:
+            if src.name in raw.non_numeric:
+                raise ChannelError(f"{raw.path}: channel {src.name!r} for {src.target} is "
+                                   "not numeric (text in its values)")
             if src.name not in raw.channels:
                 raise ChannelError(
                     f"{raw.path}: no channel {src.name!r} for {src.target} "
