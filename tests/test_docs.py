@@ -55,8 +55,12 @@ def test_every_parameter_is_documented():
 
 
 def test_no_keyword_swallowing():
+    # set_params(**params) is scikit-learn's protocol; it refuses unknown names itself
+    def swallows(f):
+        return any(p.kind is p.VAR_KEYWORD for p in inspect.signature(f).parameters.values())
+
     swallowing = [q for q, f in _public_callables()
-                  if any(p.kind is p.VAR_KEYWORD for p in inspect.signature(f).parameters.values())]
+                  if not q.endswith(".set_params") and swallows(f)]
     assert not swallowing
 
 

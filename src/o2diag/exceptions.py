@@ -8,6 +8,7 @@ from __future__ import annotations
 __all__ = [
     "ChannelError",
     "FileFormatError",
+    "NotFittedError",
     "O2DiagError",
     "ParameterError",
     "UnitError",
@@ -35,3 +36,7 @@ class ChannelError(O2DiagError, KeyError):
 
 class UnitError(O2DiagError, ValueError):
     """A unit is unknown or cannot be converted to the one expected (names file and channel)."""
+
+
+class NotFittedError(O2DiagError, AttributeError):
+    """An estimator was used before ``fit``."""
