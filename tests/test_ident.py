@@ -190,3 +190,31 @@ def test_dryer_low_order_arx(shared_dir):
     x, y = x - x[:500].mean(), y - y[:500].mean()
     m = ARX(2, 2, 3).fit(x[:500], y[:500])
     assert fit_percent(y[500:], m.simulate(x[500:], y[500:], initial="estimate")) > 85
+
+
+def _closed_loop(n=20000, seed=0):
+    """A plant in innovation form under proportional feedback with a reference."""
+    rng = np.random.default_rng(seed)
+    a = np.array([[0.9, 0.2], [-0.2, 0.7]])
+    b, c, k = np.array([1.0, 0.5]), np.array([1.0, 0.0]), np.array([0.6, -0.3])
+    x = np.zeros(2)
+    u, y = np.zeros(n), np.zeros(n)
+    r, e = rng.standard_normal(n), 0.5 * rng.standard_normal(n)
+    for t in range(n):
+        y[t] = c @ x + e[t]
+        u[t] = r[t] - 0.5 * y[t]
+        x = a @ x + b * u[t] + k * e[t]
+    return u, y, np.sort_complex(np.linalg.eigvals(a))
+
+
+def test_ssarx_is_consistent_in_closed_loop():
+    errors = {"moesp": [], "ssarx": []}
+    for seed in range(3):
+        u, y, poles = _closed_loop(seed=seed)
+        for method in errors:
+            m = N4SID(2, method=method).fit(u, y)
+            errors[method].append(np.max(np.abs(np.sort_complex(m.poles_) - poles)))
+    assert max(errors["ssarx"]) < 0.012
+    assert np.mean(errors["moesp"]) > 2 * np.mean(errors["ssarx"])  # PO-MOESP is biased here
+    u, y, _ = _closed_loop(seed=5)
+    assert N4SID("auto", method="ssarx").fit(u, y).order_ == 2

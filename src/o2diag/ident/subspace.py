@@ -8,9 +8,15 @@ future inputs removed; its singular values give the order (``"auto"``: the large
 left singular vectors the extended observability matrix, hence A (shift invariance) and C.
 B, D (D = 0 by default, as MATLAB) and each segment's initial state follow by linear least
 squares on the output equation; K from the same regression with the innovations of a
-high-order ARX as extra inputs. Note: with data taken in closed loop (the λ controller feeds
-the measured λ back), plain PO-MOESP is biased (DESIGN.md §2.4); a closed-loop-consistent
-weighting (SSARX) is not implemented yet.
+high-order ARX as extra inputs.
+
+With data taken in closed loop (the λ controller feeds the measured λ back) PO-MOESP is biased,
+because the future inputs correlate with the future noise (DESIGN.md §2.4). ``method="ssarx"``
+is consistent there (Jansson, 2003; MATLAB's ``N4Weight = 'SSARX'``): a high-order ARX, which
+stays consistent in closed loop, gives the predictor's Markov parameters; their effect is
+removed from the future outputs, which leaves the state times an observability matrix plus
+innovations; a regression on the past data and a canonical-correlation SVD give the state
+sequence, and A, B, C, D, K follow by least squares on the innovation form.
 """
 
 from __future__ import annotations
@@ -53,6 +59,8 @@ class N4SID(LinearModel):
         Estimate D (default False: D = 0, as MATLAB).
     max_order : int
         Largest order considered by ``"auto"``.
+    method : str
+        ``"moesp"`` (PO-MOESP, open-loop data) or ``"ssarx"`` (consistent in closed loop).
 
     Attributes
     ----------
@@ -64,11 +72,12 @@ class N4SID(LinearModel):
     """
 
     def __init__(self, order: int | str = "auto", horizon: int | None = None,
-                 feedthrough: bool = False, max_order: int = 10):
+                 feedthrough: bool = False, max_order: int = 10, method: str = "moesp"):
         self.order = order
         self.horizon = horizon
         self.feedthrough = feedthrough
         self.max_order = max_order
+        self.method = method
 
     def fit(self, u: ArrayLike | Sequence[ArrayLike], y: ArrayLike | Sequence[ArrayLike]
             ) -> N4SID:
@@ -87,6 +96,10 @@ class N4SID(LinearModel):
         if not auto and (not isinstance(self.order, int | np.integer) or self.order < 1):
             raise ParameterError(f"order {self.order!r} must be an int ≥ 1 or 'auto'")
         i = int(self.horizon or max(2 * (self.max_order if auto else int(self.order)), 10))
+        if self.method == "ssarx":
+            return self._fit_ssarx(segs, i, auto)
+        if self.method != "moesp":
+            raise ParameterError(f"method {self.method!r} must be 'moesp' or 'ssarx'")
         blocks = []
         for ui, yi in segs:
             cols = yi.size - 2 * i + 1
@@ -106,14 +119,7 @@ class N4SID(LinearModel):
         l32 = r[mp:, mu:mp]
         uu, s, _ = np.linalg.svd(l32, full_matrices=False)
         self.singular_values_ = s
-        if auto:
-            top = min(self.max_order, s.size - 1)
-            logs = np.log(np.maximum(s[: top + 1], 1e-300))
-            n = int(np.argmax(logs[:-1] - logs[1:]) + 1)
-        else:
-            n = int(self.order)
-        if n >= i:
-            raise ParameterError(f"order {n} needs a horizon above it (horizon {i})")
+        n = self._pick_order(s, auto, i)
         gamma = uu[:, :n] * np.sqrt(s[:n])
         c = gamma[:1]
         a = np.linalg.lstsq(gamma[:-1], gamma[1:], rcond=None)[0]
@@ -121,6 +127,84 @@ class N4SID(LinearModel):
         self.order_ = n
         self.n_inputs_ = m
         self._estimate_bdk(segs)
+        return self
+
+    def _pick_order(self, s: FloatArray, auto: bool, horizon: int) -> int:
+        if auto:
+            top = min(self.max_order, s.size - 1)
+            logs = np.log(np.maximum(s[: top + 1], 1e-300))
+            n = int(np.argmax(logs[:-1] - logs[1:]) + 1)
+        else:
+            n = int(self.order)  # type: ignore[arg-type]
+        if n >= horizon:
+            raise ParameterError(f"order {n} needs a horizon above it (horizon {horizon})")
+        return n
+
+    def _fit_ssarx(self, segs: list[tuple[FloatArray, FloatArray]], p: int,
+                   auto: bool) -> N4SID:
+        from o2diag.ident.arx import ARX
+
+        m = segs[0][0].shape[1]
+        f = p
+        d0 = 0 if self.feedthrough else 1
+        arx = ARX(na=p, nb=p + (1 - d0), nk=d0).fit([u for u, _ in segs], [y for _, y in segs])
+        alpha = -arx.a_[1:]  # y(t) = Σ α_k y(t−k) + Σ β_k u(t−k) + e
+        beta = arx.b_  # (m, nk + nb): column k is lag k
+        past, future, pairs = [], [], []
+        for ui, yi in segs:
+            n_t = yi.size
+            cols = n_t - p - f + 1
+            if cols < 1:
+                continue
+            z = np.column_stack([ui, yi])
+            zp = np.vstack([z[p - k: p - k + cols].T for k in range(1, p + 1)])
+            yf = np.empty((f, cols))
+            for k in range(f):
+                t = np.arange(p, p + cols) + k
+                corr = yi[t].copy()
+                for j in range(1, k + 1):  # remove the predictor's response to future data
+                    corr -= alpha[j - 1] * yi[t - j]
+                    corr -= ui[t - j] @ beta[:, j]
+                if self.feedthrough:  # the direct term D u(t + k), from the ARX's lag 0
+                    corr -= ui[t] @ beta[:, 0]
+                yf[k] = corr
+            past.append(zp)
+            future.append(yf)
+            pairs.append((ui[p: p + cols], yi[p: p + cols], cols))
+        if not past:
+            raise ParameterError(f"every segment is shorter than past + future = {p + f}")
+        zp_all, yf_all = np.hstack(past), np.hstack(future)
+        coef = np.linalg.lstsq(zp_all.T, yf_all.T, rcond=None)[0].T  # Ỹ_f ≈ coef · Z_p
+        proj = coef @ zp_all
+        # canonical-correlation weighting of the future side
+        w = np.linalg.cholesky(yf_all @ yf_all.T / yf_all.shape[1] + 1e-12 * np.eye(f))
+        uu, s, vt = np.linalg.svd(np.linalg.solve(w, proj), full_matrices=False)
+        self.singular_values_ = s
+        n = self._pick_order(s, auto, p)
+        states = np.diag(np.sqrt(s[:n])) @ vt[:n] * np.sqrt(yf_all.shape[1])
+        # innovation form by least squares, per segment so no step crosses a boundary
+        xs, xn, us, ys = [], [], [], []
+        pos = 0
+        for ui, yi, cols in pairs:
+            x = states[:, pos: pos + cols]
+            xs.append(x[:, :-1])
+            xn.append(x[:, 1:])
+            us.append(ui[:-1].T)
+            ys.append(yi[:-1])
+            pos += cols
+        x0, x1 = np.hstack(xs), np.hstack(xn)
+        u0, y0 = np.hstack(us), np.concatenate(ys)
+        reg = np.vstack([x0, u0]) if self.feedthrough else x0
+        cd = np.linalg.lstsq(reg.T, y0, rcond=None)[0]
+        c = cd[:n][None, :]
+        d = cd[n:][None, :] if self.feedthrough else np.zeros((1, m))
+        e = y0 - c[0] @ x0 - d[0] @ u0
+        abk = np.linalg.lstsq(np.vstack([x0, u0, e[None, :]]).T, x1.T, rcond=None)[0].T
+        self.A_, self.B_, self.K_ = abk[:, :n], abk[:, n: n + m], abk[:, n + m:]
+        self.C_, self.D_ = c, d
+        self.order_ = n
+        self.n_inputs_ = m
+        self.x0_ = np.zeros((len(pairs), n))
         return self
 
     def _responses(self, x: FloatArray) -> list[FloatArray]:
