@@ -135,7 +135,7 @@ class N4SID(LinearModel):
             logs = np.log(np.maximum(s[: top + 1], 1e-300))
             n = int(np.argmax(logs[:-1] - logs[1:]) + 1)
         else:
-            n = int(self.order)  # type: ignore[arg-type]
+            n = int(self.order)
         if n >= horizon:
             raise ParameterError(f"order {n} needs a horizon above it (horizon {horizon})")
         return n
@@ -178,7 +178,7 @@ class N4SID(LinearModel):
         proj = coef @ zp_all
         # canonical-correlation weighting of the future side
         w = np.linalg.cholesky(yf_all @ yf_all.T / yf_all.shape[1] + 1e-12 * np.eye(f))
-        uu, s, vt = np.linalg.svd(np.linalg.solve(w, proj), full_matrices=False)
+        _, s, vt = np.linalg.svd(np.linalg.solve(w, proj), full_matrices=False)
         self.singular_values_ = s
         n = self._pick_order(s, auto, p)
         states = np.diag(np.sqrt(s[:n])) @ vt[:n] * np.sqrt(yf_all.shape[1])
