@@ -210,6 +210,65 @@ def inspect(
         _print_inspection(r)
 
 
+@app.command()
+def linear(
+    files: Annotated[list[Path], typer.Argument(help="Mapping data (several files = several "
+                                                     "experiments).")],
+    channels: Annotated[Path | None, typer.Option("--channels",
+                                                  help="TOML channel map.")] = None,
+    inputs: Annotated[str | None, typer.Option(
+        help='Input sets, e.g. "air_mass,fuel_mass;air_mass,fuel_mass,maf".')] = None,
+    by: Annotated[str, typer.Option(help="Operating-point channel of the ranges ('none' for "
+                                         "the whole range only).")] = "engine_speed",
+    output: Annotated[str, typer.Option(help="Modelled channel.")] = "lambda_sensor",
+    raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
+    plots: Annotated[Path | None, typer.Option(help="Folder for Figs 4.8–4.14.")] = None,
+    workdir: Annotated[Path | None, typer.Option(help="Also write linear.json and linear.csv "
+                                                      "here.")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Impulse response, N4SID and ARX per input set and engine-speed range (Tables 4.2–4.7)."""
+    from o2diag.pipeline import linear_tables
+
+    sets = None
+    if inputs:
+        sets = [tuple(c.strip() for c in part.split(",") if c.strip())
+                for part in inputs.split(";") if part.strip()]
+    for folder in (plots, workdir):
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+    result = linear_tables(files, channels, raster, sets, None if by == "none" else by,
+                           output, plots, workdir)
+    if json_out:
+        _emit_json(result)
+        return
+    _print_linear(result)
+
+
+def _print_linear(result: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    rows = result["rows"]
+    ranges = list(dict.fromkeys(r["range"] for r in rows))
+    table = Table(title=f"Fit % of {result['output']} on validation data: simulation "
+                        "(one-step prediction) — cf. thesis Tables 4.2–4.7")
+    table.add_column("inputs")
+    table.add_column("model")
+    for label in ranges:
+        table.add_column(label)
+    groups: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(("+".join(r["inputs"]), r["model_class"]), {})[r["range"]] = r
+    for (inputs, cls), cells in groups.items():
+        def cell(r: dict[str, Any] | None) -> str:
+            if r is None or r["fit_simulation"] is None:
+                return "-"
+            return f"{r['model']}: {r['fit_simulation']:.1f} ({r['fit_prediction']:.1f})"
+        table.add_row(inputs, cls, *(cell(cells.get(label)) for label in ranges))
+    Console().print(table)
+
+
 def _print_inspection(r: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table

@@ -43,8 +43,9 @@ def add_fallbacks(recording: Recording) -> Recording:
         data = dict(seg.data)
         if "lambda_setpoint" in rules:
             data["lambda_setpoint"] = np.ones(seg.n_samples)
-        if "fuel_cut" in rules:
-            cut = (data["fuel_mass"] < 0.02 * median_fuel) & (data["engine_speed"] > 800)
+        if "fuel_cut" in rules:  # a fuel mass without a positive median has no cut-off to see
+            cut = ((data["fuel_mass"] < 0.02 * median_fuel) & (data["engine_speed"] > 800)
+                   & (median_fuel > 0))
             data["fuel_cut"] = cut.astype(np.float64)
         if "sensor_ready" in rules:
             lam = data["lambda_sensor"]

@@ -1,5 +1,6 @@
 """Figures of the early stages: spectrum with its lines (Fig 4.7), PCA explained variance
-(Fig 4.5) and loading plot PC1 vs PC2 (Fig 4.6). Each writes one PNG (or SVG) atomically."""
+(Fig 4.5) and loading plot PC1 vs PC2 (Fig 4.6), ARX structure selection (Fig 4.14), measured
+against simulated (Figs 4.8–4.13). Each writes one PNG (or SVG) atomically."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from o2diag._files import atomic_path
 from o2diag.prep.spectrum import Line, Spectrum
 from o2diag.select.pca import PCAResult
 
-__all__ = ["plot_explained_variance", "plot_loadings", "plot_spectrum"]
+__all__ = ["plot_best_fit", "plot_explained_variance", "plot_loadings", "plot_spectrum",
+           "plot_structure_search"]
 
 
 def _figure(width: float = 7.0, height: float = 4.0) -> tuple[Any, Any]:
@@ -109,4 +111,78 @@ def plot_loadings(result: PCAResult, path: str | os.PathLike[str]) -> Path:
     ax.set_xlim(-1, 1)
     ax.set_ylim(-1, 1)
     ax.set_title("Loadings PC1 vs PC2 (cf. thesis Fig 4.6)")
+    return _save(fig, path)
+
+
+def plot_structure_search(search: Any, path: str | os.PathLike[str],
+                          title: str = "ARX structure selection") -> Path:
+    """Unexplained output variance against the number of parameters, with the picks by
+    validation fit, AIC and MDL marked (thesis Fig 4.14).
+
+    Parameters
+    ----------
+    search : StructureSearch
+        From :func:`o2diag.ident.arx_structure_search`.
+    path : path-like
+        Target image.
+    title : str
+        Figure title.
+    """
+    import numpy as np
+
+    fig, ax = _figure()
+    npar = np.asarray(search.n_parameters)
+    unexplained = 100 * np.asarray(search.unexplained)
+    best = {}
+    for k in np.unique(npar):
+        sel = np.flatnonzero(npar == k)
+        best[int(k)] = float(unexplained[sel].min())
+    ax.plot(list(best), list(best.values()), "o-", ms=3, color="C0",
+            label="best per number of parameters")
+    for label, pick, color in (("best validation fit", search.best_fit, "C2"),
+                               ("AIC", search.best_aic, "C1"), ("MDL", search.best_mdl, "C3")):
+        i = search.structures.index(pick)
+        na, nb, nk = pick
+        ax.plot(npar[i], unexplained[i], "s", ms=9, mfc="none", mew=2, color=color,
+                label=f"{label}: na={na}, nb={nb}, nk={nk[0] if len(set(nk)) == 1 else nk}")
+    ax.set_xlabel("number of parameters")
+    ax.set_ylabel("unexplained output variance [%]")
+    ax.set_title(f"{title} (cf. thesis Fig 4.14)", fontsize=9)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_best_fit(time: Any, measured: Any, simulated: dict[str, Any],
+                  path: str | os.PathLike[str], title: str = "Measured and simulated",
+                  unit: str = "z-score") -> Path:
+    """Measured output against each model's free-run simulation (thesis Figs 4.8–4.13).
+
+    Parameters
+    ----------
+    time : array
+        Time stamps of the validation samples. [s]
+    measured : array
+        Measured output.
+    simulated : dict of str to array
+        Simulated output per model name.
+    path : path-like
+        Target image.
+    title : str
+        Figure title.
+    unit : str
+        Unit of the output axis.
+    """
+    import numpy as np
+
+    from o2diag.ident import fit_percent
+
+    fig, ax = _figure(9.0, 4.0)
+    x = np.arange(len(measured))
+    ax.plot(x, measured, color="k", lw=0.8, label="measured")
+    for name, y in simulated.items():
+        ax.plot(x, y, lw=0.8, label=f"{name}: fit {fit_percent(measured, y):.1f} %")
+    ax.set_xlabel(f"validation sample (stretches joined; {len(time)} samples)")
+    ax.set_ylabel(f"output [{unit}]")
+    ax.set_title(f"{title} (cf. thesis Figs 4.8–4.13)", fontsize=9)
+    ax.legend(fontsize=8)
     return _save(fig, path)
