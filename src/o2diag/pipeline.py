@@ -252,8 +252,8 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
     workdir : Path, optional
         Folder for ``linear.json`` and ``linear.csv``.
     """
-    from o2diag.io import load_measurement
     from o2diag.ident.tables import linear_fit_table
+    from o2diag.io import load_measurement
 
     recs = [load_measurement(f, channel_map, raster) for f in files]
     table = linear_fit_table(recs, input_sets, output=output, by=by)

@@ -33,7 +33,7 @@ from o2diag.prep.scaling import ZScoreScaler
 from o2diag.prep.segments import SPEED_BIN_EDGES, block_split, select_runs, split_by_speed
 from o2diag.recording import Recording, Segment
 
-__all__ = ["DEFAULT_INPUT_SETS", "FitRow", "FitTable", "MODEL_CLASSES", "linear_fit_table"]
+__all__ = ["DEFAULT_INPUT_SETS", "MODEL_CLASSES", "FitRow", "FitTable", "linear_fit_table"]
 
 MODEL_CLASSES = ("impulse", "n4sid", "arx")
 #: Input combinations tried by default (those present are used), after the thesis.
@@ -282,10 +282,10 @@ def linear_fit_table(
                 continue
             sx = ZScoreScaler().fit(np.vstack(u_e))
             sy = ZScoreScaler().fit(np.concatenate(y_e)[:, None])
-            scale = (lambda us, ys: ([sx.transform(u) for u in us],  # noqa: E731
-                                     [sy.transform(y[:, None])[:, 0] for y in ys]))
-            ue, ye = scale(u_e, y_e)
-            uv, yv = scale(u_v, y_v)
+            ue = [sx.transform(u) for u in u_e]
+            uv = [sx.transform(u) for u in u_v]
+            ye = [sy.transform(y[:, None])[:, 0] for y in y_e]
+            yv = [sy.transform(y[:, None])[:, 0] for y in y_v]
             n_e, n_v = sum(y.size for y in ye), sum(y.size for y in yv)
             sims: dict[str, FloatArray] = {}
             for cls, name, fs, fp, note, extra in _fit_models(models, ue, ye, uv, yv, settings):
