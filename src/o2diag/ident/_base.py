@@ -14,7 +14,23 @@ from scipy.signal import lfilter
 from o2diag.exceptions import ParameterError
 from o2diag.ident._data import FloatArray, as_segments
 
-__all__ = ["LinearModel"]
+__all__ = ["LinearModel", "check_initial"]
+
+
+def check_initial(initial: str, y: object) -> None:
+    """Validate ``simulate``'s ``initial`` argument against the data given.
+
+    Parameters
+    ----------
+    initial : str
+        ``"zero"`` or ``"estimate"``.
+    y : object
+        The measured output, or None.
+    """
+    if initial not in ("zero", "estimate"):
+        raise ParameterError(f"initial {initial!r} must be 'zero' or 'estimate'")
+    if initial == "estimate" and y is None:
+        raise ParameterError("initial='estimate' needs the measured output y")
 
 
 class LinearModel:
@@ -103,10 +119,7 @@ class LinearModel:
         -------
         array, or a list of arrays for a list of segments
         """
-        if initial not in ("zero", "estimate"):
-            raise ParameterError(f"initial {initial!r} must be 'zero' or 'estimate'")
-        if initial == "estimate" and y is None:
-            raise ParameterError("initial='estimate' needs the measured output y")
+        check_initial(initial, y)
         segs = as_segments(u, y)
         _a, _ = self._polynomials()
         outs = []

@@ -110,9 +110,7 @@ def fit_percent(y: ArrayLike, y_hat: ArrayLike) -> float:
     >>> fit_percent([1.0, 2.0, 3.0], [2.0, 2.0, 2.0])
     0.0
     """
-    a, b = np.asarray(y, dtype=np.float64).ravel(), np.asarray(y_hat, dtype=np.float64).ravel()
-    if a.shape != b.shape:
-        raise ParameterError(f"fit_percent: y has {a.shape}, y_hat {b.shape}")
+    a, b = _pair(y, y_hat, "fit_percent")
     denom = float(np.linalg.norm(a - a.mean()))
     if denom == 0:
         return float("nan")
@@ -129,5 +127,12 @@ def rms_error(y: ArrayLike, y_hat: ArrayLike) -> float:
     y_hat : array
         Simulated or predicted output, same shape.
     """
-    a, b = np.asarray(y, dtype=np.float64).ravel(), np.asarray(y_hat, dtype=np.float64).ravel()
+    a, b = _pair(y, y_hat, "rms_error")
     return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+def _pair(y: ArrayLike, y_hat: ArrayLike, name: str) -> tuple[FloatArray, FloatArray]:
+    a, b = np.asarray(y, dtype=np.float64).ravel(), np.asarray(y_hat, dtype=np.float64).ravel()
+    if a.shape != b.shape:
+        raise ParameterError(f"{name}: y has {a.shape}, y_hat {b.shape}")
+    return a, b

@@ -30,7 +30,7 @@ from scipy.linalg import qr
 from scipy.signal import lfilter, ss2tf
 
 from o2diag.exceptions import NotFittedError, ParameterError
-from o2diag.ident._base import LinearModel
+from o2diag.ident._base import LinearModel, check_initial
 from o2diag.ident._data import FloatArray, as_segments
 
 __all__ = ["N4SID"]
@@ -291,10 +291,7 @@ class N4SID(LinearModel):
         initial : str
             ``"zero"`` or ``"estimate"`` (initial state by least squares on ``y``).
         """
-        if initial not in ("zero", "estimate"):
-            raise ParameterError(f"initial {initial!r} must be 'zero' or 'estimate'")
-        if initial == "estimate" and y is None:
-            raise ParameterError("initial='estimate' needs the measured output y")
+        check_initial(initial, y)
         self._check_fitted()
         outs = []
         for ui, yi in as_segments(u, y):

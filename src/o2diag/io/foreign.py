@@ -42,23 +42,14 @@ def read_raw_mdf(path: str | os.PathLike[str]) -> RawLog:
     path : path-like
         ``.mf4`` or ``.mdf`` / ``.dat`` file.
     """
-    from asammdf import MDF
+    from o2diag.io.mdf import open_mdf
 
-    from o2diag.io.mdf import _collect_quietly
-
-    message = None
-    try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # asammdf raises many types on a damaged file
-        message = f"{path}: not a readable MDF file ({' '.join(str(exc).split())})"
-    if message is not None:
-        _collect_quietly()
-        raise FileFormatError(message)
+    mdf = open_mdf(path)
     log = RawLog(str(path), "mdf")
     try:
         for gi, group in enumerate(list(mdf.groups)):
             master = mdf.masters_db.get(gi)
-            wanted = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels)  # type: ignore[attr-defined]
+            wanted = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels)
                       if ci != master]
             for sig in mdf.select(wanted) if wanted else []:
                 samples = np.asarray(sig.samples)

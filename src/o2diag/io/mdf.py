@@ -24,7 +24,7 @@ from o2diag.exceptions import FileFormatError
 from o2diag.io._common import decode_metadata, encode_metadata, storage_array
 from o2diag.recording import Recording, Segment
 
-__all__ = ["read_mdf", "write_mdf"]
+__all__ = ["open_mdf", "read_mdf", "write_mdf"]
 
 _EPOCH = datetime(2000, 1, 1, tzinfo=UTC)
 
@@ -53,6 +53,30 @@ def _collect_quietly() -> None:
         gc.collect()
     finally:
         sys.unraisablehook = previous
+
+
+def open_mdf(path: str | os.PathLike[str]) -> Any:
+    """Open an MDF file with asammdf, or raise FileFormatError naming it.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    """
+    from asammdf import MDF
+
+    message = None
+    try:
+        mdf = MDF(str(path))
+    except Exception as exc:  # asammdf raises many types on a damaged file
+        message = f"{path}: not a readable MDF file ({' '.join(str(exc).split())})"
+    if message is not None:
+        # finalize the half-built MDF object (held in a reference cycle) now: left to a
+        # later garbage collection, its __del__ can run inside an unrelated compile() and
+        # trip CPython 3.11.7's AST check ("AST constructor recursion depth mismatch")
+        _collect_quietly()
+        raise FileFormatError(message)
+    return mdf
 
 
 def write_mdf(recording: Recording, path: str | os.PathLike[str],
@@ -110,19 +134,7 @@ def read_mdf(path: str | os.PathLike[str]) -> Recording:
     path : path-like
         The ``.mf4`` file.
     """
-    from asammdf import MDF
-
-    message = None
-    try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # asammdf raises many types on a damaged file
-        message = f"{path}: not a readable MDF file ({' '.join(str(exc).split())})"
-    if message is not None:
-        # finalize the half-built MDF object (held in a reference cycle) now: left to a
-        # later garbage collection, its __del__ can run inside an unrelated compile() and
-        # trip CPython 3.11.7's AST check ("AST constructor recursion depth mismatch")
-        _collect_quietly()
-        raise FileFormatError(message)
+    mdf = open_mdf(path)
     try:
         metadata, raster = decode_metadata(_comment_text(mdf.header.comment))
         segments: list[Segment] = []
