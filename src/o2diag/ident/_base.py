@@ -3,7 +3,6 @@ conditions, k-step prediction, poles and stability, scikit-learn style parameter
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.signal import lfilter
 
+from o2diag._estimator import ParamsMixin
 from o2diag.exceptions import ParameterError
 from o2diag.ident._data import FloatArray, as_segments
 
@@ -33,48 +33,12 @@ def check_initial(initial: str, y: object) -> None:
         raise ParameterError("initial='estimate' needs the measured output y")
 
 
-class LinearModel:
+class LinearModel(ParamsMixin):
     """Base of the polynomial models (ARX, FIR): A(q) y = Σ B_i(q) u_i + e.
 
     Subclasses provide ``_polynomials()`` → (a, b) with ``a`` = [1, a1, …] and ``b`` of shape
     (n_inputs, n_b) including the leading zeros of the delays.
     """
-
-    # --- scikit-learn's parameter protocol ---------------------------------------------------
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [p for p in sig.parameters if p != "self"]
-
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Constructor parameters (scikit-learn convention).
-
-        Parameters
-        ----------
-        deep : bool
-            Unused (no nested estimators); kept for scikit-learn compatibility.
-        """
-        return {name: getattr(self, name) for name in self._param_names()}
-
-    def set_params(self, **params: Any) -> LinearModel:
-        """Set constructor parameters (scikit-learn convention); unknown names are refused.
-
-        Parameters
-        ----------
-        params : dict
-            Parameter names and values.
-        """
-        valid = set(self._param_names())
-        for name, value in params.items():
-            if name not in valid:
-                raise ParameterError(f"{type(self).__name__} has no parameter {name!r}; "
-                                     f"valid: {sorted(valid)}")
-            setattr(self, name, value)
-        return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
-        return f"{type(self).__name__}({args})"
 
     # --- model ------------------------------------------------------------------------------
     def _polynomials(self) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - abstract

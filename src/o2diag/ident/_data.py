@@ -67,30 +67,42 @@ def per_input(value: int | Sequence[int], n_inputs: int, name: str) -> NDArray[n
     return arr
 
 
-def lagged_regressors(u: FloatArray, y: FloatArray, na: int, nb: NDArray[np.int64],
-                      nk: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
-    """The ARX regression of one segment (thesis eq. 3.20–3.21).
+def tapped_delays(u: FloatArray, y: FloatArray, output_lags: Sequence[int],
+                  input_lags: Sequence[Sequence[int]]) -> tuple[FloatArray, FloatArray]:
+    """The lagged-regressor builder shared by ARX, impulse response and NARX.
 
-    Row t holds [−y(t−1) … −y(t−na), u_1(t−nk_1) … u_1(t−nk_1−nb_1+1), …]; rows start where
-    every lag is inside the segment, so no lag crosses its start.
+    Row t holds [y(t − l) for l in output_lags, then u_j(t − l) for l in input_lags[j] for
+    each input j]; rows start where every lag lies inside the segment (no lag crosses its
+    start).
 
     Returns
     -------
-    phi : array, shape (n_rows, na + Σ nb)
+    phi : array, shape (n_rows, len(output_lags) + Σ len(input_lags[j]))
     target : array, shape (n_rows,)
+        y at the rows' instants.
     """
+    lags = list(output_lags) + [lag for lj in input_lags for lag in lj]
+    start = max([*lags, 0])
     n = y.size
-    start = max([na] + [int(k + b - 1) for k, b in zip(nk, nb, strict=True) if b > 0] + [0])
     rows = n - start
+    width = len(lags)
     if rows <= 0:
-        return np.empty((0, na + int(nb.sum()))), np.empty(0)
-    cols = [-y[start - i: n - i] for i in range(1, na + 1)]
-    for j in range(u.shape[1]):
-        for i in range(int(nb[j])):
-            lag = int(nk[j]) + i
-            cols.append(u[start - lag: n - lag, j])
+        return np.empty((0, width)), np.empty(0)
+    cols = [y[start - lag: n - lag] for lag in output_lags]
+    for j, lj in enumerate(input_lags):
+        cols += [u[start - lag: n - lag, j] for lag in lj]
     phi = np.column_stack(cols) if cols else np.empty((rows, 0))
     return phi, y[start:]
+
+
+def lagged_regressors(u: FloatArray, y: FloatArray, na: int, nb: NDArray[np.int64],
+                      nk: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+    """The ARX regression of one segment (thesis eq. 3.20–3.21): [−y(t−1) … −y(t−na),
+    u_1(t−nk_1) … u_1(t−nk_1−nb_1+1), …], by :func:`tapped_delays`."""
+    input_lags = [list(range(int(k), int(k) + int(b))) for k, b in zip(nk, nb, strict=True)]
+    phi, target = tapped_delays(u, y, list(range(1, na + 1)), input_lags)
+    phi[:, :na] *= -1.0
+    return phi, target
 
 
 def fit_percent(y: ArrayLike, y_hat: ArrayLike) -> float:

@@ -1,0 +1,69 @@
+"""The closed-loop (parallel) recursion of a NARX network, compiled: each step feeds the
+network its own past outputs (DESIGN.md §2.5, thesis Figs 5.2–5.3)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+ACTIVATION_CODES = {"tanh": 0, "sigmoid": 1, "relu": 2, "linear": 3}
+
+
+@njit(cache=True)
+def _activate(z: float, code: int) -> float:
+    if code == 0:
+        return math.tanh(z)
+    if code == 1:
+        return 1.0 / (1.0 + math.exp(-z))
+    if code == 2:
+        return z if z > 0.0 else 0.0
+    return z
+
+
+@njit(cache=True)
+def simulate_closed(theta, sizes, code, u, y_init, output_lags, input_lags,  # type: ignore[no-untyped-def]
+                    input_offsets):
+    """Simulate one segment on the scaled scale.
+
+    ``u`` (n, n_inputs) scaled inputs; ``y_init`` the first ``max_lag`` scaled outputs;
+    ``input_lags`` all inputs' lags concatenated, input j's at
+    ``input_offsets[j]:input_offsets[j + 1]``.
+    """
+    n = u.shape[0]
+    n_layers = sizes.size - 1
+    max_width = 0
+    for i in range(sizes.size):
+        max_width = max(max_width, sizes[i])
+    y = np.empty(n)
+    start = y_init.size
+    for t in range(min(start, n)):
+        y[t] = y_init[t]
+    a = np.empty(max_width)
+    b = np.empty(max_width)
+    for t in range(start, n):
+        k = 0
+        for lag in output_lags:
+            a[k] = y[t - lag]
+            k += 1
+        for j in range(input_offsets.size - 1):
+            for q in range(input_offsets[j], input_offsets[j + 1]):
+                a[k] = u[t - input_lags[q], j]
+                k += 1
+        pos = 0
+        for layer in range(n_layers):
+            n_in = sizes[layer]
+            n_out = sizes[layer + 1]
+            bias = pos + n_in * n_out
+            for o in range(n_out):
+                z = theta[bias + o]
+                row = pos + o * n_in
+                for i in range(n_in):
+                    z += theta[row + i] * a[i]
+                b[o] = z if layer == n_layers - 1 else _activate(z, code)
+            pos = bias + n_out
+            for o in range(n_out):
+                a[o] = b[o]
+        y[t] = a[0]
+    return y

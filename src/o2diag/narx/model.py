@@ -1,0 +1,305 @@
+"""The NARX estimator (thesis eq. 3.27): y(t) = f(y(t−1 … t−n_y), u(t−1 … t−n_u)).
+
+Trained open loop (series-parallel: measured past outputs as regressors), run closed loop
+(parallel: its own past outputs) by :meth:`NARX.simulate`. Delays count samples of the model
+raster with MATLAB's convention (``5`` means lags 1 … 5, as ``narxnet(1:5, 1:5)``); a list
+gives the lags of every input explicitly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from o2diag._estimator import ParamsMixin
+from o2diag.exceptions import NotFittedError, ParameterError
+from o2diag.ident._data import FloatArray, Segments, as_segments, tapped_delays
+from o2diag.narx.network import Network, nguyen_widrow
+from o2diag.narx.trainers import TRAINERS, TrainingHistory, train
+from o2diag.prep.segments import block_split_indices
+
+__all__ = ["NARX"]
+
+
+def _lags(value: int | Sequence[int], what: str) -> list[int]:
+    if isinstance(value, int | np.integer):
+        if value < 1:
+            raise ParameterError(f"{what} = {value} must be ≥ 1 (lags 1 … {what})")
+        return list(range(1, int(value) + 1))
+    lags = [int(v) for v in value]
+    if not lags or min(lags) < 1 or len(set(lags)) != len(lags):
+        raise ParameterError(f"{what} {list(value)!r} must be distinct lags ≥ 1")
+    return sorted(lags)
+
+
+class NARX(ParamsMixin):
+    """NARX network with tapped delay lines, trained open loop, simulated closed loop.
+
+    Parameters
+    ----------
+    input_delays : int, or a list of lags, or a list of those per input
+        Lags of the inputs in samples (``5`` = 1 … 5).
+    output_delays : int or list of lags
+        Feedback lags of the output.
+    hidden : tuple of int
+        Neurons per hidden layer (the thesis's Model 28: (8, 8)).
+    activation : str
+        Hidden-layer activation: ``"tanh"``, ``"sigmoid"``, ``"relu"`` or ``"linear"``.
+    trainer : str
+        ``"lm"``, ``"br"``, ``"scg"`` or ``"gdx"`` (MATLAB's trainlm, trainbr, trainscg,
+        traingdx).
+    epochs : int
+        Largest number of epochs.
+    max_fail : int
+        Validation failures before stopping (``br`` ignores validation, as trainbr).
+    learning_rate : float
+        ``gdx`` only.
+    division : str
+        ``"block"``: per segment, contiguous 70 / 15 / 15 % train / validation / test (the
+        thesis's divideblock); ``"none"``: everything trains (explicit validation data may
+        be given to :meth:`fit`).
+    scaling_range : tuple of float
+        Min-max target range (thesis eq. 4.5: (0, 1); MATLAB's mapminmax: (−1, 1)).
+    restarts : int
+        Trainings from different initial weights; the one with the smallest closed-loop
+        simulation error on the training data is kept.
+    random_state : int
+        Seed of the initial weights.
+
+    Attributes
+    ----------
+    theta_ : array
+        The network's weights.
+    network_ : Network
+    history_ : TrainingHistory
+        Of the kept restart.
+    scale_min_, scale_max_ : arrays
+        Min-max scaling of [inputs …, output], fitted on the training blocks.
+    metrics_ : dict
+        Open-loop R and MSE (scaled) on train / validation / test.
+    """
+
+    def __init__(self, input_delays: int | Sequence[Any] = 5,
+                 output_delays: int | Sequence[int] = 5, hidden: tuple[int, ...] = (8, 8),
+                 activation: str = "tanh", trainer: str = "lm", epochs: int = 1000,
+                 max_fail: int = 6, learning_rate: float = 0.01, division: str = "block",
+                 scaling_range: tuple[float, float] = (0.0, 1.0), restarts: int = 1,
+                 random_state: int = 0):
+        self.input_delays = input_delays
+        self.output_delays = output_delays
+        self.hidden = hidden
+        self.activation = activation
+        self.trainer = trainer
+        self.epochs = epochs
+        self.max_fail = max_fail
+        self.learning_rate = learning_rate
+        self.division = division
+        self.scaling_range = scaling_range
+        self.restarts = restarts
+        self.random_state = random_state
+
+    # --- structure ---------------------------------------------------------------------
+    def _input_lags(self, n_inputs: int) -> list[list[int]]:
+        spec = self.input_delays
+        if isinstance(spec, int | np.integer):
+            return [_lags(spec, "input_delays")] * n_inputs
+        items = list(spec)
+        if items and all(isinstance(v, int | np.integer) for v in items):
+            return [_lags(items, "input_delays")] * n_inputs
+        if len(items) != n_inputs:
+            raise ParameterError(f"input_delays has {len(items)} entries for {n_inputs} inputs")
+        return [_lags(v, f"input_delays[{j}]") for j, v in enumerate(items)]
+
+    @property
+    def max_lag_(self) -> int:
+        """Largest lag: the length of the initial window of :meth:`simulate`. [samples]"""
+        self._check_fitted()
+        return int(max(self.output_lags_ + [lag for lj in self.input_lags_ for lag in lj]))
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "theta_"):
+            raise NotFittedError("this NARX is not fitted yet; call fit(U, y) first")
+
+    def _scale(self, segs: Segments) -> Segments:
+        lo, hi = self.scale_min_, self.scale_max_
+        a, b = self.scaling_range
+        span = np.where(hi > lo, hi - lo, 1.0)
+        out = []
+        for u, y in segs:
+            us = a + (b - a) * (u - lo[:-1]) / span[:-1]
+            ys = a + (b - a) * (y - lo[-1]) / span[-1]
+            out.append((us, ys))
+        return out
+
+    def _unscale_y(self, y: FloatArray) -> FloatArray:
+        a, b = self.scaling_range
+        lo, hi = self.scale_min_[-1], self.scale_max_[-1]
+        span = hi - lo if hi > lo else 1.0
+        return lo + (y - a) * span / (b - a)
+
+    def _regressors(self, segs: Segments) -> list[tuple[FloatArray, FloatArray]]:
+        return [tapped_delays(u, y, self.output_lags_, self.input_lags_) for u, y in segs]
+
+    # --- training ----------------------------------------------------------------------
+    def fit(self, U: ArrayLike | Sequence[ArrayLike], y: ArrayLike | Sequence[ArrayLike],
+            U_val: ArrayLike | Sequence[ArrayLike] | None = None,
+            y_val: ArrayLike | Sequence[ArrayLike] | None = None) -> NARX:
+        """Train open loop (series-parallel).
+
+        Parameters
+        ----------
+        U : array (n_samples, n_inputs) or a list of segments
+            Inputs.
+        y : array (n_samples,) or a list of segments
+            Measured output.
+        U_val, y_val : arrays or lists, optional
+            Explicit validation data (with ``division="none"``).
+        """
+        if self.trainer not in TRAINERS:
+            raise ParameterError(f"trainer {self.trainer!r} must be one of "
+                                 f"{', '.join(TRAINERS)}")
+        if self.division not in ("block", "none"):
+            raise ParameterError(f"division {self.division!r} must be 'block' or 'none'")
+        if self.restarts < 1:
+            raise ParameterError(f"restarts = {self.restarts} must be ≥ 1")
+        segs = as_segments(U, y)
+        n_inputs = segs[0][0].shape[1]
+        self.output_lags_ = _lags(self.output_delays, "output_delays")
+        self.input_lags_ = self._input_lags(n_inputs)
+        self.n_features_in_ = n_inputs
+        # per segment: contiguous train / validation / test blocks of the regression rows
+        raw_rows = [tapped_delays(u, t, self.output_lags_, self.input_lags_)[0].shape[0]
+                    for u, t in segs]
+        fractions = (0.7, 0.15, 0.15) if self.division == "block" else (1.0, 0.0, 0.0)
+        splits = [block_split_indices(n, fractions) for n in raw_rows]
+        start = max(self.output_lags_ + [lag for lj in self.input_lags_ for lag in lj])
+        train_samples = np.vstack([np.column_stack([u, t])[start: start + s[0].stop]
+                                   for (u, t), s in zip(segs, splits, strict=True)
+                                   if s[0].stop > 0])
+        self.scale_min_ = np.nanmin(train_samples, axis=0)
+        self.scale_max_ = np.nanmax(train_samples, axis=0)
+        scaled = self._scale(segs)
+        parts = self._regressors(scaled)
+        pick = {name: [] for name in ("train", "val", "test")}  # type: dict[str, list[Any]]
+        for (phi, tgt), sl in zip(parts, splits, strict=True):
+            for name, s in zip(("train", "val", "test"), sl, strict=True):
+                pick[name].append((phi[s], tgt[s]))
+        data = {k: (np.vstack([p for p, _ in v]), np.concatenate([t for _, t in v]))
+                for k, v in pick.items()}
+        if U_val is not None and y_val is not None:
+            val_segs = self._scale(as_segments(U_val, y_val))
+            vparts = self._regressors(val_segs)
+            data["val"] = (np.vstack([p for p, _ in vparts]),
+                           np.concatenate([t for _, t in vparts]))
+        x_tr, t_tr = data["train"]
+        if x_tr.shape[0] < 10:
+            raise ParameterError(f"only {x_tr.shape[0]} training rows; more data or shorter "
+                                 "delays are needed")
+        net = Network(x_tr.shape[1], tuple(int(h) for h in self.hidden), self.activation)
+        x_v, t_v = data["val"]
+        rng = np.random.default_rng(self.random_state)
+        best: tuple[float, FloatArray, TrainingHistory] | None = None
+        train_scaled = [(u[: start + s[0].stop], t[: start + s[0].stop])
+                        for (u, t), s in zip(scaled, splits, strict=True) if s[0].stop > 0]
+        for _ in range(self.restarts):
+            theta0 = nguyen_widrow(net, rng)
+            theta, hist = train(self.trainer, theta0, net.forward, net.jacobian, x_tr, t_tr,
+                                x_v if t_v.size else None, t_v if t_v.size else None,
+                                self.epochs, self.max_fail, self.learning_rate)
+            self.theta_, self.network_ = theta, net
+            sim_err = self._simulation_error(train_scaled)
+            if best is None or sim_err < best[0]:
+                best = (sim_err, theta, hist)
+        assert best is not None
+        self.theta_, self.history_ = best[1], best[2]
+        self.network_ = net
+        self.metrics_ = {}
+        for name, (xs, ts) in data.items():
+            if ts.size:
+                pred = net.forward(self.theta_, xs)
+                r = float(np.corrcoef(ts, pred)[0, 1]) if ts.size > 2 else float("nan")
+                self.metrics_[name] = {"R": r, "mse": float(np.mean((ts - pred) ** 2)),
+                                       "n": int(ts.size)}
+        return self
+
+    def _simulation_error(self, scaled: Segments) -> float:
+        err, n = 0.0, 0
+        for u, t in scaled:
+            sim = self._simulate_scaled(u, t[: self.max_lag_])
+            err += float(np.sum((sim - t) ** 2))
+            n += t.size
+        return err / max(n, 1) if np.isfinite(err) else float("inf")
+
+    def _simulate_scaled(self, u: FloatArray, y_init: FloatArray) -> FloatArray:
+        from o2diag.narx.closed_loop import ACTIVATION_CODES, simulate_closed
+
+        flat = np.asarray([lag for lj in self.input_lags_ for lag in lj], dtype=np.int64)
+        offsets = np.cumsum([0] + [len(lj) for lj in self.input_lags_]).astype(np.int64)
+        return simulate_closed(self.theta_, np.asarray(self.network_.sizes, dtype=np.int64),
+                               ACTIVATION_CODES[self.activation], np.ascontiguousarray(u),
+                               np.ascontiguousarray(y_init, dtype=np.float64),
+                               np.asarray(self.output_lags_, dtype=np.int64), flat, offsets)
+
+    # --- use ---------------------------------------------------------------------------
+    def predict(self, U: ArrayLike | Sequence[ArrayLike], y: ArrayLike | Sequence[ArrayLike]
+                ) -> FloatArray | list[FloatArray]:
+        """One-step-ahead prediction (open loop) from measured past outputs.
+
+        Parameters
+        ----------
+        U : array (n_samples, n_inputs) or a list of segments
+            Inputs.
+        y : array or a list of segments
+            Measured output; the first ``max_lag_`` samples of each segment are returned as
+            measured.
+        """
+        self._check_fitted()
+        segs = as_segments(U, y)
+        outs = []
+        for (_u, t), (us, ts) in zip(segs, self._scale(segs), strict=True):
+            phi, _ = tapped_delays(us, ts, self.output_lags_, self.input_lags_)
+            pred = t.copy()
+            if phi.shape[0]:
+                pred[t.size - phi.shape[0]:] = self._unscale_y(self.network_.forward(self.theta_,
+                                                                                     phi))
+            outs.append(pred)
+        return outs if isinstance(U, list | tuple) else outs[0]
+
+    def simulate(self, U: ArrayLike | Sequence[ArrayLike],
+                 y_init: ArrayLike | Sequence[ArrayLike]) -> FloatArray | list[FloatArray]:
+        """Closed-loop (parallel) simulation: the network feeds on its own past outputs.
+
+        Parameters
+        ----------
+        U : array (n_samples, n_inputs) or a list of segments
+            Inputs.
+        y_init : array (≥ max_lag_,) or a list of them
+            The first measured outputs of each segment (longer arrays are cut to
+            ``max_lag_``); the result's first ``max_lag_`` samples equal them.
+        """
+        self._check_fitted()
+        multi = isinstance(U, list | tuple)
+        us = list(U) if multi else [U]  # type: ignore[arg-type]
+        inits = list(y_init) if isinstance(y_init, list | tuple) else [y_init]
+        if len(us) != len(inits):
+            raise ParameterError(f"{len(us)} input segment(s) but {len(inits)} initial windows")
+        outs = []
+        k = self.max_lag_
+        for u, yi in zip(us, inits, strict=True):
+            ua = np.asarray(u, dtype=np.float64)
+            ua = ua[:, None] if ua.ndim == 1 else ua
+            y0 = np.asarray(yi, dtype=np.float64).ravel()
+            if y0.size < k:
+                raise ParameterError(f"y_init has {y0.size} samples; the model needs "
+                                     f"max_lag_ = {k}")
+            dummy = np.zeros(ua.shape[0])
+            dummy[:k] = y0[:k]
+            (us_, ys_), = self._scale([(ua, dummy)])
+            sim = self._simulate_scaled(us_, ys_[:k])
+            out = self._unscale_y(sim)
+            out[:k] = y0[:k]
+            outs.append(out)
+        return outs if multi else outs[0]

@@ -1,0 +1,175 @@
+"""Model files ``.o2m`` (DESIGN.md §4): one zip archive holding ``model.json`` and
+``weights.npz``, read in memory (never extracted; ``allow_pickle=False``), written atomically.
+
+Loading never runs code: the JSON is data, the arrays are plain numbers, the archive may hold
+exactly those two members, and every shape is checked against the architecture it declares.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from o2diag import __version__
+from o2diag._files import atomic_path
+from o2diag.exceptions import FileFormatError, ParameterError
+from o2diag.narx.model import NARX
+from o2diag.narx.network import Network
+from o2diag.narx.trainers import TrainingHistory
+
+__all__ = ["FORMAT_VERSION", "load", "save"]
+
+FORMAT_VERSION = 1
+_MEMBERS = {"model.json", "weights.npz"}
+_MAX_MEMBER = 64 * 1024 * 1024
+
+
+def save(model: NARX, path: str | os.PathLike[str], metadata: dict[str, Any] | None = None
+         ) -> Path:
+    """Write a fitted NARX (and the pipeline's metadata) as an ``.o2m`` file, atomically.
+
+    Parameters
+    ----------
+    model : NARX
+        A fitted model.
+    path : path-like
+        Target file.
+    metadata : dict, optional
+        JSON-ready description the pipeline adds: raster, channel names, preprocessing,
+        training ranges, enable configuration, thresholds.
+    """
+    model._check_fitted()
+    doc = {
+        "format": "o2diag-model", "format_version": FORMAT_VERSION,
+        "o2diag_version": __version__, "kind": "narx",
+        "lag_convention": "samples of the raster; k means lags 1..k (MATLAB narxnet)",
+        "params": {k: (list(v) if isinstance(v, tuple) else v)
+                   for k, v in model.get_params().items()},
+        "output_lags": model.output_lags_, "input_lags": model.input_lags_,
+        "sizes": list(model.network_.sizes), "n_features_in": model.n_features_in_,
+        "scaling": {"range": list(model.scaling_range), "min": model.scale_min_.tolist(),
+                    "max": model.scale_max_.tolist()},
+        "training": {"stop": model.history_.stop, "best_epoch": model.history_.best_epoch,
+                     "epochs": len(model.history_.train),
+                     "train": model.history_.train, "validation": model.history_.validation},
+        "metrics": model.metrics_,
+        "metadata": metadata or {},
+    }
+    text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=True)
+    weights = io.BytesIO()
+    np.savez(weights, theta=model.theta_)
+    target = Path(path)
+    with atomic_path(target) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in (("model.json", text.encode()), ("weights.npz", weights.getvalue())):
+            info = zipfile.ZipInfo(name, date_time=(2000, 1, 1, 0, 0, 0))  # reproducible
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, data)
+    return target
+
+
+def _read_members(path: Path) -> dict[str, bytes]:
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise FileFormatError(f"{path}: not an o2diag model file (not a zip archive: {exc})"
+                              ) from None
+    with zf:
+        names = {i.filename for i in zf.infolist()}
+        if names != _MEMBERS:
+            raise FileFormatError(f"{path}: a model file holds exactly model.json and "
+                                  f"weights.npz, found {sorted(names)}")
+        out = {}
+        for info in zf.infolist():
+            if info.file_size > _MAX_MEMBER:
+                raise FileFormatError(f"{path}: member {info.filename} claims "
+                                      f"{info.file_size} bytes")
+            try:
+                out[info.filename] = zf.read(info)
+            except (zipfile.BadZipFile, OSError, EOFError) as exc:
+                raise FileFormatError(f"{path}: member {info.filename} is damaged ({exc})"
+                                      ) from None
+    return out
+
+
+def load(path: str | os.PathLike[str]) -> tuple[NARX, dict[str, Any]]:
+    """Read an ``.o2m`` file: the fitted NARX and the pipeline's metadata.
+
+    Parameters
+    ----------
+    path : path-like
+        The model file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such model file")
+    members = _read_members(path)
+    try:
+        doc = json.loads(members["model.json"].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise FileFormatError(f"{path}: model.json is not valid JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "o2diag-model":
+        raise FileFormatError(f"{path}: model.json is not an o2diag model description")
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise FileFormatError(f"{path}: model format version {doc.get('format_version')!r}; "
+                              f"this o2diag reads version {FORMAT_VERSION}")
+    try:
+        with np.load(io.BytesIO(members["weights.npz"]), allow_pickle=False) as npz:
+            if set(npz.files) != {"theta"}:
+                raise FileFormatError(f"{path}: weights.npz must hold exactly 'theta', holds "
+                                      f"{sorted(npz.files)}")
+            theta = np.asarray(npz["theta"])
+    except FileFormatError:
+        raise
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise FileFormatError(f"{path}: weights.npz is not a plain numeric array file "
+                              f"({exc})") from None
+    if theta.dtype != np.float64 or theta.ndim != 1:
+        raise FileFormatError(f"{path}: theta must be a 1-D float64 array, is "
+                              f"{theta.dtype} {theta.shape}")
+    try:
+        params = dict(doc["params"])
+        if isinstance(params.get("hidden"), list):
+            params["hidden"] = tuple(params["hidden"])
+        if isinstance(params.get("scaling_range"), list):
+            params["scaling_range"] = tuple(params["scaling_range"])
+        model = NARX(**params)
+        sizes = tuple(int(v) for v in doc["sizes"])
+        net = Network(sizes[0], sizes[1:-1], model.activation)
+        if net.sizes != sizes or sizes[-1] != 1:
+            raise FileFormatError(f"{path}: declared layer sizes {sizes} are inconsistent")
+        if theta.size != net.n_parameters:
+            raise FileFormatError(f"{path}: theta has {theta.size} weights, the declared "
+                                  f"architecture {sizes} needs {net.n_parameters}")
+        model.output_lags_ = [int(v) for v in doc["output_lags"]]
+        model.input_lags_ = [[int(v) for v in lj] for lj in doc["input_lags"]]
+        model.n_features_in_ = int(doc["n_features_in"])
+        width = len(model.output_lags_) + sum(len(lj) for lj in model.input_lags_)
+        if width != sizes[0] or len(model.input_lags_) != model.n_features_in_:
+            raise FileFormatError(f"{path}: delay lines ({width} taps) do not match the "
+                                  f"network's {sizes[0]} inputs")
+        lo = np.asarray(doc["scaling"]["min"], dtype=np.float64)
+        hi = np.asarray(doc["scaling"]["max"], dtype=np.float64)
+        if lo.shape != (model.n_features_in_ + 1,) or hi.shape != lo.shape:
+            raise FileFormatError(f"{path}: scaling has {lo.shape} values for "
+                                  f"{model.n_features_in_} inputs + output")
+        model.scale_min_, model.scale_max_ = lo, hi
+        hist = TrainingHistory(train=list(doc["training"]["train"]),
+                               validation=list(doc["training"]["validation"]),
+                               stop=str(doc["training"]["stop"]),
+                               best_epoch=int(doc["training"]["best_epoch"]))
+        model.history_ = hist
+        model.metrics_ = dict(doc["metrics"])
+    except FileFormatError:
+        raise
+    except (KeyError, TypeError, ValueError, ParameterError) as exc:
+        raise FileFormatError(f"{path}: model.json is incomplete or malformed "
+                              f"({type(exc).__name__}: {exc})") from None
+    model.theta_ = theta.copy()
+    model.network_ = net
+    return model, dict(doc.get("metadata", {}))

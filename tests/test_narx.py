@@ -1,0 +1,179 @@
+"""NARX: Jacobian against finite differences, trainers, closed-loop recursion against an
+independent reference, division, restarts, determinism, model files."""
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from o2diag.exceptions import FileFormatError, NotFittedError, ParameterError
+from o2diag.ident import fit_percent
+from o2diag.narx import NARX, Network, load, nguyen_widrow, save
+
+
+def _system(n=3000, seed=0, noise=0.0):
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-1, 1, (n, 2))
+    y = np.zeros(n)
+    for t in range(2, n):
+        y[t] = (0.6 * y[t - 1] + 0.3 * np.tanh(2 * u[t - 1, 0]) + 0.2 * u[t - 2, 1] * u[t - 1, 0]
+                + noise * rng.standard_normal())
+    return u, y
+
+
+@pytest.mark.parametrize("activation", ["tanh", "sigmoid", "relu", "linear"])
+def test_jacobian_matches_finite_differences(activation):
+    rng = np.random.default_rng(1)
+    net = Network(6, (5, 4), activation)
+    theta = nguyen_widrow(net, rng)
+    x = rng.standard_normal((30, 6))
+    y, jac = net.jacobian(theta, x)
+    np.testing.assert_allclose(y, net.forward(theta, x))
+    numeric = np.empty_like(jac)
+    for k in range(theta.size):
+        step = np.zeros_like(theta)
+        step[k] = 1e-6
+        numeric[:, k] = (net.forward(theta + step, x) - net.forward(theta - step, x)) / 2e-6
+    np.testing.assert_allclose(jac, numeric, atol=1e-7)
+
+
+def test_nguyen_widrow_magnitudes():
+    net = Network(10, (8, 8))
+    theta = nguyen_widrow(net, np.random.default_rng(0))
+    (w1, b1), (w2, _), _ = net.unpack(theta)
+    np.testing.assert_allclose(np.linalg.norm(w1, axis=1), 0.7 * 8 ** (1 / 10))
+    np.testing.assert_allclose(np.linalg.norm(w2, axis=1), 0.7 * 8 ** (1 / 8))
+    assert np.all(np.abs(b1) <= 0.7 * 8 ** (1 / 10) + 1e-12)
+
+
+@pytest.mark.parametrize(("trainer", "floor"), [("lm", 90.0), ("br", 90.0), ("scg", 70.0),
+                                                ("gdx", 15.0)])  # gdx is the weakest (Table 4.8)
+def test_trainers_learn_a_known_nonlinear_system(trainer, floor):
+    u, y = _system(noise=0.005)
+    model = NARX(2, 2, (6,), trainer=trainer, epochs=300 if trainer != "gdx" else 1500,
+                 learning_rate=0.2).fit(u, y)
+    hist = model.history_
+    assert hist.train[-1] < hist.train[0]
+    assert fit_percent(y, model.simulate(u, y[:2])) > floor
+    assert fit_percent(y, model.predict(u, y)) > floor
+    assert set(model.metrics_) == {"train", "val", "test"}
+    if trainer == "br":
+        assert 1 < hist.gamma < model.network_.n_parameters  # effective parameters
+
+
+def test_lm_validation_stop_keeps_the_best_weights():
+    u, y = _system(noise=0.05)
+    model = NARX(3, 3, (12,), epochs=500, max_fail=3).fit(u, y)
+    hist = model.history_
+    assert hist.stop.startswith("validation stop")
+    best = hist.best_epoch
+    assert hist.validation[best - 1] == min(hist.validation)
+    assert len(hist.validation) == best + 3
+
+
+def test_closed_loop_recursion_matches_an_independent_loop():
+    u, y = _system(n=600)
+    model = NARX([1, 2], [1, 3], (5, 4), epochs=20).fit(u, y)
+    sim = model.simulate(u, y[:3])
+    # reference: scale, recurse with the network's own forward pass in Python, unscale
+    lo, hi = model.scale_min_, model.scale_max_
+    us = (u - lo[:2]) / (hi[:2] - lo[:2])
+    ys = list((y[:3] - lo[2]) / (hi[2] - lo[2]))
+    for t in range(3, u.shape[0]):
+        reg = [ys[t - 1], ys[t - 3]] + [us[t - lag, j] for j in range(2) for lag in (1, 2)]
+        ys.append(model.network_.forward(model.theta_, np.array([reg]))[0])
+    ref = lo[2] + np.array(ys) * (hi[2] - lo[2])
+    ref[:3] = y[:3]
+    np.testing.assert_allclose(sim, ref, rtol=1e-10, atol=1e-12)
+
+
+def test_segments_division_and_restarts():
+    u, y = _system(n=3000)
+    segs_u, segs_y = [u[:1500], u[1500:]], [y[:1500], y[1500:]]
+    m = NARX(2, 2, (5,), epochs=30).fit(segs_u, segs_y)
+    rows = 1500 - 2
+    assert m.metrics_["train"]["n"] == 2 * round(0.7 * rows)
+    sims = m.simulate(segs_u, [segs_y[0][:2], segs_y[1][:5]])
+    assert [s.size for s in sims] == [1500, 1500]
+    np.testing.assert_array_equal(sims[1][:2], segs_y[1][:2])
+    one = NARX(2, 2, (5,), epochs=30, restarts=1).fit(u, y)
+    three = NARX(2, 2, (5,), epochs=30, restarts=3).fit(u, y)
+    err = [np.mean((y - mod.simulate(u, y[:2])) ** 2) for mod in (one, three)]
+    assert err[1] <= err[0] * (1 + 1e-9)
+
+
+def test_determinism_and_contract():
+    u, y = _system(n=800)
+    a = NARX(2, 2, (4,), epochs=15, random_state=3).fit(u, y)
+    b = NARX(**a.get_params()).fit(u, y)
+    np.testing.assert_array_equal(a.theta_, b.theta_)
+    c = NARX(2, 2, (4,), epochs=15, random_state=4).fit(u, y)
+    assert not np.array_equal(a.theta_, c.theta_)
+    with pytest.raises(NotFittedError):
+        NARX().simulate(u, y[:5])
+    with pytest.raises(ParameterError, match="trainer 'adam'"):
+        NARX(trainer="adam").fit(u, y)
+    with pytest.raises(ParameterError, match="y_init has 1 samples"):
+        a.simulate(u, y[:1])
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    u, y = _system(n=800)
+    model = NARX(2, 3, (4, 3), epochs=15).fit(u, y)
+    path = tmp_path_factory.mktemp("m") / "model.o2m"
+    save(model, path, {"raster": 0.1, "inputs": ["air_mass", "fuel_mass"]})
+    return model, path, u, y
+
+
+def test_model_file_round_trip(saved, tmp_path):
+    model, path, u, y = saved
+    back, meta = load(path)
+    assert meta == {"raster": 0.1, "inputs": ["air_mass", "fuel_mass"]}
+    np.testing.assert_array_equal(back.theta_, model.theta_)
+    np.testing.assert_array_equal(back.simulate(u, y[:3]), model.simulate(u, y[:3]))
+    again = tmp_path / "again.o2m"
+    save(back, again, meta)
+    assert again.read_bytes() == path.read_bytes()
+
+
+def _rewrite(path, target, members):
+    with zipfile.ZipFile(target, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    return target
+
+
+def test_model_files_that_are_refused(saved, tmp_path):
+    _, path, _, _ = saved
+    with zipfile.ZipFile(path) as zf:
+        good = {n: zf.read(n) for n in zf.namelist()}
+    doc = json.loads(good["model.json"])
+
+    def npz(**arrays):
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+
+    cases = {
+        "json": ({**good, "model.json": b"{not json"}, "not valid JSON"),
+        "extra": ({**good, "../evil.py": b"print(1)"}, "exactly model.json and weights.npz"),
+        "missing": ({"model.json": good["model.json"]}, "exactly model.json"),
+        "version": ({**good, "model.json": json.dumps({**doc, "format_version": 99}).encode()},
+                    "format version 99"),
+        "shape": ({**good, "weights.npz": npz(theta=np.zeros(5))}, "theta has 5 weights"),
+        "object": ({**good, "weights.npz": npz(theta=np.array([{"a": 1}], dtype=object))},
+                   "not a plain numeric array"),
+        "arrays": ({**good, "weights.npz": npz(theta=np.zeros(3), extra=np.zeros(2))},
+                   "exactly 'theta'"),
+    }
+    for name, (members, message) in cases.items():
+        bad = _rewrite(path, tmp_path / f"{name}.o2m", members)
+        with pytest.raises(FileFormatError, match=message):
+            load(bad)
+    (tmp_path / "plain.o2m").write_bytes(b"hello")
+    with pytest.raises(FileFormatError, match="not a zip archive"):
+        load(tmp_path / "plain.o2m")
+    assert not (tmp_path / "evil.py").exists() and not (tmp_path.parent / "evil.py").exists()
