@@ -22,7 +22,7 @@ def _activate(z: float, code: int) -> float:
     return z
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True, boundscheck=False)
 def simulate_closed(theta, sizes, code, u, y_init, output_lags, input_lags,  # type: ignore[no-untyped-def]
                     input_offsets):
     """Simulate one segment on the scaled scale.
@@ -56,12 +56,20 @@ def simulate_closed(theta, sizes, code, u, y_init, output_lags, input_lags,  # t
             n_in = sizes[layer]
             n_out = sizes[layer + 1]
             bias = pos + n_in * n_out
+            last = layer == n_layers - 1
             for o in range(n_out):
                 z = theta[bias + o]
                 row = pos + o * n_in
                 for i in range(n_in):
                     z += theta[row + i] * a[i]
-                b[o] = z if layer == n_layers - 1 else _activate(z, code)
+                b[o] = z
+            if not last:
+                if code == 0:
+                    for o in range(n_out):
+                        b[o] = math.tanh(b[o])
+                else:
+                    for o in range(n_out):
+                        b[o] = _activate(b[o], code)
             pos = bias + n_out
             for o in range(n_out):
                 a[o] = b[o]

@@ -120,17 +120,25 @@ class Network:
                 ders.append(d)
             acts.append(a)
         n = x.shape[0]
-        blocks: list[FloatArray] = []
+        # column-major: each parameter's column is contiguous, written in place, and
+        # BLAS forms JᵀJ from it without a copy
+        jac = np.empty((n, self.n_parameters), order="F")
+        ends = np.cumsum([(a + 1) * b for a, b in zip(self.sizes[:-1], self.sizes[1:],
+                                                      strict=True)])
         delta = np.ones((n, 1))  # d output / d z of the output layer
         for i in range(len(layers) - 1, -1, -1):
             w, _ = layers[i]
             inp = acts[i]
+            n_out, n_in = w.shape
+            pos = int(ends[i]) - (n_in + 1) * n_out
             # d output / d W[j, k] = delta_j · inp_k ; d output / d b_j = delta_j
-            blocks.insert(0, delta)
-            blocks.insert(0, (delta[:, :, None] * inp[:, None, :]).reshape(n, -1))
+            for j in range(n_out):
+                np.multiply(inp, delta[:, j:j + 1], out=jac[:, pos + j * n_in: pos + (j + 1)
+                                                            * n_in])
+            jac[:, pos + n_out * n_in: pos + n_out * (n_in + 1)] = delta
             if i > 0:
                 delta = (delta @ w) * ders[i - 1]
-        return acts[-1][:, 0], np.hstack(blocks)
+        return acts[-1][:, 0], jac
 
 
 def nguyen_widrow(network: Network, rng: np.random.Generator) -> FloatArray:

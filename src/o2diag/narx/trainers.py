@@ -54,6 +54,14 @@ class TrainingHistory:
     gamma: float = float("nan")
 
 
+def gram(jac: FloatArray) -> FloatArray:
+    """JᵀJ by BLAS's symmetric rank-k update (half the work of a general product)."""
+    from scipy.linalg.blas import dsyrk
+
+    upper = dsyrk(1.0, jac, trans=1) if jac.flags.f_contiguous else dsyrk(1.0, jac.T, trans=0)
+    return np.asarray(np.triu(upper) + np.triu(upper, 1).T, dtype=np.float64)
+
+
 def _mse(e: FloatArray) -> float:
     return float(e @ e / max(e.size, 1))
 
@@ -133,11 +141,11 @@ def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
     hist = TrainingHistory()
     val = _Validation(f, xv, tv, max_fail, theta, hist)
     eye = np.eye(theta.size)
-    y, jac = fj(theta, x)
-    e = t - y
-    perf = _mse(e)
+    perf = _mse(t - f(theta, x))
     for epoch in range(1, epochs + 1):
-        jj, je = jac.T @ jac, jac.T @ e
+        y, jac = fj(theta, x)  # once per epoch, for the weights the epoch starts from
+        e = t - y
+        jj, je = gram(jac), jac.T @ e
         grad = float(np.linalg.norm(2 * je / t.size))
         hist.gradient.append(grad)
         if grad < min_grad:
@@ -164,8 +172,6 @@ def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
             break
         if val.step(theta, epoch):
             break
-        y, jac = fj(theta, x)
-        e = t - y
     else:
         hist.stop = "epoch limit"
     return val.best, hist
@@ -184,7 +190,7 @@ def _br(theta: FloatArray, fj: ModelJac, x: FloatArray, t: FloatArray,
     beta = 1.0
     alpha = 0.0
     for _epoch in range(1, epochs + 1):
-        jj, je = jac.T @ jac, jac.T @ e
+        jj, je = gram(jac), jac.T @ e
         grad = float(np.linalg.norm(2 * (beta * je - alpha * theta)))
         hist.gradient.append(grad)
         if grad < min_grad:
@@ -210,7 +216,7 @@ def _br(theta: FloatArray, fj: ModelJac, x: FloatArray, t: FloatArray,
             hist.stop = "μ reached its maximum"
             break
         # MacKay's evidence update (Foresee and Hagan, 1997)
-        hessian = 2 * beta * (jac.T @ jac) + 2 * alpha * eye
+        hessian = 2 * beta * gram(jac) + 2 * alpha * eye
         try:
             trace = float(np.trace(np.linalg.inv(hessian)))
         except np.linalg.LinAlgError:
