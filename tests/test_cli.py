@@ -68,3 +68,28 @@ def test_unwritable_output(tmp_path, capsys, monkeypatch, target):
 def test_help_exits_zero(capsys):
     assert main(["--help"]) == 0
     assert "simulate" in capsys.readouterr().out
+
+
+def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
+    import numpy as np
+
+    from o2diag.narx import load
+
+    data = tmp_path / "map.mf4"
+    assert main(["simulate", "--cycle", "steady_map", "--raster", "0.1", "-o", str(data)]) == 0
+    capsys.readouterr()
+    model = tmp_path / "m.o2m"
+    assert main(["train", str(data), "-o", str(model), "--epochs", "20", "--hidden", "4",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["inputs"] == ["air_mass", "fuel_mass", "maf", "rail_pressure",
+                                "lambda_controller"]
+    net, meta = load(model)
+    assert meta["raster"] == 0.1 and meta["inputs"] == result["inputs"]
+    assert set(meta["training_ranges"]) >= {"air_mass", "lambda_sensor", "|dlambda_sensor/dt|"}
+    again, _ = load(model)
+    u = np.zeros((50, 5))
+    np.testing.assert_array_equal(net.simulate(u, np.ones(5)), again.simulate(u, np.ones(5)))
+    assert main(["train", str(data), "-o", str(tmp_path / "m.bin")]) == 2
+    assert main(["train", str(data), "-o", str(model), "--hidden", "x"]) == 2
+    assert main(["train", str(data), "-o", str(model), "--inputs", "air_mass,nope"]) == 2

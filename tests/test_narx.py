@@ -177,3 +177,47 @@ def test_model_files_that_are_refused(saved, tmp_path):
     with pytest.raises(FileFormatError, match="not a zip archive"):
         load(tmp_path / "plain.o2m")
     assert not (tmp_path / "evil.py").exists() and not (tmp_path.parent / "evil.py").exists()
+
+
+def test_recurrent_jacobian_matches_finite_differences_of_the_simulation():
+    from o2diag.ident._data import tapped_delays
+    from o2diag.narx.closed_loop import recurrent_jacobian
+
+    u, y = _system(n=300)
+    m = NARX([1, 2], [1, 3], (4,), epochs=10).fit(u, y)
+    (us, ys), = m._scale([(u, y)])
+    k = m.max_lag_
+    sim = m._simulate_scaled(us, ys[:k])
+    phi, _ = tapped_delays(us, sim, m.output_lags_, m.input_lags_)
+    _, direct, dx = m.network_.jacobians(m.theta_, phi)
+    jac = recurrent_jacobian(np.ascontiguousarray(direct), np.ascontiguousarray(dx[:, :2]),
+                             np.asarray(m.output_lags_), k)
+    theta = m.theta_.copy()
+    numeric = np.empty_like(jac)
+    for p in range(theta.size):
+        step = np.zeros_like(theta)
+        step[p] = 1e-6
+        m.theta_ = theta + step
+        a = m._simulate_scaled(us, ys[:k])
+        m.theta_ = theta - step
+        b = m._simulate_scaled(us, ys[:k])
+        numeric[:, p] = (a[k:] - b[k:]) / 2e-6
+    m.theta_ = theta
+    np.testing.assert_allclose(jac, numeric, atol=1e-7)
+
+
+def test_closed_loop_training_helps_under_output_noise():
+    rng = np.random.default_rng(0)
+    n = 3000
+    u = rng.uniform(-1, 1, (n, 2))
+    y_true = np.zeros(n)
+    for t in range(2, n):
+        y_true[t] = (0.8 * y_true[t - 1] + 0.3 * np.tanh(2 * u[t - 1, 0])
+                     + 0.2 * u[t - 2, 1] * u[t - 1, 0])
+    y = y_true + 0.05 * rng.standard_normal(n)  # noise on the measured output
+    fits = {}
+    for mode in ("open", "closed"):
+        m = NARX(2, 2, (6,), epochs=100, closed_loop_epochs=30).fit(u, y, mode=mode)
+        fits[mode] = fit_percent(y_true, m.simulate(u, y[:2]))
+    assert fits["closed"] > fits["open"] + 1.0
+    assert m.closed_loop_history_.train[-1] <= m.closed_loop_history_.train[0]

@@ -245,6 +245,54 @@ def linear(
     _print_linear(result)
 
 
+@app.command()
+def train(
+    files: Annotated[list[Path], typer.Argument(help="Training measurements (healthy sensor).")],
+    output_model: Annotated[Path, typer.Option("-o", "--output", help="Model file (.o2m).")],
+    channels: Annotated[Path | None, typer.Option("--channels",
+                                                  help="TOML channel map.")] = None,
+    inputs: Annotated[str | None, typer.Option(
+        help="Comma-separated inputs (default: air_mass, fuel_mass, maf, rail_pressure, "
+             "lambda_controller, those logged).")] = None,
+    delays: Annotated[int, typer.Option(help="Input and feedback delays [samples].")] = 5,
+    hidden: Annotated[str, typer.Option(help="Neurons per hidden layer, e.g. 8,8.")] = "8,8",
+    trainer: Annotated[str, typer.Option(help="lm, br, scg or gdx.")] = "lm",
+    restarts: Annotated[int, typer.Option(help="Initialisations tried.")] = 1,
+    epochs: Annotated[int, typer.Option(help="Largest number of epochs.")] = 1000,
+    raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
+    seed: Annotated[int, typer.Option(help="Seed of the initial weights.")] = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Train the NARX model of the healthy sensor (default: the thesis's Model 28)."""
+    from o2diag.pipeline import train_model
+
+    if output_model.suffix != ".o2m":
+        raise ParameterError(f"{output_model}: a model file ends in .o2m")
+    parent = output_model.parent if str(output_model.parent) else Path(".")
+    if not parent.is_dir():
+        raise ParameterError(f"{output_model}: cannot write, folder {parent} does not exist")
+    try:
+        layers = tuple(int(v) for v in hidden.split(",") if v.strip())
+    except ValueError:
+        raise ParameterError(f"--hidden {hidden!r} must read like 8,8") from None
+    names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
+    result = train_model(files, output_model, channels, raster, names, delays=delays,
+                         hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
+                         random_state=seed)
+    if json_out:
+        _emit_json(result)
+        return
+    m = result["metrics"]
+    typer.echo(f"wrote {result['model']}: inputs {', '.join(result['inputs'])}; open-loop R "
+               f"train / val / test {m['train']['R']:.3f} / "
+               f"{m.get('val', {}).get('R', float('nan')):.3f} / "
+               f"{m.get('test', {}).get('R', float('nan')):.3f}; closed-loop fit on the "
+               f"training data {result['closed_loop_fit_percent_train']:.1f} %; "
+               f"{result['stop']} after {result['epochs']} epochs")
+    for note in result["notes"]:
+        typer.echo(f"note: {note}")
+
+
 def _print_linear(result: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table

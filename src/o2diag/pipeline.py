@@ -20,7 +20,8 @@ from o2diag._files import atomic_path
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.exceptions import ParameterError as O2DiagErrorAlias
 
-__all__ = ["DEMO_SEVERITY", "inspect_file", "linear_tables", "run_demo"]
+__all__ = ["DEMO_SEVERITY", "MODEL28_INPUTS", "inspect_file", "linear_tables", "run_demo",
+           "train_model", "training_data"]
 
 #: Must-detect severities of DESIGN.md §1: ΔT = 0.30 s, k = 3.
 DEMO_SEVERITY = {p: (0.30 if p in DELAY_PATTERNS else 3.0) for p in FAULT_PATTERNS}
@@ -273,3 +274,122 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
             tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         table.write_csv(workdir / "linear.csv")
     return result
+
+
+#: The thesis's NARX inputs (DESIGN.md §2.2).
+MODEL28_INPUTS = ("air_mass", "fuel_mass", "maf", "rail_pressure", "lambda_controller")
+
+
+def training_data(recordings: Sequence[Any], inputs: Sequence[str], output: str,
+                  min_duration: float) -> tuple[list[Any], list[Any], dict[str, Any]]:
+    """Input and output segments where the output is a valid sensor response (no fuel
+    cut-off, sensor ready), with the ranges the model file records.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        On one raster.
+    inputs : sequence of str
+        Input channels.
+    output : str
+        Output channel.
+    min_duration : float
+        Shortest stretch used. [s]
+    """
+    from o2diag.ident.tables import _usable
+
+    us, ys = [], []
+    for rec in recordings:
+        part = _usable(rec, output, min_duration)
+        if part is None:
+            continue
+        for seg in part.segments:
+            us.append(np.column_stack([seg.data[c] for c in inputs]))
+            ys.append(seg.data[output])
+    if not us:
+        raise O2DiagErrorAlias(f"no stretch of {min_duration} s with a valid {output} in the "
+                               "training data")
+    raster = recordings[0].raster
+    allu, ally = np.vstack(us), np.concatenate(ys)
+    slope = np.concatenate([np.abs(np.diff(y)) / raster for y in ys])
+    ranges = {c: [float(np.min(allu[:, j])), float(np.max(allu[:, j]))]
+              for j, c in enumerate(inputs)}
+    ranges[output] = [float(ally.min()), float(ally.max())]
+    ranges[f"|d{output}/dt|"] = [0.0, float(slope.max())]
+    return us, ys, ranges
+
+
+def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any = None,
+                raster: float = 0.1, inputs: Sequence[str] | None = None,
+                output: str = "lambda_sensor", delays: int = 5,
+                hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
+                epochs: int = 1000, random_state: int = 0) -> dict[str, Any]:
+    """Train a NARX of the healthy sensor on measurements and write the model file.
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        Training measurements (the thesis: steady-state map and sweeps).
+    output_path : Path
+        The ``.o2m`` file to write.
+    channel_map : ChannelMap or path-like, optional
+        See :func:`o2diag.io.load_measurement`.
+    raster : float
+        Model raster T_s. [s]
+    inputs : sequence of str, optional
+        Input channels; default the thesis's (air, fuel, MAF, rail pressure, λ controller),
+        falling back to those the files have.
+    output : str
+        Modelled channel.
+    delays : int
+        Input and feedback delays (lags 1 … delays). [samples]
+    hidden : tuple of int
+        Neurons per hidden layer.
+    trainer : str
+        ``lm``, ``br``, ``scg`` or ``gdx``.
+    restarts : int
+        Initialisations tried; the best closed-loop simulation on training data is kept.
+    epochs : int
+        Largest number of epochs.
+    random_state : int
+        Seed of the initial weights.
+    """
+    from o2diag.ident import fit_percent
+    from o2diag.io import load_measurement
+    from o2diag.narx import NARX, save
+
+    recs = [load_measurement(f, channel_map, raster) for f in files]
+    notes = []
+    wanted = list(inputs) if inputs else list(MODEL28_INPUTS)
+    present = [c for c in wanted if all(c in r.channels for r in recs)]
+    if inputs and present != wanted:
+        missing = sorted(set(wanted) - set(present))
+        raise O2DiagErrorAlias(f"input(s) {missing} not in every training file")
+    if not present:
+        raise O2DiagErrorAlias(f"none of the inputs {wanted} is in the training files")
+    if present != wanted:
+        notes.append(f"inputs {sorted(set(wanted) - set(present))} are not logged; "
+                     f"training on {present}")
+    us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * delays * raster))
+    model = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
+                 random_state=random_state).fit(us, ys)
+    sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
+    fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
+    span = delays * raster
+    notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "
+                 "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
+    metadata = {
+        "raster": raster, "resampling": "zero-phase anti-aliased, linear interpolation",
+        "channel_map": str(channel_map) if channel_map is not None else None,
+        "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
+        "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
+        "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
+                          "excluded": "fuel cut-off, sensor not ready"},
+        "enable": None, "thresholds": None, "notes": notes,
+    }
+    save(model, output_path, metadata)
+    return {"model": str(output_path), "inputs": present, "output": output,
+            "delays": delays, "hidden": list(hidden), "trainer": trainer,
+            "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
+            "stop": model.history_.stop, "epochs": len(model.history_.train),
+            "notes": notes}

@@ -75,3 +75,23 @@ def simulate_closed(theta, sizes, code, u, y_init, output_lags, input_lags,  # t
                 a[o] = b[o]
         y[t] = a[0]
     return y
+
+
+@njit(cache=True)
+def recurrent_jacobian(direct, feedback, output_lags, offset):  # type: ignore[no-untyped-def]
+    """Dynamic derivatives through the recursion (real-time recurrent learning).
+
+    ``direct`` (n_rows, n_par): d f / d θ at each simulated step; ``feedback`` (n_rows,
+    n_output_lags): d f / d ŷ(t − l); row r is step ``offset + r`` of the segment, earlier
+    steps are the measured initial window (zero sensitivity). Returns d ŷ / d θ per row.
+    """
+    n_rows, n_par = direct.shape
+    total = direct.copy()
+    for r in range(n_rows):
+        for q in range(output_lags.size):
+            back = r - output_lags[q]
+            if back >= 0:
+                g = feedback[r, q]
+                for p in range(n_par):
+                    total[r, p] += g * total[back, p]
+    return total

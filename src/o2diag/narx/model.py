@@ -68,6 +68,12 @@ class NARX(ParamsMixin):
         simulation error on the training data is kept.
     random_state : int
         Seed of the initial weights.
+    training : str
+        ``"open"`` (series-parallel only) or ``"closed"``: after the open-loop training,
+        Levenberg–Marquardt on the closed-loop simulation error with dynamic derivatives
+        (:mod:`o2diag.narx.closed_training`).
+    closed_loop_epochs : int
+        Largest number of closed-loop epochs.
 
     Attributes
     ----------
@@ -87,7 +93,7 @@ class NARX(ParamsMixin):
                  activation: str = "tanh", trainer: str = "lm", epochs: int = 1000,
                  max_fail: int = 6, learning_rate: float = 0.01, division: str = "block",
                  scaling_range: tuple[float, float] = (0.0, 1.0), restarts: int = 1,
-                 random_state: int = 0):
+                 random_state: int = 0, training: str = "open", closed_loop_epochs: int = 50):
         self.input_delays = input_delays
         self.output_delays = output_delays
         self.hidden = hidden
@@ -100,6 +106,8 @@ class NARX(ParamsMixin):
         self.scaling_range = scaling_range
         self.restarts = restarts
         self.random_state = random_state
+        self.training = training
+        self.closed_loop_epochs = closed_loop_epochs
 
     # --- structure ---------------------------------------------------------------------
     def _input_lags(self, n_inputs: int) -> list[list[int]]:
@@ -146,8 +154,9 @@ class NARX(ParamsMixin):
     # --- training ----------------------------------------------------------------------
     def fit(self, U: ArrayLike | Sequence[ArrayLike], y: ArrayLike | Sequence[ArrayLike],
             U_val: ArrayLike | Sequence[ArrayLike] | None = None,
-            y_val: ArrayLike | Sequence[ArrayLike] | None = None) -> NARX:
-        """Train open loop (series-parallel).
+            y_val: ArrayLike | Sequence[ArrayLike] | None = None,
+            mode: str | None = None) -> NARX:
+        """Train open loop (series-parallel), then closed loop when asked.
 
         Parameters
         ----------
@@ -157,7 +166,12 @@ class NARX(ParamsMixin):
             Measured output.
         U_val, y_val : arrays or lists, optional
             Explicit validation data (with ``division="none"``).
+        mode : str, optional
+            ``"open"`` or ``"closed"``; default the constructor's ``training``.
         """
+        mode = mode or self.training
+        if mode not in ("open", "closed"):
+            raise ParameterError(f"training mode {mode!r} must be 'open' or 'closed'")
         if self.trainer not in TRAINERS:
             raise ParameterError(f"trainer {self.trainer!r} must be one of "
                                  f"{', '.join(TRAINERS)}")
@@ -216,6 +230,20 @@ class NARX(ParamsMixin):
         assert best is not None
         self.theta_, self.history_ = best[1], best[2]
         self.network_ = net
+        if mode == "closed":
+            from o2diag.narx.closed_training import train_closed_loop
+
+            k = start
+            val_scaled = [(u[start + s[1].start - k: start + s[1].stop],
+                           t[start + s[1].start - k: start + s[1].stop])
+                          for (u, t), s in zip(scaled, splits, strict=True)
+                          if s[1].stop - s[1].start > k]
+            if U_val is not None and y_val is not None:
+                val_scaled = self._scale(as_segments(U_val, y_val))
+            theta, closed_hist = train_closed_loop(self, train_scaled, val_scaled,
+                                                   self.closed_loop_epochs, self.max_fail)
+            self.theta_ = theta
+            self.closed_loop_history_ = closed_hist
         self.metrics_ = {}
         for name, (xs, ts) in data.items():
             if ts.size:

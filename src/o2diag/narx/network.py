@@ -108,6 +108,21 @@ class Network:
         x : array, shape (n_samples, n_inputs)
             Regressors.
         """
+        y, jac, _ = self.jacobians(theta, x)
+        return y, jac
+
+    def jacobians(self, theta: FloatArray, x: FloatArray
+                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Outputs, d output / d θ and d output / d x (the regressors), the latter for the
+        dynamic derivatives of closed-loop training.
+
+        Parameters
+        ----------
+        theta : array, shape (n_parameters,)
+            The flat weights.
+        x : array, shape (n_samples, n_inputs)
+            Regressors.
+        """
         layers = self.unpack(theta)
         acts, ders = [x], []
         a = x
@@ -138,7 +153,7 @@ class Network:
             jac[:, pos + n_out * n_in: pos + n_out * (n_in + 1)] = delta
             if i > 0:
                 delta = (delta @ w) * ders[i - 1]
-        return acts[-1][:, 0], jac
+        return acts[-1][:, 0], jac, delta @ layers[0][0]
 
 
 def nguyen_widrow(network: Network, rng: np.random.Generator) -> FloatArray:
