@@ -293,6 +293,58 @@ def train(
         typer.echo(f"note: {note}")
 
 
+@app.command()
+def sweep(
+    files: Annotated[list[Path], typer.Argument(help="Training measurements.")],
+    grid: Annotated[str, typer.Option(help="'thesis' (Table 4.8) or a TOML grid file.")]
+    = "thesis",
+    channels: Annotated[Path | None, typer.Option("--channels",
+                                                  help="TOML channel map.")] = None,
+    inputs: Annotated[str | None, typer.Option(help="Comma-separated inputs.")] = None,
+    epochs: Annotated[int, typer.Option(help="Epoch cap for every trainer.")] = 200,
+    workers: Annotated[int | None, typer.Option(help="Start a local dask cluster.")] = None,
+    scheduler: Annotated[str | None, typer.Option(help="Address of a dask scheduler.")]
+    = None,
+    raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
+    workdir: Annotated[Path | None, typer.Option(help="Also write sweep.json and sweep.csv "
+                                                      "here.")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """The NARX configuration search of thesis Table 4.8, serial or on dask."""
+    from o2diag.pipeline import sweep_models
+
+    if workers is not None and scheduler is not None:
+        raise ParameterError("give --workers or --scheduler, not both")
+    if workdir is not None:
+        workdir.mkdir(parents=True, exist_ok=True)
+    names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
+
+    def bar(items: Iterable[Any]) -> Iterable[Any]:
+        yield from _progress(list(items), "sweep", json_out)
+
+    result = sweep_models(files, grid, channels, raster, names, epochs=epochs,
+                          workers=workers, scheduler=scheduler, workdir=workdir,
+                          progress=None if json_out else bar)
+    if json_out:
+        _emit_json(result)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="NARX search (cf. thesis Table 4.8); closed-loop fit on the test "
+                        "blocks")
+    for col in ("#", "R train", "R val", "R test", "MSE", "delay", "hidden", "LR", "trainer",
+                "sim fit %", "epochs", "s"):
+        table.add_column(col)
+    for r in result["rows"]:
+        table.add_row(str(r["number"]), f"{r['r_train']:.3f}", f"{r['r_validation']:.3f}",
+                      f"{r['r_test']:.3f}", f"{r['mse']:.4f}", str(r["delay"]),
+                      "-".join(str(h) for h in r["hidden"]), f"{r['learning_rate']:g}",
+                      r["trainer"], f"{r['closed_loop_fit_test']:.1f}", str(r["epochs"]),
+                      f"{r['seconds']:.1f}")
+    Console().print(table)
+
+
 def _print_linear(result: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table

@@ -20,8 +20,17 @@ from o2diag._files import atomic_path
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.exceptions import ParameterError as O2DiagErrorAlias
 
-__all__ = ["DEMO_SEVERITY", "MODEL28_INPUTS", "inspect_file", "linear_tables", "run_demo",
-           "train_model", "training_data"]
+__all__ = [
+    "DEMO_SEVERITY",
+    "MODEL28_INPUTS",
+    "inspect_file",
+    "linear_tables",
+    "load_grid",
+    "run_demo",
+    "sweep_models",
+    "train_model",
+    "training_data",
+]
 
 #: Must-detect severities of DESIGN.md §1: ΔT = 0.30 s, k = 3.
 DEMO_SEVERITY = {p: (0.30 if p in DELAY_PATTERNS else 3.0) for p in FAULT_PATTERNS}
@@ -393,3 +402,97 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "stop": model.history_.stop, "epochs": len(model.history_.train),
             "notes": notes}
+
+
+def load_grid(spec: str) -> list[Any]:
+    """``"thesis"`` (Table 4.8) or a TOML file of ``[[config]]`` tables with ``number``,
+    ``delay``, ``hidden`` (list), ``trainer`` and optionally ``learning_rate``.
+
+    Parameters
+    ----------
+    spec : str
+        The preset name or the file.
+    """
+    import tomllib
+
+    from o2diag.narx.sweep import THESIS_GRID, SweepConfig
+
+    if spec == "thesis":
+        return list(THESIS_GRID)
+    try:
+        data = tomllib.loads(Path(spec).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise O2DiagErrorAlias(f"{spec}: cannot read the grid ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise O2DiagErrorAlias(f"{spec}: not valid TOML ({exc})") from None
+    configs = []
+    for i, entry in enumerate(data.get("config", []), start=1):
+        try:
+            configs.append(SweepConfig(int(entry.get("number", i)), int(entry["delay"]),
+                                       tuple(int(h) for h in entry["hidden"]),
+                                       float(entry.get("learning_rate", 0.01)),
+                                       str(entry["trainer"])))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise O2DiagErrorAlias(f"{spec}: [[config]] {i} needs delay, hidden and trainer "
+                                   f"({exc})") from None
+    if not configs:
+        raise O2DiagErrorAlias(f"{spec}: no [[config]] table")
+    return configs
+
+
+def sweep_models(files: Sequence[str | Path], grid: str = "thesis", channel_map: Any = None,
+                 raster: float = 0.1, inputs: Sequence[str] | None = None,
+                 output: str = "lambda_sensor", epochs: int = 200, workers: int | None = None,
+                 scheduler: str | None = None, workdir: Path | None = None,
+                 progress: Any = None) -> dict[str, Any]:
+    """Run the NARX configuration search on measurements (thesis Table 4.8).
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        Training measurements.
+    grid : str
+        ``"thesis"`` or a TOML grid file (:func:`load_grid`).
+    channel_map : ChannelMap or path-like, optional
+        See :func:`o2diag.io.load_measurement`.
+    raster : float
+        Model raster T_s. [s]
+    inputs : sequence of str, optional
+        Input channels; default the thesis's, those logged.
+    output : str
+        Modelled channel.
+    epochs : int
+        Epoch cap for every trainer.
+    workers : int, optional
+        Local dask cluster size.
+    scheduler : str, optional
+        Address of an existing dask scheduler.
+    workdir : Path, optional
+        Folder for ``sweep.json`` and ``sweep.csv``.
+    progress : callable, optional
+        Wraps the iteration over finished rows.
+    """
+    from dataclasses import asdict
+
+    from o2diag.io import load_measurement
+    from o2diag.narx.sweep import run_sweep, sweep_csv
+
+    configs = load_grid(grid)
+    recs = [load_measurement(f, channel_map, raster) for f in files]
+    wanted = list(inputs) if inputs else list(MODEL28_INPUTS)
+    present = [c for c in wanted if all(c in r.channels for r in recs)]
+    if not present:
+        raise O2DiagErrorAlias(f"none of the inputs {wanted} is in the files")
+    longest = max(c.delay for c in configs)
+    us, ys, _ = training_data(recs, present, output, max(3.0, 3 * longest * raster))
+    rows = run_sweep(us, ys, configs, epochs=epochs, workers=workers, scheduler=scheduler,
+                     progress=progress)
+    result = {"files": [str(f) for f in files], "inputs": present, "epochs": epochs,
+              "rows": [asdict(r) for r in rows]}
+    if workdir is not None:
+        with atomic_path(workdir / "sweep.json") as tmp:
+            tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n",
+                           encoding="utf-8")
+        with atomic_path(workdir / "sweep.csv") as tmp:
+            tmp.write_text(sweep_csv(rows), encoding="utf-8")
+    return result
