@@ -1,0 +1,88 @@
+"""The controller-input question (DESIGN.md §2.2): does the residual still react to sensor
+faults when the λ controller output (a function of the measured λ) is a model input?
+
+Run: ``python3 benchmarks/controller_input.py``. Trains three NARX models (delays 5/5,
+hidden 8-8, LM, open loop then closed loop) on simulated healthy mapping data (3 steady-state
+maps + 3 sweeps), then simulates WLTC trips with a healthy sensor and with symmetric delay
+(ΔT = 0.1, 0.2, 0.3 s) and slow (k = 2, 3) faults, and prints the residual r = λ − λ̂
+(closed-loop, on valid stretches) per model:
+
+- A: air, fuel (after the λ correction), MAF, rail pressure, λ controller (the thesis's set);
+- B: A without the λ controller;
+- C: B with the fuel mass before the correction (fuel_mass / lambda_controller).
+
+Sensitivity = rise of the residual's RMS over the healthy trip's, per 0.1 s of ΔT and per
+unit of k, relative to the healthy RMS (dimensionless).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from o2diag.io import load_measurement, write_recording
+from o2diag.narx import NARX
+from o2diag.pipeline import training_data
+from o2diag.recording import Recording, Segment
+from o2diag.sim import Fault, simulate
+
+SETS = {
+    "A (thesis: with λ controller)": ["air_mass", "fuel_mass", "maf", "rail_pressure",
+                                      "lambda_controller"],
+    "B (without λ controller)": ["air_mass", "fuel_mass", "maf", "rail_pressure"],
+    "C (fuel before correction, no controller)": ["air_mass", "fuel_base", "maf",
+                                                  "rail_pressure"],
+}
+FAULTS = [None, Fault("symmetric_delay", 0.1), Fault("symmetric_delay", 0.2),
+          Fault("symmetric_delay", 0.3), Fault("symmetric_slow", 2.0),
+          Fault("symmetric_slow", 3.0)]
+
+
+def _with_base_fuel(rec: Recording) -> Recording:
+    segs = [Segment(s.time, {**s.data, "fuel_base": s.data["fuel_mass"]
+                             / np.maximum(s.data["lambda_controller"], 1e-6)})
+            for s in rec.segments]
+    return Recording(segs, {**rec.units, "fuel_base": "mg/stroke"}, rec.metadata, rec.raster)
+
+
+def _load(folder: Path, name: str, rec: Recording) -> Recording:
+    path = folder / f"{name}.mf4"
+    write_recording(rec, path)
+    return _with_base_fuel(load_measurement(path, raster=0.1))
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        train = [_load(folder, f"map{i}", simulate("steady_map", random_state=i))
+                 for i in range(3)]
+        train += [_load(folder, f"sweep{i}", simulate("sweep", random_state=10 + i))
+                  for i in range(3)]
+        trips = {None if f is None else (f.pattern, f.severity):
+                 _load(folder, f"t{i}", simulate("wltc", fault=f, random_state=99))
+                 for i, f in enumerate(FAULTS)}
+    print("command: python3 benchmarks/controller_input.py")
+    for label, inputs in SETS.items():
+        us, ys, _ = training_data(train, inputs, "lambda_sensor", 3.0)
+        model = NARX(5, 5, (8, 8), epochs=150, training="closed", closed_loop_epochs=20,
+                     random_state=0).fit(us, ys)
+        rms = {}
+        for key, rec in trips.items():
+            tu, ty, _ = training_data([rec], inputs, "lambda_sensor", 3.0)
+            sims = model.simulate(tu, [y[:5] for y in ty])
+            r = np.concatenate([(y - s)[5:] for y, s in zip(ty, sims, strict=True)])
+            rms[key] = float(np.sqrt(np.mean(r ** 2)))
+        base = rms[None]
+        d = [(rms[("symmetric_delay", dt)] - base) / base / (dt / 0.1) for dt in (0.1, 0.2, 0.3)]
+        k = [(rms[("symmetric_slow", kk)] - base) / base / (kk - 1) for kk in (2.0, 3.0)]
+        print(f"{label}: healthy residual RMS {base:.4f}; RMS with ΔT 0.1/0.2/0.3 s "
+              f"{rms[('symmetric_delay', 0.1)]:.4f}/{rms[('symmetric_delay', 0.2)]:.4f}/"
+              f"{rms[('symmetric_delay', 0.3)]:.4f}, with k 2/3 "
+              f"{rms[('symmetric_slow', 2.0)]:.4f}/{rms[('symmetric_slow', 3.0)]:.4f}; "
+              f"sensitivity per 0.1 s ΔT {np.mean(d):+.2f}, per unit k {np.mean(k):+.2f}")
+
+
+if __name__ == "__main__":
+    main()
