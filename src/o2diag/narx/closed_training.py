@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.ident._data import tapped_delays
-from o2diag.narx.trainers import TrainingHistory, gram
+from o2diag.narx.trainers import TrainingHistory, gram, lm_step
 
 __all__ = ["train_closed_loop"]
 
@@ -58,7 +58,7 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
     k = model.max_lag_  # type: ignore[attr-defined]
     theta = model.theta_.copy()  # type: ignore[attr-defined]
     hist = TrainingHistory()
-    mu, mu_dec, mu_inc, mu_max = 1e-3, 0.1, 10.0, 1e10
+    mu, mu_max = 1e-3, 1e10
     sims = _simulate_all(model, theta, train, k)
     perf = _error(sims, train, k)
     best, best_val, fails = theta.copy(), _error(_simulate_all(model, theta, validation, k),
@@ -77,20 +77,13 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
         jac, e = np.vstack(blocks), np.concatenate(errors)
         jj, je = gram(np.asfortranarray(jac)), jac.T @ e
         hist.gradient.append(float(np.linalg.norm(2 * je / e.size)))
-        eye = np.eye(theta.size)
-        while mu <= mu_max:
-            try:
-                trial = theta + np.linalg.solve(jj + mu * eye, je)
-            except np.linalg.LinAlgError:
-                mu *= mu_inc
-                continue
+        def evaluate(trial: FloatArray) -> tuple[float, list[FloatArray]]:
             trial_sims = _simulate_all(model, trial, train, k)
-            trial_perf = _error(trial_sims, train, k)
-            if trial_perf < perf:
-                theta, sims, perf = trial, trial_sims, trial_perf
-                mu *= mu_dec
-                break
-            mu *= mu_inc
+            return _error(trial_sims, train, k), trial_sims
+
+        theta, perf, mu, accepted = lm_step(jj, je, theta, perf, mu, evaluate)
+        if accepted is not None:
+            sims = accepted
         hist.train.append(perf)
         hist.mu_or_lr.append(mu)
         if mu > mu_max:

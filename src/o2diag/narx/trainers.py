@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +61,30 @@ def gram(jac: FloatArray) -> FloatArray:
 
     upper = dsyrk(1.0, jac, trans=1) if jac.flags.f_contiguous else dsyrk(1.0, jac.T, trans=0)
     return np.asarray(np.triu(upper) + np.triu(upper, 1).T, dtype=np.float64)
+
+
+def lm_step(jj: FloatArray, je: FloatArray, theta: FloatArray, perf: float, mu: float,
+            evaluate: Callable[[FloatArray], tuple[float, Any]], mu_dec: float = 0.1,
+            mu_inc: float = 10.0, mu_max: float = 1e10
+            ) -> tuple[FloatArray, float, float, Any]:
+    """One Levenberg–Marquardt step with MATLAB's μ schedule: solve (JᵀJ + μI)Δ = Jᵀe, accept
+    θ + Δ and lower μ if ``evaluate`` reports a smaller performance, else raise μ and retry.
+
+    Returns (θ, performance, μ, what ``evaluate`` returned for the accepted θ, or None); μ
+    above ``mu_max`` means no step was found.
+    """
+    eye = np.eye(theta.size)
+    while mu <= mu_max:
+        try:
+            trial = theta + np.linalg.solve(jj + mu * eye, je)
+        except np.linalg.LinAlgError:
+            mu *= mu_inc
+            continue
+        trial_perf, extra = evaluate(trial)
+        if trial_perf < perf:
+            return trial, trial_perf, mu * mu_dec, extra
+        mu *= mu_inc
+    return theta, perf, mu, None
 
 
 def _mse(e: FloatArray) -> float:
@@ -137,10 +162,9 @@ class _Validation:
 def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
         xv: FloatArray | None, tv: FloatArray | None, epochs: int, max_fail: int,
         _lr: float) -> tuple[FloatArray, TrainingHistory]:
-    mu, mu_dec, mu_inc, mu_max, min_grad = 1e-3, 0.1, 10.0, 1e10, 1e-7
+    mu, mu_max, min_grad = 1e-3, 1e10, 1e-7
     hist = TrainingHistory()
     val = _Validation(f, xv, tv, max_fail, theta, hist)
-    eye = np.eye(theta.size)
     perf = _mse(t - f(theta, x))
     for epoch in range(1, epochs + 1):
         y, jac = fj(theta, x)  # once per epoch, for the weights the epoch starts from
@@ -151,20 +175,8 @@ def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
         if grad < min_grad:
             hist.stop = "minimum gradient reached"
             break
-        while mu <= mu_max:
-            try:
-                step = np.linalg.solve(jj + mu * eye, je)
-            except np.linalg.LinAlgError:
-                mu *= mu_inc
-                continue
-            trial = theta + step
-            e_trial = t - f(trial, x)
-            p_trial = _mse(e_trial)
-            if p_trial < perf:
-                theta, perf = trial, p_trial
-                mu *= mu_dec
-                break
-            mu *= mu_inc
+        theta, perf, mu, _ = lm_step(jj, je, theta, perf, mu,
+                                     lambda trial: (_mse(t - f(trial, x)), None))
         hist.train.append(perf)
         hist.mu_or_lr.append(mu)
         if mu > mu_max:
