@@ -80,7 +80,9 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
     capsys.readouterr()
     model = tmp_path / "m.o2m"
     assert main(["train", str(data), "-o", str(model), "--epochs", "20", "--hidden", "4",
-                 "--json"]) == 0
+                 "--json", "--plots", str(tmp_path / "plots")]) == 0
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {"narx_blocks.png",
+                                                                 "narx_regression.png"}
     result = json.loads(capsys.readouterr().out)
     assert result["inputs"] == ["air_mass", "fuel_mass", "maf", "rail_pressure",
                                 "lambda_controller"]

@@ -261,6 +261,10 @@ def train(
     epochs: Annotated[int, typer.Option(help="Largest number of epochs.")] = 1000,
     raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the initial weights.")] = 0,
+    closed_loop: Annotated[bool, typer.Option(help="Fine-tune on the closed-loop simulation "
+                                                   "error after the open-loop training.")]
+    = False,
+    plots: Annotated[Path | None, typer.Option(help="Folder for Figs 4.18–4.20.")] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Train the NARX model of the healthy sensor (default: the thesis's Model 28)."""
@@ -276,9 +280,12 @@ def train(
     except ValueError:
         raise ParameterError(f"--hidden {hidden!r} must read like 8,8") from None
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
+    if plots is not None:
+        plots.mkdir(parents=True, exist_ok=True)
     result = train_model(files, output_model, channels, raster, names, delays=delays,
                          hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
-                         random_state=seed)
+                         random_state=seed, training="closed" if closed_loop else "open",
+                         plots=plots)
     if json_out:
         _emit_json(result)
         return

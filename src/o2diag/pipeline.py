@@ -332,7 +332,8 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                 raster: float = 0.1, inputs: Sequence[str] | None = None,
                 output: str = "lambda_sensor", delays: int = 5,
                 hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
-                epochs: int = 1000, random_state: int = 0) -> dict[str, Any]:
+                epochs: int = 1000, random_state: int = 0, training: str = "open",
+                plots: Path | None = None) -> dict[str, Any]:
     """Train a NARX of the healthy sensor on measurements and write the model file.
 
     Parameters
@@ -362,6 +363,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         Largest number of epochs.
     random_state : int
         Seed of the initial weights.
+    training : str
+        ``"open"`` or ``"closed"`` (closed-loop fine-tuning after the open-loop training).
+    plots : Path, optional
+        Folder for Figs 4.18–4.20.
     """
     from o2diag.ident import fit_percent
     from o2diag.io import load_measurement
@@ -381,7 +386,22 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                      f"training on {present}")
     us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * delays * raster))
     model = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
-                 random_state=random_state).fit(us, ys)
+                 random_state=random_state, training=training).fit(us, ys)
+    if plots is not None:
+        from o2diag.prep.segments import block_split_indices
+        from o2diag.report.figures import plot_narx_splits, plot_regression
+
+        k = model.max_lag_
+        blocks: dict[str, tuple[list[Any], list[Any]]] = {"train": ([], []), "val": ([], []),
+                                                          "test": ([], [])}
+        for y, p in zip(ys, model.predict(us, ys), strict=True):
+            for name, sl in zip(blocks, block_split_indices(y.size - k), strict=True):
+                blocks[name][0].append(y[k:][sl])
+                blocks[name][1].append(p[k:][sl])
+        splits = {n: (np.concatenate(a), np.concatenate(b)) for n, (a, b) in blocks.items()
+                  if sum(x.size for x in a) > 2}
+        plot_narx_splits(splits, plots / "narx_blocks.png")
+        plot_regression(splits, plots / "narx_regression.png")
     sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
     fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
     span = delays * raster

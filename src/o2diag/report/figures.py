@@ -12,8 +12,8 @@ from o2diag._files import atomic_path
 from o2diag.prep.spectrum import Line, Spectrum
 from o2diag.select.pca import PCAResult
 
-__all__ = ["plot_best_fit", "plot_explained_variance", "plot_loadings", "plot_spectrum",
-           "plot_structure_search"]
+__all__ = ["plot_best_fit", "plot_explained_variance", "plot_loadings", "plot_narx_splits",
+           "plot_regression", "plot_spectrum", "plot_structure_search"]
 
 
 def _figure(width: float = 7.0, height: float = 4.0) -> tuple[Any, Any]:
@@ -185,4 +185,66 @@ def plot_best_fit(time: Any, measured: Any, simulated: dict[str, Any],
     ax.set_ylabel(f"output [{unit}]")
     ax.set_title(f"{title} (cf. thesis Figs 4.8–4.13)", fontsize=9)
     ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_narx_splits(splits: dict[str, tuple[Any, Any]], path: str | os.PathLike[str],
+                     unit: str = "-") -> Path:
+    """Measured output against the NARX's one-step output on each block (thesis Figs
+    4.18–4.19).
+
+    Parameters
+    ----------
+    splits : dict of str to (measured, predicted)
+        Per block (``train``, ``val``, ``test``) the measured and model outputs.
+    path : path-like
+        Target image.
+    unit : str
+        Unit of the output.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 2.6 * len(splits)), layout="constrained")
+    axes = fig.subplots(len(splits), 1, squeeze=False)[:, 0]
+    for ax, (name, (y, p)) in zip(axes, splits.items(), strict=True):
+        ax.plot(y, color="k", lw=0.7, label="measured")
+        ax.plot(p, color="C0", lw=0.7, label="NARX (one step)")
+        ax.set_ylabel(f"{name} [{unit}]")
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("sample")
+    fig.suptitle("NARX response per block (cf. thesis Figs 4.18–4.19)", fontsize=10)
+    return _save(fig, path)
+
+
+def plot_regression(splits: dict[str, tuple[Any, Any]], path: str | os.PathLike[str]) -> Path:
+    """Model output against measured output with the correlation R per block (thesis
+    Fig 4.20).
+
+    Parameters
+    ----------
+    splits : dict of str to (measured, predicted)
+        Per block the measured and model outputs.
+    path : path-like
+        Target image.
+    """
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(3.2 * len(splits), 3.4), layout="constrained")
+    axes = fig.subplots(1, len(splits), squeeze=False)[0]
+    for ax, (name, (y, p)) in zip(axes, splits.items(), strict=True):
+        r = float(np.corrcoef(y, p)[0, 1]) if len(y) > 2 else float("nan")
+        ax.plot(y, p, ".", ms=1.5, alpha=0.5)
+        lo, hi = float(np.min(y)), float(np.max(y))
+        ax.plot([lo, hi], [lo, hi], color="C3", lw=0.8)
+        ax.set_title(f"{name}: R = {r:.3f}", fontsize=9)
+        ax.set_xlabel("measured")
+    axes[0].set_ylabel("NARX output")
+    fig.suptitle("Regression (cf. thesis Fig 4.20)", fontsize=10)
     return _save(fig, path)
