@@ -262,7 +262,30 @@ class NARX(ParamsMixin):
         return err / max(n, 1) if np.isfinite(err) else float("inf")
 
     def _simulate_scaled(self, u: FloatArray, y_init: FloatArray) -> FloatArray:
-        from o2diag.narx.closed_loop import ACTIVATION_CODES, simulate_closed
+        from o2diag.narx.closed_loop import ACTIVATION_CODES, simulate_closed_pre
+
+        k = y_init.size
+        if len(self.network_.sizes) > 2 and u.shape[0] > k:
+            # the first layer's input part does not depend on the feedback: all steps at once
+            (w1, b1) = self.network_.unpack(self.theta_)[0]
+            n = u.shape[0]
+            pre = np.tile(b1, (n - k, 1))
+            col = len(self.output_lags_)
+            by_lag: dict[int, tuple[list[int], list[int]]] = {}
+            for j, lags in enumerate(self.input_lags_):  # regressor column of (input, lag)
+                for lag in lags:
+                    by_lag.setdefault(lag, ([], []))[0].append(j)
+                    by_lag[lag][1].append(col)
+                    col += 1
+            every = list(range(u.shape[1]))
+            for lag, (inputs, cols) in by_lag.items():  # one small product per lag
+                block = u[k - lag: n - lag] if inputs == every else u[k - lag: n - lag, inputs]
+                pre += block @ w1[:, cols].T
+            return simulate_closed_pre(self.theta_, np.asarray(self.network_.sizes, np.int64),
+                                       ACTIVATION_CODES[self.activation], pre,
+                                       np.ascontiguousarray(y_init, dtype=np.float64),
+                                       np.asarray(self.output_lags_, dtype=np.int64))
+        from o2diag.narx.closed_loop import simulate_closed
 
         flat = np.asarray([lag for lj in self.input_lags_ for lag in lj], dtype=np.int64)
         offsets = np.cumsum([0] + [len(lj) for lj in self.input_lags_]).astype(np.int64)
