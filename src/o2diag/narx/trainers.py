@@ -56,11 +56,9 @@ class TrainingHistory:
 
 
 def gram(jac: FloatArray) -> FloatArray:
-    """JᵀJ by BLAS's symmetric rank-k update (half the work of a general product)."""
-    from scipy.linalg.blas import dsyrk
-
-    upper = dsyrk(1.0, jac, trans=1) if jac.flags.f_contiguous else dsyrk(1.0, jac.T, trans=0)
-    return np.asarray(np.triu(upper) + np.triu(upper, 1).T, dtype=np.float64)
+    """JᵀJ (NumPy's threaded BLAS product; measured faster here than SciPy's syrk)."""
+    out: FloatArray = jac.T @ jac
+    return out
 
 
 def lm_step(jj: FloatArray, je: FloatArray, theta: FloatArray, perf: float, mu: float,
@@ -73,11 +71,13 @@ def lm_step(jj: FloatArray, je: FloatArray, theta: FloatArray, perf: float, mu: 
     Returns (θ, performance, μ, what ``evaluate`` returned for the accepted θ, or None); μ
     above ``mu_max`` means no step was found.
     """
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
     eye = np.eye(theta.size)
     while mu <= mu_max:
-        try:
-            trial = theta + np.linalg.solve(jj + mu * eye, je)
-        except np.linalg.LinAlgError:
+        try:  # JᵀJ + μI is symmetric positive definite: Cholesky
+            trial = theta + cho_solve(cho_factor(jj + mu * eye), je)
+        except (np.linalg.LinAlgError, LinAlgError):
             mu *= mu_inc
             continue
         trial_perf, extra = evaluate(trial)
