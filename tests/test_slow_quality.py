@@ -63,3 +63,18 @@ def test_every_cycle_simulates_plausibly():
         assert np.all(np.isfinite(rec["lambda_sensor"])), name
         assert s.lambda_within_3pct >= 0.95, (name, s)
         assert np.nanmax(rec["air_mass"]) < 900 and np.nanmin(rec["air_mass"]) > 30, name
+
+
+def test_demo_runs_every_stage_and_faults_raise_the_residual(tmp_path):
+    from o2diag.pipeline import run_demo
+
+    result = run_demo(tmp_path, seed=0, raster=0.01)
+    for name in ("model.o2m", "linear.csv", "linear.json", "labels.csv", "simulation.json",
+                 "demo.json"):
+        assert (tmp_path / name).exists(), name
+    rms = {r["label"]: r["residual_rms"] for r in result["residuals"]}
+    healthy = max(rms["healthy"], rms["aged k=1.4, ΔT=0.04 s"])
+    faults = {k: v for k, v in rms.items() if ":" in k}
+    assert len(faults) == 6
+    assert all(v > healthy for v in faults.values()), rms
+    assert result["train"]["metrics"]["test"]["R"] > 0.8

@@ -441,6 +441,22 @@ def _print_demo(result: dict[str, Any]) -> None:
                                       ("delay_lean_to_rich", "delay_rich_to_lean",
                                        "tau_lean_to_rich", "tau_rich_to_lean")))
     console.print(steps)
+    if "residuals" in result:
+        t = result["train"]
+        console.print(f"NARX (Model 28, closed-loop fine-tuned) on the training data: "
+                      f"open-loop R test {t['metrics'].get('test', {}).get('R', float('nan')):.3f},"
+                      f" closed-loop fit {t['closed_loop_fit_percent_train']:.1f} %; best linear "
+                      f"simulation fit on the whole range: "
+                      + ", ".join(f"{k} {v:.1f} %" for k, v in result["linear_best_fit_all"]
+                                  .items()))
+        res = Table(title="Closed-loop residual r = λ − λ̂ on each test trip (the monitor's "
+                          "input)")
+        for col in ("file", "sensor", "RMS", "std"):
+            res.add_column(col)
+        for row in result["residuals"]:
+            res.add_row(row["file"], row["label"], f"{row['residual_rms']:.4f}",
+                        f"{row['residual_std']:.4f}")
+        console.print(res)
     console.print(f"files and summary in {result['workdir']}")
 
 

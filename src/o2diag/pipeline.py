@@ -64,7 +64,7 @@ def _no_progress(items: Sequence[Any], label: str) -> Iterable[Any]:
 
 
 def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
-             progress: Progress = _no_progress) -> dict[str, Any]:
+             progress: Progress = _no_progress, stages: bool = True) -> dict[str, Any]:
     """Run the demo into ``workdir`` and return its summary (also in ``simulation.json``).
 
     Parameters
@@ -77,6 +77,10 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
         Logging raster of the trips. [s]
     progress : callable, optional
         Wraps each loop (items, label) for a progress display.
+    stages : bool
+        Also run the later stages on the simulated files: inspect the healthy WLTC, the
+        linear tables on the training data, a NARX (Model 28) trained on it, and each test
+        trip's closed-loop residual.
     """
     from o2diag.io import write_recording
     from o2diag.sim import Fault, SensorParams, simulate
@@ -111,9 +115,57 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
     _write_labels(workdir / "labels.csv", trips_out)
     result = {"workdir": str(workdir), "seed": seed, "raster": raster, "trips": trips_out,
               "step_tests": step_rows}
+    if stages:
+        result.update(_later_stages(workdir, plan, progress))
     with atomic_path(workdir / "simulation.json") as tmp:
         tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     return result
+
+
+def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress) -> dict[str, Any]:
+    """Inspect, linear tables, NARX training and residuals on the demo's files."""
+    from o2diag.io import load_measurement
+    from o2diag.narx import load
+
+    train_files = [workdir / t.file for t in plan if t.file.startswith("train_")]
+    steps = ["inspect", "linear", "train", "residuals"]
+    out: dict[str, Any] = {}
+    for step in progress(steps, "later stages"):
+        if step == "inspect":
+            report = inspect_file(workdir / "wltc_healthy.mf4", raster=0.1)
+            out["inspect"] = {"lines": report["lines"], "pca_table": report["pca"]["table"]
+                              if report["pca"] else None}
+        elif step == "linear":
+            tables = linear_tables(train_files, input_sets=[("air_mass", "fuel_mass"),
+                                                            MODEL28_INPUTS], workdir=workdir)
+            best: dict[str, float] = {}
+            for row in tables["rows"]:
+                if row["range"] == "all" and row["fit_simulation"] is not None:
+                    best[row["model_class"]] = max(best.get(row["model_class"], -1e9),
+                                                   row["fit_simulation"])
+            out["linear_best_fit_all"] = best
+        elif step == "train":
+            out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
+                                       training="closed")
+        else:
+            model, meta = load(workdir / "model.o2m")
+            rows = []
+            for trip in plan:
+                if trip.file.startswith("train_"):
+                    continue
+                rec = load_measurement(workdir / trip.file, raster=0.1)
+                us, ys, _ = training_data([rec], meta["inputs"], meta["output"], 3.0)
+                k = model.max_lag_
+                sims = model.simulate(us, [y[:k] for y in ys])
+                r = np.concatenate([(y - s)[k:] for y, s in zip(ys, sims, strict=True)])
+                rows.append({"file": trip.file, "label": trip.label,
+                             "residual_rms": float(np.sqrt(np.mean(r ** 2))),
+                             "residual_std": float(np.std(r))})
+            out["residuals"] = rows
+    with atomic_path(workdir / "demo.json") as tmp:
+        tmp.write_text(json.dumps(out, indent=2, sort_keys=True, default=str) + "\n",
+                       encoding="utf-8")
+    return out
 
 
 def _write_labels(path: Path, trips: list[dict[str, Any]]) -> None:
