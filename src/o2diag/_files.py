@@ -8,12 +8,14 @@ never destroys what was there before. Temporaries carry the recognisable marker
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
-__all__ = ["TMP_MARKER", "atomic_path", "clean_stale_temporaries"]
+__all__ = ["TMP_MARKER", "atomic_path", "clean_stale_temporaries", "write_json", "write_text"]
 
 TMP_MARKER = ".o2diag-tmp-"
 
@@ -84,3 +86,35 @@ def clean_stale_temporaries(folder: str | os.PathLike[str], min_age_s: float = 6
                 path.unlink()
                 removed.append(path)
     return removed
+
+
+def write_text(target: str | os.PathLike[str], text: str) -> Path:
+    """Write UTF-8 text atomically.
+
+    Parameters
+    ----------
+    target : path-like
+        The file.
+    text : str
+        Its content.
+    """
+    path = Path(target)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path
+
+
+def write_json(target: str | os.PathLike[str], payload: Any, allow_nan: bool = True) -> Path:
+    """Write ``payload`` as indented JSON with sorted keys, atomically.
+
+    Parameters
+    ----------
+    target : path-like
+        The file.
+    payload : JSON-serialisable object
+        What to write.
+    allow_nan : bool
+        Accept NaN and infinities (written as JavaScript literals).
+    """
+    return write_text(target, json.dumps(payload, indent=2, sort_keys=True, allow_nan=allow_nan)
+                      + "\n")

@@ -53,6 +53,13 @@ def _check_output(path: Path) -> None:
         raise ParameterError(f"{path}: is a folder, expected a file name")
 
 
+def _make_folders(*folders: Path | None) -> None:
+    """Create the output folders that were given."""
+    for folder in folders:
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+
+
 def _progress(items: Sequence[T], label: str, quiet: bool) -> Iterable[T]:
     """Iterate with a rich progress bar on a terminal; silent otherwise or with --json."""
     if quiet or not sys.stderr.isatty():
@@ -192,17 +199,13 @@ def inspect(
     """Channels, units and ranges, sample rates and logging gaps, narrow-band lines, PCA."""
     from o2diag.pipeline import inspect_file
 
-    for folder in (plots, workdir):
-        if folder is not None:
-            folder.mkdir(parents=True, exist_ok=True)
+    _make_folders(plots, workdir)
     results = [inspect_file(f, channels, raster, channel, plots, delimiter, decimal)
                for f in _progress(files, "inspecting", json_out)]
     if workdir is not None:
-        from o2diag._files import atomic_path
+        from o2diag._files import write_json
 
-        with atomic_path(workdir / "inspect.json") as tmp:
-            tmp.write_text(json.dumps(results, indent=2, sort_keys=True, allow_nan=False)
-                           + "\n", encoding="utf-8")
+        write_json(workdir / "inspect.json", results, allow_nan=False)
     if json_out:
         _emit_json(results)
         return
@@ -234,9 +237,7 @@ def linear(
     if inputs:
         sets = [tuple(c.strip() for c in part.split(",") if c.strip())
                 for part in inputs.split(";") if part.strip()]
-    for folder in (plots, workdir):
-        if folder is not None:
-            folder.mkdir(parents=True, exist_ok=True)
+    _make_folders(plots, workdir)
     result = linear_tables(files, channels, raster, sets, None if by == "none" else by,
                            output, plots, workdir)
     if json_out:
@@ -280,8 +281,7 @@ def train(
     except ValueError:
         raise ParameterError(f"--hidden {hidden!r} must read like 8,8") from None
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
-    if plots is not None:
-        plots.mkdir(parents=True, exist_ok=True)
+    _make_folders(plots)
     result = train_model(files, output_model, channels, raster, names, delays=delays,
                          hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
                          random_state=seed, training="closed" if closed_loop else "open",
@@ -322,8 +322,7 @@ def sweep(
 
     if workers is not None and scheduler is not None:
         raise ParameterError("give --workers or --scheduler, not both")
-    if workdir is not None:
-        workdir.mkdir(parents=True, exist_ok=True)
+    _make_folders(workdir)
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
 
     def bar(items: Iterable[Any]) -> Iterable[Any]:

@@ -8,7 +8,6 @@ steps, and write the trips, a ``labels.csv`` (DESIGN.md §4) and ``simulation.js
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from o2diag._files import atomic_path
+from o2diag._files import write_json, write_text
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.exceptions import ParameterError as O2DiagErrorAlias
 
@@ -117,8 +116,7 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
               "step_tests": step_rows}
     if stages:
         result.update(_later_stages(workdir, plan, progress))
-    with atomic_path(workdir / "simulation.json") as tmp:
-        tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(workdir / "simulation.json", result)
     return result
 
 
@@ -162,9 +160,7 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress) -> dict[
                              "residual_rms": float(np.sqrt(np.mean(r ** 2))),
                              "residual_std": float(np.std(r))})
             out["residuals"] = rows
-    with atomic_path(workdir / "demo.json") as tmp:
-        tmp.write_text(json.dumps(out, indent=2, sort_keys=True, default=str) + "\n",
-                       encoding="utf-8")
+    write_json(workdir / "demo.json", out)
     return out
 
 
@@ -176,8 +172,7 @@ def _write_labels(path: Path, trips: list[dict[str, Any]]) -> None:
             continue
         sev = "" if t["severity"] is None else f"{t['severity']:g}"
         lines.append(f"{t['file']},{t['fault'] or ''},{sev},{str(t['aged']).lower()},")
-    with atomic_path(path) as tmp:
-        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def _noise_stretches(recording: Any, channel: str, min_duration: float) -> Any:
@@ -331,8 +326,7 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
     result = table.to_dict()
     result["files"] = [str(f) for f in files]
     if workdir is not None:
-        with atomic_path(workdir / "linear.json") as tmp:
-            tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        write_json(workdir / "linear.json", result)
         table.write_csv(workdir / "linear.csv")
     return result
 
@@ -357,11 +351,11 @@ def training_data(recordings: Sequence[Any], inputs: Sequence[str], output: str,
     min_duration : float
         Shortest stretch used. [s]
     """
-    from o2diag.ident.tables import _usable
+    from o2diag.prep.segments import valid_output_stretches
 
     us, ys = [], []
     for rec in recordings:
-        part = _usable(rec, output, min_duration)
+        part = valid_output_stretches(rec, output, min_duration)
         if part is None:
             continue
         for seg in part.segments:
@@ -562,9 +556,6 @@ def sweep_models(files: Sequence[str | Path], grid: str = "thesis", channel_map:
     result = {"files": [str(f) for f in files], "inputs": present, "epochs": epochs,
               "rows": [asdict(r) for r in rows]}
     if workdir is not None:
-        with atomic_path(workdir / "sweep.json") as tmp:
-            tmp.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n",
-                           encoding="utf-8")
-        with atomic_path(workdir / "sweep.csv") as tmp:
-            tmp.write_text(sweep_csv(rows), encoding="utf-8")
+        write_json(workdir / "sweep.json", result)
+        write_text(workdir / "sweep.csv", sweep_csv(rows))
     return result

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from o2diag._files import atomic_path
+from o2diag._files import write_text
 from o2diag.exceptions import O2DiagError, ParameterError
 from o2diag.ident._data import FloatArray, fit_percent
 from o2diag.ident.arx import ARX
@@ -30,7 +30,12 @@ from o2diag.ident.impulse import ImpulseResponse
 from o2diag.ident.structure import StructureSearch, arx_structure_search
 from o2diag.ident.subspace import N4SID
 from o2diag.prep.scaling import ZScoreScaler
-from o2diag.prep.segments import SPEED_BIN_EDGES, block_split, select_runs, split_by_speed
+from o2diag.prep.segments import (
+    SPEED_BIN_EDGES,
+    block_split,
+    split_by_speed,
+    valid_output_stretches,
+)
 from o2diag.recording import Recording, Segment
 
 __all__ = ["DEFAULT_INPUT_SETS", "MODEL_CLASSES", "FitRow", "FitTable", "linear_fit_table"]
@@ -126,19 +131,7 @@ class FitTable:
         path : path-like
             Target file.
         """
-        target = Path(path)
-        with atomic_path(target) as tmp:
-            tmp.write_text(self.to_csv(), encoding="utf-8")
-        return target
-
-
-def _usable(recording: Recording, output: str, min_duration: float) -> Recording | None:
-    mask = np.isfinite(recording[output])
-    if "fuel_cut" in recording.channels:
-        mask &= recording["fuel_cut"] < 0.5
-    if "sensor_ready" in recording.channels:
-        mask &= recording["sensor_ready"] > 0.5
-    return select_runs(recording, mask, min_duration)
+        return write_text(path, self.to_csv())
 
 
 def _arrays(rec: Recording | None, inputs: Sequence[str], output: str
@@ -259,7 +252,7 @@ def linear_fit_table(
         if missing:
             raise ParameterError(f"{rec.origin or 'recording'}: input(s) {missing} not in the "
                                  "recording")
-    usable = _usable(rec, output, min_duration)
+    usable = valid_output_stretches(rec, output, min_duration)
     if usable is None:
         raise ParameterError(f"{rec.origin or 'recording'}: no stretch of {min_duration} s "
                              "with a valid output")

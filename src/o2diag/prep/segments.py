@@ -17,7 +17,7 @@ from o2diag.exceptions import ParameterError
 from o2diag.recording import Recording, Segment
 
 __all__ = ["SPEED_BIN_EDGES", "block_split", "block_split_indices", "detrend", "select_runs",
-           "split_by_speed"]
+           "split_by_speed", "valid_output_stretches"]
 
 #: Midpoints between the thesis's operating points 1000 / 1500 / 2000 / 2600 / 3100 rpm.
 SPEED_BIN_EDGES = (1250.0, 1750.0, 2300.0, 2850.0)
@@ -164,3 +164,25 @@ def split_by_speed(recording: Recording, edges: tuple[float, ...] = SPEED_BIN_ED
                  else f">={lo:g}" if not np.isfinite(hi) else f"{lo:g}-{hi:g}")
         out[label] = select_runs(recording, (speed >= lo) & (speed < hi), min_duration)
     return out
+
+
+def valid_output_stretches(recording: Recording, output: str, min_duration: float
+                           ) -> Recording | None:
+    """Stretches where ``output`` is a sensor response a model can follow: finite, outside
+    fuel cut-off and with the sensor ready (where those flags are logged).
+
+    Parameters
+    ----------
+    recording : Recording
+        The recording.
+    output : str
+        The modelled channel.
+    min_duration : float
+        Shortest stretch kept. [s]
+    """
+    mask = np.isfinite(recording[output])
+    if "fuel_cut" in recording.channels:
+        mask &= recording["fuel_cut"] < 0.5
+    if "sensor_ready" in recording.channels:
+        mask &= recording["sensor_ready"] > 0.5
+    return select_runs(recording, mask, min_duration)

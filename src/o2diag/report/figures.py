@@ -16,13 +16,17 @@ __all__ = ["plot_best_fit", "plot_explained_variance", "plot_loadings", "plot_na
            "plot_regression", "plot_spectrum", "plot_structure_search"]
 
 
-def _figure(width: float = 7.0, height: float = 4.0) -> tuple[Any, Any]:
+def _canvas(width: float, height: float) -> Any:
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    return Figure(figsize=(width, height), layout="constrained")
+
+
+def _figure(width: float = 7.0, height: float = 4.0) -> tuple[Any, Any]:
+    fig = _canvas(width, height)
     return fig, fig.add_subplot()
 
 
@@ -202,12 +206,7 @@ def plot_narx_splits(splits: dict[str, tuple[Any, Any]], path: str | os.PathLike
     unit : str
         Unit of the output.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9.0, 2.6 * len(splits)), layout="constrained")
+    fig = _canvas(9.0, 2.6 * len(splits))
     axes = fig.subplots(len(splits), 1, squeeze=False)[:, 0]
     for ax, (name, (y, p)) in zip(axes, splits.items(), strict=True):
         ax.plot(y, color="k", lw=0.7, label="measured")
@@ -230,13 +229,9 @@ def plot_regression(splits: dict[str, tuple[Any, Any]], path: str | os.PathLike[
     path : path-like
         Target image.
     """
-    import matplotlib
     import numpy as np
 
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(3.2 * len(splits), 3.4), layout="constrained")
+    fig = _canvas(3.2 * len(splits), 3.4)
     axes = fig.subplots(1, len(splits), squeeze=False)[0]
     for ax, (name, (y, p)) in zip(axes, splits.items(), strict=True):
         r = float(np.corrcoef(y, p)[0, 1]) if len(y) > 2 else float("nan")
