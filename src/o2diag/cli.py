@@ -164,8 +164,9 @@ def demo(
     raster: Annotated[float, typer.Option(help="Logging raster of the trips [s].")] = 0.01,
     json_out: JsonOpt = False,
 ) -> None:
-    """The whole job on the embedded default: simulate training data and healthy, aged and
-    faulty WLTC trips, measure each sensor's response with forced fuel steps, summarise."""
+    """The whole job on the embedded default: simulate training data and test trips, train
+    Model 28, compare linear models, calibrate the monitor and evaluate it on trips the model
+    never saw."""
     from o2diag.pipeline import run_demo
 
     workdir.mkdir(parents=True, exist_ok=True)
@@ -320,17 +321,12 @@ def sweep(
     """The NARX configuration search of thesis Table 4.8, serial or on dask."""
     from o2diag.pipeline import sweep_models
 
-    if workers is not None and scheduler is not None:
-        raise ParameterError("give --workers or --scheduler, not both")
+    _parallel(workers, scheduler)
     _make_folders(workdir)
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
-
-    def bar(items: Iterable[Any]) -> Iterable[Any]:
-        yield from _progress(list(items), "sweep", json_out)
-
     result = sweep_models(files, grid, channels, raster, names, epochs=epochs,
                           workers=workers, scheduler=scheduler, workdir=workdir,
-                          progress=None if json_out else bar)
+                          progress=_bar("sweep", json_out))
     if json_out:
         _emit_json(result)
         return
@@ -349,6 +345,207 @@ def sweep(
                       r["trainer"], f"{r['closed_loop_fit_test']:.1f}", str(r["epochs"]),
                       f"{r['seconds']:.1f}")
     Console().print(table)
+
+
+def _bar(label: str, quiet: bool) -> Any:
+    """A progress wrapper for the stages' ``progress`` argument (None when quiet)."""
+    if quiet:
+        return None
+
+    def wrap(items: Iterable[Any]) -> Iterable[Any]:
+        yield from _progress(list(items), label, quiet)
+
+    return wrap
+
+
+def _parallel(workers: int | None, scheduler: str | None) -> None:
+    if workers is not None and scheduler is not None:
+        raise ParameterError("give --workers or --scheduler, not both")
+
+
+WorkersOpt = Annotated[int | None, typer.Option(help="Start a local dask cluster with N "
+                                                     "workers.")]
+SchedulerOpt = Annotated[str | None, typer.Option(help="Address of a dask scheduler.")]
+ChannelsOpt = Annotated[Path | None, typer.Option("--channels", help="TOML channel map of "
+                                                                     "the trips.")]
+WorkdirOpt = Annotated[Path | None, typer.Option(help="Also write the result as JSON here.")]
+
+
+@app.command()
+def calibrate(
+    model: Annotated[Path, typer.Argument(help="Trained model (.o2m).")],
+    healthy: Annotated[list[Path], typer.Argument(help="Trips with a healthy sensor.")],
+    faulty: Annotated[list[Path] | None, typer.Option(
+        "--faulty", help="A trip with a known sensor fault (repeatable).")] = None,
+    false_alarm: Annotated[float, typer.Option(help="Per-trip false-alarm probability.")]
+    = 1e-3,
+    rule: Annotated[str, typer.Option(help="Default decision rule: transitions, thesis or "
+                                           "residual_events.")] = "transitions",
+    window: Annotated[int, typer.Option(help="Residual window N [samples of T_s].")] = 50,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Calibrated model; "
+                                                "default: replace MODEL atomically.")] = None,
+    channels: ChannelsOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    workdir: WorkdirOpt = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Calibrate the monitor's thresholds from data for a stated false-alarm probability."""
+    from o2diag._files import write_json
+    from o2diag.monitor import MonitorConfig
+    from o2diag.monitoring import calibrate_model
+
+    _parallel(workers, scheduler)
+    if output is not None and output.suffix != ".o2m":
+        raise ParameterError(f"{output}: a model file ends in .o2m")
+    _make_folders(workdir)
+    config = MonitorConfig(rule=rule, false_alarm=false_alarm, window=window)
+    result = calibrate_model(model, healthy, faulty or [], output, channels, config,
+                             workers, scheduler, _bar("analysing trips", json_out))
+    if workdir is not None:
+        write_json(workdir / "calibration.json", result)
+    if json_out:
+        _emit_json(result)
+        return
+    th = result["thresholds"]["transitions"]["values"]
+    typer.echo(f"wrote {result['model']} (rule {result['rule']}, false alarm "
+               f"{false_alarm:g} per trip)")
+    for d, v in th.items():
+        typer.echo(f"  {d.replace('_', '-')}: fault when extra dead time ≥ "
+                   f"{v['extra_delay_s']:.3f} s or time-constant factor ≥ {v['tau_factor']:.2f}")
+    for rule_name in ("thesis", "residual_events"):
+        v = result["thresholds"][rule_name]["values"]
+        typer.echo(f"  {rule_name}: J_mu {v['J_mu']:.4f}, J_sigma {v['J_sigma']:.4f}")
+    for rule_name, ho in result["held_out"].items():
+        r = ho["false_alarm_trips"]
+        typer.echo(f"  held-out healthy trips, rule {rule_name}: {r['count']} false alarms in "
+                   f"{r['n']} (95 % CI {r['interval'][0]:.3f}–{r['interval'][1]:.3f})")
+
+
+@app.command()
+def diagnose(
+    model: Annotated[Path, typer.Argument(help="Calibrated model (.o2m).")],
+    trips: Annotated[list[Path], typer.Argument(help="Trips, in driving order.")],
+    rule: Annotated[str | None, typer.Option(help="Decision rule (default: the "
+                                                  "calibration's).")] = None,
+    channels: ChannelsOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    workdir: WorkdirOpt = None,
+    json_out: Annotated[bool, typer.Option("--json", help="One JSON object per trip "
+                                                          "(NDJSON) on stdout.")] = False,
+) -> None:
+    """One verdict per trip: ok, fault (with the pattern), implausible or not_evaluated."""
+    from o2diag._files import write_text
+    from o2diag.monitoring import diagnose_files
+
+    _parallel(workers, scheduler)
+    _make_folders(workdir)
+    results = diagnose_files(model, trips, channels, rule, workers, scheduler,
+                             _bar("diagnosing", json_out))
+    lines = [json.dumps(r, sort_keys=True, allow_nan=False) for r in results]
+    if workdir is not None:
+        write_text(workdir / "diagnosis.ndjson", "\n".join(lines) + "\n")
+    if json_out:
+        sys.stdout.write("\n".join(lines) + "\n")
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="Diagnosis")
+    for col in ("trip", "verdict", "pattern", "conf.", "R→L ΔT [s] / k", "L→R ΔT [s] / k",
+                "DTC", "reason"):
+        table.add_column(col)
+    for r in results:
+        cells = []
+        for d in ("rich_to_lean", "lean_to_rich"):
+            e = r["directions"][d]
+            cells.append("-" if e["extra_delay_s"] is None else
+                         f"{e['extra_delay_s']:+.3f} / {e['tau_factor']:.2f}")
+        conf = "-" if r["confidence"] is None else f"{r['confidence']:.2f}"
+        dtc = ",".join(r["dtc"]["codes"]) + (f" ({r['dtc']['status']})" if r["dtc"]["status"]
+                                              else "")
+        table.add_row(r["file"], r["verdict"], r["pattern"] or "-", conf, *cells, dtc or "-",
+                      r["reason"])
+    Console().print(table)
+
+
+@app.command()
+def evaluate(
+    model: Annotated[Path, typer.Argument(help="Calibrated model (.o2m).")],
+    labels: Annotated[Path | None, typer.Option(help="labels.csv naming the trips and their "
+                                                     "truth.")] = None,
+    simulate_n: Annotated[int | None, typer.Option(
+        "--simulate", help="Evaluate on a simulated fleet with N healthy trips (and aged, "
+                           "faulty, non-sensor trips in proportion).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the simulated fleet.")] = 1,
+    channels: ChannelsOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    workdir: WorkdirOpt = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Detection, false alarms, isolation, time to detection and IUMPR, with intervals."""
+    from o2diag._files import write_json
+    from o2diag.monitoring import evaluate_labels, evaluate_simulated
+
+    _parallel(workers, scheduler)
+    if (labels is None) == (simulate_n is None):
+        raise ParameterError("give --labels FILE or --simulate N")
+    _make_folders(workdir)
+    bar = _bar("evaluating", json_out)
+    if labels is not None:
+        result = evaluate_labels(model, labels, channels, workers, scheduler, bar)
+    else:
+        assert simulate_n is not None
+        result = evaluate_simulated(model, simulate_n, seed, workers, scheduler, bar)
+    if workdir is not None:
+        write_json(workdir / "evaluation.json", result)
+    if json_out:
+        _emit_json(result)
+        return
+    _print_evaluation(result)
+
+
+def _fmt_rate(r: dict[str, Any]) -> str:
+    if not r["n"]:
+        return "– (0 trips)"
+    lo, hi = r["interval"]
+    return f"{r['count']}/{r['n']} = {100 * r['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _print_evaluation(result: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    table = Table(title="Evaluation (count/n = rate, 95 % Clopper–Pearson interval)")
+    table.add_column("measure")
+    rules = list(result["rules"])
+    for rule in rules:
+        table.add_column(rule + (" (default)" if rule == result["default_rule"] else ""))
+    rows = [("false alarms, healthy", lambda r: r["false_alarms"]["healthy"]),
+            ("false alarms, aged within spec.", lambda r: r["false_alarms"]["aged"]),
+            ("detected, must-detect faults", lambda r: r["detection"]["must_detect"]),
+            ("right pattern, detected faults", lambda r: r["isolation"]["accuracy"]),
+            ("sensor blamed, non-sensor faults", lambda r: r["false_isolation_non_sensor"]),
+            ("not evaluated (all trips)", lambda r: r["not_evaluated"]),
+            ("matured, IUMPR-denominator trips",
+             lambda r: r["iumpr"]["matured_among_denominator_trips"])]
+    for name, get in rows:
+        table.add_row(name, *(_fmt_rate(get(result["rules"][rule])) for rule in rules))
+    table.add_row("IUMPR (numerator / denominator)",
+                  *(f"{r['iumpr']['numerator']}/{r['iumpr']['denominator']}"
+                    for r in result["rules"].values()))
+    console.print(table)
+    default = result["rules"][result["default_rule"]]
+    per = Table(title=f"Rule {result['default_rule']}: detection per pattern and severity")
+    for col in ("pattern", "severity", "detected"):
+        per.add_column(col)
+    for p, rows_ in default["severity_curve"].items():
+        for row in rows_:
+            per.add_row(p, f"{row['severity']:g}", _fmt_rate(row))
+    console.print(per)
 
 
 def _print_linear(result: dict[str, Any]) -> None:
@@ -456,6 +653,15 @@ def _print_demo(result: dict[str, Any]) -> None:
             res.add_row(row["file"], row["label"], f"{row['residual_rms']:.4f}",
                         f"{row['residual_std']:.4f}")
         console.print(res)
+    if "evaluation" in result:
+        cal = result["calibration"]["thresholds"]["transitions"]["values"]
+        console.print("Monitor calibrated on a simulated healthy fleet ("
+                      + ", ".join(f"{d.replace('_', '-')}: ΔT ≥ {v['extra_delay_s']:.3f} s or "
+                                  f"k ≥ {v['tau_factor']:.2f}" for d, v in cal.items()) + ")")
+        for name, ev in (("the WLTC test trips", result["evaluation"]["files"]),
+                         ("a fresh simulated fleet", result["evaluation"]["fleet"])):
+            console.print(f"Evaluation on {name}:")
+            _print_evaluation(ev)
     console.print(f"files and summary in {result['workdir']}")
 
 

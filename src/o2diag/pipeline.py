@@ -115,18 +115,19 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
     result = {"workdir": str(workdir), "seed": seed, "raster": raster, "trips": trips_out,
               "step_tests": step_rows}
     if stages:
-        result.update(_later_stages(workdir, plan, progress))
+        result.update(_later_stages(workdir, plan, progress, seed))
     write_json(workdir / "simulation.json", result)
     return result
 
 
-def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress) -> dict[str, Any]:
+def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: int
+                  ) -> dict[str, Any]:
     """Inspect, linear tables, NARX training and residuals on the demo's files."""
     from o2diag.io import load_measurement
     from o2diag.narx import load
 
     train_files = [workdir / t.file for t in plan if t.file.startswith("train_")]
-    steps = ["inspect", "linear", "train", "residuals"]
+    steps = ["inspect", "linear", "train", "residuals", "calibrate", "evaluate"]
     out: dict[str, Any] = {}
     for step in progress(steps, "later stages"):
         if step == "inspect":
@@ -145,23 +146,66 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress) -> dict[
         elif step == "train":
             out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
                                        training="closed")
-        else:
+        elif step == "residuals":
+            from o2diag.monitor.residuals import generate_residuals
+
             model, meta = load(workdir / "model.o2m")
             rows = []
             for trip in plan:
                 if trip.file.startswith("train_"):
                     continue
                 rec = load_measurement(workdir / trip.file, raster=0.1)
-                us, ys, _ = training_data([rec], meta["inputs"], meta["output"], 3.0)
-                k = model.max_lag_
-                sims = model.simulate(us, [y[:k] for y in ys])
-                r = np.concatenate([(y - s)[k:] for y, s in zip(ys, sims, strict=True)])
+                trace = generate_residuals(model, rec, meta["inputs"], meta["output"])
+                r = trace.residual[trace.evaluable]
                 rows.append({"file": trip.file, "label": trip.label,
                              "residual_rms": float(np.sqrt(np.mean(r ** 2))),
                              "residual_std": float(np.std(r))})
             out["residuals"] = rows
+        elif step == "calibrate":
+            out["calibration"] = _demo_calibration(workdir, seed)
+        else:
+            out["evaluation"] = _demo_evaluation(workdir, seed)
     write_json(workdir / "demo.json", out)
     return out
+
+
+#: The demo's calibration fleet (healthy parts, varied trips and environments) and its fresh
+#: evaluation fleet (never seen by the model nor the calibration).
+DEMO_CALIBRATION_TRIPS = 10
+DEMO_EVALUATION_TRIPS = 10
+
+
+def _demo_calibration(workdir: Path, seed: int) -> dict[str, Any]:
+    """Calibrate the demo's model on a simulated healthy fleet; write it into model.o2m."""
+    from o2diag.monitoring import calibrate_fleet, simulated_specs
+    from o2diag.narx import load, save
+
+    model, meta = load(workdir / "model.o2m")
+    specs = simulated_specs(DEMO_CALIBRATION_TRIPS, seed + 1000, n_aged=0, per_pattern=0,
+                            non_sensor=0)
+    cal = calibrate_fleet(model, meta, specs)
+    meta["monitor"] = cal.to_dict()
+    meta["enable"] = {"rule": cal.config.rule, "config": cal.config.to_dict()}
+    meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
+    save(model, workdir / "model.o2m", meta)
+    result = {"trips": [s["cycle"] for s in specs], "thresholds": cal.thresholds,
+              "reference": cal.to_dict()["reference"], "held_out": cal.held_out}
+    write_json(workdir / "calibration.json", result)
+    return result
+
+
+def _demo_evaluation(workdir: Path, seed: int) -> dict[str, Any]:
+    """Evaluate the calibrated model on the demo's WLTC files and on a fresh fleet."""
+    from o2diag.monitoring import evaluate_fleet, evaluate_labels, load_calibrated, simulated_specs
+
+    files = evaluate_labels(workdir / "model.o2m", workdir / "labels.csv")
+    model, meta, cal = load_calibrated(workdir / "model.o2m")
+    fleet = evaluate_fleet(model, meta, cal, simulated_specs(DEMO_EVALUATION_TRIPS, seed + 2000,
+                                                             n_aged=5, per_pattern=1,
+                                                             non_sensor=1))
+    result = {"files": files, "fleet": fleet}
+    write_json(workdir / "evaluation.json", result)
+    return result
 
 
 def _write_labels(path: Path, trips: list[dict[str, Any]]) -> None:
@@ -214,16 +258,14 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
     """
     from o2diag.io import load_measurement
     from o2diag.io.channelmap import ChannelMap, load_channel_map
-    from o2diag.prep import add_derived_channels, recording_spectrum, track_lines
+    from o2diag.prep import derive_from_map, recording_spectrum, track_lines
     from o2diag.select import principal_components, rank_inputs
 
     cmap = channel_map
     if cmap is not None and not isinstance(cmap, ChannelMap):
         cmap = load_channel_map(cmap)
-    rec = load_measurement(path, cmap, raster, delimiter=delimiter, decimal=decimal)
-    if cmap is not None:
-        rec = add_derived_channels(rec, cmap.engine.displacement, cmap.engine.cylinders,
-                                   cmap.engine.volumetric_efficiency)
+    rec = derive_from_map(load_measurement(path, cmap, raster, delimiter=delimiter,
+                                           decimal=decimal), cmap)
     checks = rec.metadata.get("time_checks", {})
     channels = []
     for c in rec.channels:
@@ -417,8 +459,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     from o2diag.ident import fit_percent
     from o2diag.io import load_measurement
     from o2diag.narx import NARX, save
+    from o2diag.prep import derive_from_map
 
-    recs = [load_measurement(f, channel_map, raster) for f in files]
+    recs = [derive_from_map(load_measurement(f, channel_map, raster), channel_map)
+            for f in files]
     notes = []
     wanted = list(inputs) if inputs else list(MODEL28_INPUTS)
     present = [c for c in wanted if all(c in r.channels for r in recs)]

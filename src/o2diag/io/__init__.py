@@ -18,9 +18,11 @@ from pathlib import Path
 from typing import Any
 
 from o2diag.exceptions import FileFormatError
+from o2diag.io.resample import resample_recording
 from o2diag.recording import Recording
 
-__all__ = ["FORMATS", "load_measurement", "read_raw", "read_recording", "write_recording"]
+__all__ = ["FORMATS", "load_measurement", "load_measurements", "read_raw", "read_recording",
+           "resample_recording", "write_recording"]
 
 #: File extension → format name.
 FORMATS = {".mf4": "mdf", ".mdf": "mdf", ".dat": "mdf", ".csv": "csv", ".parquet": "parquet",
@@ -178,3 +180,40 @@ def load_measurement(
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
                    time=cmap.time if cmap is not None else None)
     return build_recording(raw, cmap, raster)
+
+
+def load_measurements(
+    path: str | os.PathLike[str],
+    rasters: tuple[float, ...],
+    channel_map: Any = None,
+    delimiter: str | None = None,
+    decimal: str | None = None,
+) -> list[Recording]:
+    """Load one measurement onto several rasters, reading the file once.
+
+    The monitor uses this: the model raster T_s for the residual, a finer one for the
+    sensor's answer to fuel cut-off entries and exits.
+
+    Parameters
+    ----------
+    path : path-like
+        As :func:`load_measurement`.
+    rasters : tuple of float
+        Target rasters. [s]
+    channel_map : ChannelMap or path-like, optional
+        See :func:`load_measurement`.
+    delimiter, decimal : str, optional
+        CSV only; detected by default.
+    """
+    from o2diag.io.channelmap import ChannelMap, load_channel_map
+    from o2diag.io.raw import build_recording
+
+    format_of(path)
+    if not Path(path).is_file():
+        raise FileFormatError(f"{path}: no such file")
+    cmap = channel_map
+    if cmap is not None and not isinstance(cmap, ChannelMap):
+        cmap = load_channel_map(cmap)
+    raw = read_raw(path, delimiter=delimiter, decimal=decimal,
+                   time=cmap.time if cmap is not None else None)
+    return [build_recording(raw, cmap, r) for r in rasters]

@@ -18,7 +18,9 @@ from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 from scipy.signal import butter, sosfiltfilt
 
-__all__ = ["resample_continuous", "resample_hold"]
+from o2diag.recording import Recording
+
+__all__ = ["resample_continuous", "resample_hold", "resample_recording"]
 
 FloatArray = NDArray[np.float64]
 
@@ -82,3 +84,52 @@ def resample_continuous(time: FloatArray, values: FloatArray, grid: FloatArray,
         lost = np.interp(grid, time, (~finite).astype(np.float64)) > 0
     out[lost] = np.nan
     return np.asarray(out, dtype=np.float64)
+
+
+def resample_recording(recording: Recording, raster: float) -> Recording:
+    """A recording on another raster, segment by segment, with the same rules as the
+    readers: flags and integer steps held, continuous channels anti-aliased and interpolated.
+
+    Parameters
+    ----------
+    recording : Recording
+        The source; segments shorter than three target rasters are dropped.
+    raster : float
+        Target raster T_s. [s]
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from o2diag.recording import Recording
+    >>> t = np.arange(0, 10, 0.01)
+    >>> rec = Recording.from_arrays(t, {"lambda_sensor": 1 + 0.01 * t}, {"lambda_sensor": "-"})
+    >>> out = resample_recording(rec, 0.1)
+    >>> out.raster, out.n_samples, round(float(out["lambda_sensor"][50]), 6)
+    (0.1, 100, 1.05)
+    """
+    from o2diag.conventions import is_flag
+    from o2diag.exceptions import ParameterError
+    from o2diag.recording import Segment
+
+    if not raster > 0:
+        raise ParameterError(f"raster {raster} s must be positive")
+    segments = []
+    for seg in recording.segments:
+        first = np.ceil(seg.start / raster - 1e-9)
+        last = np.floor(seg.stop / raster + 1e-9)
+        if last - first < 2:
+            continue
+        grid = np.arange(first, last + 1) * raster + 0.0
+        data = {}
+        for name, values in seg.data.items():
+            if is_flag(name) or name == "gear":
+                data[name] = resample_hold(seg.time, values, grid)
+            else:
+                data[name] = resample_continuous(seg.time, values, grid, raster)
+        segments.append(Segment(grid, data))
+    if not segments:
+        raise ParameterError(f"{recording.origin or 'recording'}: no segment spans three "
+                             f"rasters of {raster} s")
+    metadata = dict(recording.metadata)
+    metadata["raster"] = raster
+    return Recording(segments, recording.units, metadata, raster, recording.origin)

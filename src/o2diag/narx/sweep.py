@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from o2diag._parallel import map_tasks
 from o2diag.exceptions import ParameterError
 
 __all__ = ["THESIS_GRID", "SweepConfig", "SweepRow", "run_sweep", "sweep_csv"]
@@ -90,33 +91,30 @@ class SweepRow:
     seconds: float
 
 
-def _run_one(config: SweepConfig, us: list[Any], ys: list[Any], epochs: int,
-             seed: int) -> SweepRow:
-    from threadpoolctl import threadpool_limits
-
+def _run_one(task: tuple[SweepConfig, int, int], us: list[Any], ys: list[Any]) -> SweepRow:
+    config, epochs, seed = task
     from o2diag.ident import fit_percent
     from o2diag.narx.model import NARX
     from o2diag.prep.segments import block_split_indices
 
-    with threadpool_limits(limits=1):
-        t0 = time.perf_counter()
-        model = NARX(config.delay, config.delay, config.hidden, trainer=config.trainer,
-                     epochs=epochs, learning_rate=config.learning_rate,
-                     max_fail=0 if config.trainer == "br" else 6,
-                     random_state=seed).fit(us, ys)
-        seconds = time.perf_counter() - t0
-        k = model.max_lag_
-        meas, sims = [], []
-        for u, y in zip(us, ys, strict=True):
-            rows = y.size - k
-            test = block_split_indices(rows, (0.7, 0.15, 0.15))[2]
-            lo = k + test.start
-            if test.stop - test.start < 2:
-                continue
-            seg_u, seg_y = u[lo - k:], y[lo - k:]
-            sims.append(np.asarray(model.simulate(seg_u, seg_y[:k]))[k:])
-            meas.append(seg_y[k:])
-        fit = fit_percent(np.concatenate(meas), np.concatenate(sims)) if meas else float("nan")
+    t0 = time.perf_counter()
+    model = NARX(config.delay, config.delay, config.hidden, trainer=config.trainer,
+                 epochs=epochs, learning_rate=config.learning_rate,
+                 max_fail=0 if config.trainer == "br" else 6,
+                 random_state=seed).fit(us, ys)
+    seconds = time.perf_counter() - t0
+    k = model.max_lag_
+    meas, sims = [], []
+    for u, y in zip(us, ys, strict=True):
+        rows = y.size - k
+        test = block_split_indices(rows, (0.7, 0.15, 0.15))[2]
+        lo = k + test.start
+        if test.stop - test.start < 2:
+            continue
+        seg_u, seg_y = u[lo - k:], y[lo - k:]
+        sims.append(np.asarray(model.simulate(seg_u, seg_y[:k]))[k:])
+        meas.append(seg_y[k:])
+    fit = fit_percent(np.concatenate(meas), np.concatenate(sims)) if meas else float("nan")
     m = model.metrics_
     n_all = sum(v["n"] for v in m.values())
     mse = sum(v["mse"] * v["n"] for v in m.values()) / max(n_all, 1)
@@ -154,33 +152,8 @@ def run_sweep(us: Sequence[Any], ys: Sequence[Any], configs: Sequence[SweepConfi
         raise ParameterError("the sweep grid is empty")
     us_l, ys_l = [np.asarray(u, dtype=np.float64) for u in us], [np.asarray(y, np.float64)
                                                                   for y in ys]
-    wrap = progress or (lambda items: items)
-    if workers is None and scheduler is None:
-        return [row for row in wrap(_run_one(c, us_l, ys_l, epochs, random_state + c.number)
-                                    for c in configs)]
-    from distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    if scheduler is None:
-        if workers is None or workers < 1:
-            raise ParameterError(f"workers = {workers} must be ≥ 1")
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")  # any free port, no clash
-    client = Client(cluster if cluster is not None else scheduler)
-    try:
-        data_u, data_y = client.scatter(us_l, broadcast=True), client.scatter(ys_l,
-                                                                              broadcast=True)
-        futures = [client.submit(_run_one, c, data_u, data_y, epochs, random_state + c.number,
-                                 pure=False) for c in configs]
-        done = {}
-        for fut in wrap(as_completed(futures)):
-            row = fut.result()
-            done[row.number] = row
-        return [done[c.number] for c in configs]
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    tasks = [(c, epochs, random_state + c.number) for c in configs]
+    return list(map_tasks(_run_one, tasks, (us_l, ys_l), workers, scheduler, progress))
 
 
 def sweep_csv(rows: Sequence[SweepRow]) -> str:

@@ -5,7 +5,12 @@ Modules: :mod:`~o2diag.prep.spectrum`, :mod:`~o2diag.prep.filters`,
 :mod:`~o2diag.prep.scaling`, :mod:`~o2diag.prep.segments`, :mod:`~o2diag.prep.derived`.
 """
 
-from o2diag.prep.derived import add_derived_channels, relative_charge, speed_density_air_mass
+from o2diag.prep.derived import (
+    add_derived_channels,
+    derive_from_map,
+    relative_charge,
+    speed_density_air_mass,
+)
 from o2diag.prep.filters import bandstop, hampel
 from o2diag.prep.scaling import MinMaxScaler, ZScoreScaler, scaler_from_dict
 from o2diag.prep.segments import (
@@ -36,6 +41,7 @@ __all__ = [
     "bandstop",
     "block_split",
     "block_split_indices",
+    "derive_from_map",
     "detrend",
     "find_lines",
     "hampel",

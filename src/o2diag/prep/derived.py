@@ -10,13 +10,15 @@ injector pulse width only) so still offers the thesis's inputs, labelled as deri
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ParameterError
 from o2diag.recording import Recording, Segment
 
-__all__ = ["add_derived_channels", "relative_charge", "speed_density_air_mass",
+__all__ = ["add_derived_channels", "derive_from_map", "relative_charge", "speed_density_air_mass",
            "standardized_charge"]
 
 R_AIR = 287.05  # [J/(kg·K)]
@@ -137,3 +139,23 @@ def add_derived_channels(recording: Recording, displacement: float | None, cylin
     metadata["derived"] = {**metadata.get("derived", {}), **derived}
     return Recording(segments, {c: units[c] for c in segments[0].data}, metadata,
                      recording.raster, recording.origin)
+
+
+def derive_from_map(recording: Recording, channel_map: Any) -> Recording:
+    """:func:`add_derived_channels` with the engine data of a channel map (``[engine]``);
+    unchanged without a map.
+
+    Parameters
+    ----------
+    recording : Recording
+        A mapped recording.
+    channel_map : ChannelMap or path-like, optional
+        Its channel map.
+    """
+    if channel_map is None:
+        return recording
+    from o2diag.io.channelmap import ChannelMap, load_channel_map
+
+    cmap = channel_map if isinstance(channel_map, ChannelMap) else load_channel_map(channel_map)
+    return add_derived_channels(recording, cmap.engine.displacement, cmap.engine.cylinders,
+                                cmap.engine.volumetric_efficiency)

@@ -30,6 +30,7 @@ __all__ = [
     "get_cycle",
     "highway_trip",
     "idle_heavy_trip",
+    "mixed_trip",
     "nedc",
     "speed_torque_sweep",
     "steady_state_map",
@@ -344,8 +345,49 @@ def highway_trip(random_state: int | np.random.Generator | None = 0) -> DrivePro
     return _trip_from_phases("highway", phases)
 
 
+def mixed_trip(random_state: int | np.random.Generator | None = 0) -> DriveProgramme:
+    """A commute of 12–20 min: urban legs, an idle of 35–70 s, 5–9 min of rural driving at
+    60–90 km/h, more urban legs. It meets the IUMPR general denominator (DESIGN.md §1) with
+    few fuel cut-offs, which is what the completion rate is about.
+
+    Parameters
+    ----------
+    random_state : int or Generator, optional
+        Seed of the trip's random choices.
+    """
+    rng = np.random.default_rng(random_state)
+
+    def legs(count: int) -> list[tuple[float, float]]:
+        out: list[tuple[float, float]] = []
+        for _ in range(count):
+            vmax = rng.uniform(30, 50)
+            out.append((_accel_time(vmax, rng.uniform(0.8, 1.4)), vmax))
+            out.append((rng.uniform(8, 40), vmax + rng.uniform(-5, 5)))
+            out.append((_accel_time(vmax, rng.uniform(0.7, 1.2)), 0.0))
+            out.append((rng.uniform(5, 25), 0.0))
+        return out
+
+    phases: list[tuple[float, float]] = [(rng.uniform(10, 25), 0.0)]
+    phases += legs(int(rng.integers(2, 5)))
+    phases.append((rng.uniform(35, 70), 0.0))
+    cruise = rng.uniform(60, 90)
+    phases.append((_accel_time(cruise, 1.0), cruise))
+    total, target = 0.0, rng.uniform(300, 540)
+    while total < target:
+        hold = rng.uniform(40, 120)
+        new = float(np.clip(cruise + rng.uniform(-20, 20), 55, 95))
+        phases += [(hold, cruise), (_accel_time(new - cruise, 0.6), new)]
+        total += hold + phases[-1][0]
+        cruise = new
+    phases.append((_accel_time(cruise, 1.0), 0.0))
+    phases.append((rng.uniform(5, 20), 0.0))
+    phases += legs(int(rng.integers(2, 5)))
+    return _trip_from_phases("mixed", phases)
+
+
 #: Names accepted by :func:`get_cycle` (and ``o2diag simulate --cycle``).
-CYCLE_NAMES = ("wltc", "nedc", "steady_map", "sweep", "urban", "idle_heavy", "highway")
+CYCLE_NAMES = ("wltc", "nedc", "steady_map", "sweep", "urban", "idle_heavy", "highway",
+               "mixed")
 
 
 def get_cycle(name: str, random_state: int | np.random.Generator | None = 0) -> DriveProgramme:
@@ -356,13 +398,14 @@ def get_cycle(name: str, random_state: int | np.random.Generator | None = 0) -> 
     name : str
         One of :data:`CYCLE_NAMES`, or the path of a ``time_s, speed_kmh`` CSV file.
     random_state : int or Generator, optional
-        Seed of the synthetic trips (``urban``, ``idle_heavy``, ``highway``).
+        Seed of the synthetic trips (``urban``, ``idle_heavy``, ``highway``, ``mixed``).
     """
     builders = {"wltc": wltc, "nedc": nedc, "steady_map": steady_state_map,
                 "sweep": speed_torque_sweep}
     if name in builders:
         return builders[name]()
-    synthetic = {"urban": urban_trip, "idle_heavy": idle_heavy_trip, "highway": highway_trip}
+    synthetic = {"urban": urban_trip, "idle_heavy": idle_heavy_trip, "highway": highway_trip,
+                 "mixed": mixed_trip}
     if name in synthetic:
         return synthetic[name](random_state)
     if name.lower().endswith((".csv", ".txt")):

@@ -263,6 +263,9 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             volume[k] = volume[k - 1] + flow * dt
         phi_ev_hist[k] = phi_ev
         phi_tip, j2 = delayed_value(volume, phi_ev_hist, k, volume[k] - E.exhaust_volume, j2)
+        if E.exhaust_leak > 0.0:  # leak air dilutes φ upstream of the sensor
+            phi_tip /= 1.0 + E.exhaust_leak * min(4.0, (E.exhaust_leak_flow
+                                                        / max(flow, 1e-4)) ** 0.5)
         phi_mix += (phi_tip - phi_mix) * (1.0 - math.exp(-dt * flow / E.mixing_volume))
 
         # --- sensor element, faults, reading ----------------------------------------------------

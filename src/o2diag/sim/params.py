@@ -92,7 +92,12 @@ class EngineParams:
     friction_mep : friction mean effective pressure at 0 rpm, per 1000 rpm, per (1000 rpm)² [Pa]
     film_fraction_warm, film_fraction_cold : x of the x-τ fuel film, warm / cold [-]
     film_time_constant_warm, film_time_constant_cold : τ of the fuel film at 1500 rpm [s]
-    injector_bias : relative error of the delivered fuel mass (part-to-part) [-]
+    injector_bias : relative error of the delivered fuel mass (part-to-part; a drifted
+        injector beyond that is a non-sensor fault) [-]
+    exhaust_leak : air drawn into the exhaust upstream of the sensor, as a fraction of the
+        exhaust mass flow at ``exhaust_leak_flow``; it grows as the flow falls (pulsation
+        pumping), ∝ (reference / flow)^0.5, at most 4 × (a non-sensor fault) [-]
+    exhaust_leak_flow : reference exhaust volume flow of ``exhaust_leak`` [m³/s]
     rail_pressure_min, rail_pressure_max : rail set-point range [bar]
     rail_time_constant : high-pressure pump and rail [s]
     combustion_delay : crank angle from the ECU's fuel calculation to the exhaust valve [°CA]
@@ -127,6 +132,8 @@ class EngineParams:
     film_time_constant_warm: float = 0.25
     film_time_constant_cold: float = 0.9
     injector_bias: float = 0.0
+    exhaust_leak: float = 0.0
+    exhaust_leak_flow: float = 0.04
     rail_pressure_min: float = 45.0
     rail_pressure_max: float = 200.0
     rail_time_constant: float = 0.15

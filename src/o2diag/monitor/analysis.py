@@ -1,0 +1,203 @@
+"""Everything the monitor measures on one trip, before any threshold: the sensor's answers to
+fuel cut-offs, the closed-loop residual and its windows, plausibility, the IUMPR denominator.
+
+The analysis depends on the model and the configuration only; thresholds are applied by
+:mod:`o2diag.monitor.calibration` and :mod:`o2diag.monitor.diagnose`, so one analysis serves
+calibration, diagnosis and evaluation alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
+from o2diag.monitor.residuals import ResidualTrace, generate_residuals
+from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions
+from o2diag.monitor.windows import ResidualWindow, event_windows, lambda_steps, steady_windows
+from o2diag.recording import Recording
+
+__all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip"]
+
+
+@dataclass
+class TripAnalysis:
+    """What one trip showed.
+
+    Attributes
+    ----------
+    name : the trip (file name)
+    duration : [s]
+    transitions : every fuel cut-off entry and exit, with the reason where not evaluable
+    trace : the closed-loop residual on T_s
+    steady : the thesis's windows
+    events : residual windows after λ events
+    implausible : why the reading is not a working sensor's, or None
+    mixture_bias : median residual in steady closed loop (a mixture fault, not the sensor) [-]
+    iumpr : the denominator's conditions (:func:`~o2diag.monitor.iumpr.iumpr_denominator`)
+    """
+
+    name: str
+    duration: float
+    transitions: list[Transition]
+    trace: ResidualTrace
+    steady: list[ResidualWindow]
+    events: list[ResidualWindow]
+    implausible: str | None
+    mixture_bias: float | None
+    iumpr: dict[str, Any] = field(default_factory=dict)
+
+
+def _value_at(recording: Recording, name: str, t: float) -> float:
+    for seg in recording.segments:
+        if seg.start - 1e-9 <= t <= seg.stop + 1e-9 and name in seg.data:
+            return float(np.interp(t, seg.time, seg.data[name]))
+    return float("nan")
+
+
+def _enable(transitions: list[Transition], recording: Recording, config: MonitorConfig
+            ) -> list[Transition]:
+    """Mark the answers the enable conditions exclude (cold engine, sensor not ready)."""
+    out = []
+    for tr in transitions:
+        reason = tr.reason
+        if not reason and "coolant_temperature" in recording.channels:
+            if _value_at(recording, "coolant_temperature", tr.time) < config.coolant_min:
+                reason = f"coolant below {config.coolant_min:g} °C"
+        if not reason and "sensor_ready" in recording.channels:
+            if _value_at(recording, "sensor_ready", tr.time) < 0.5:
+                reason = "sensor not ready"
+        out.append(replace(tr, reason=reason) if reason != tr.reason else tr)
+    return out
+
+
+def _implausible(recording: Recording, transitions: list[Transition],
+                 config: MonitorConfig, output: str) -> str | None:
+    lam = recording[output]
+    running = np.isfinite(lam)
+    if "engine_speed" in recording.channels:
+        running &= recording["engine_speed"] > 400
+    if "fuel_cut" in recording.channels:
+        running &= recording["fuel_cut"] < 0.5
+    if running.sum() < 10:
+        return None
+    values = lam[running]
+    if float(np.std(values)) < config.stuck_std:
+        return (f"{output} stuck at {float(np.median(values)):.4g} while the engine runs "
+                f"({running.sum()} samples)")
+    entries = [t for t in transitions if t.direction == RICH_TO_LEAN
+               and t.reason in ("", "the reading does not rise far enough",
+                                "no answer within the window")]
+    silent = [t for t in entries if t.reason]
+    if len(entries) >= 3 and len(silent) == len(entries):
+        return (f"{output} does not answer fuel cut-offs: no rise at any of {len(entries)} "
+                "cut-off entries")
+    return None
+
+
+def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
+                 metadata: Mapping[str, Any], config: MonitorConfig,
+                 iumpr: IumprDefinition | None = None) -> TripAnalysis:
+    """Analyse one trip.
+
+    Parameters
+    ----------
+    name : str
+        How the trip is called in results (its file name).
+    recording : Recording
+        The trip on the model raster T_s.
+    fine : Recording
+        The same trip on ``config.event_raster`` (fuel cut-off answers).
+    model : NARX
+        The healthy-sensor model.
+    metadata : mapping
+        The model file's metadata (inputs, output, training ranges).
+    config : MonitorConfig
+        Enable conditions and windows.
+    iumpr : IumprDefinition, optional
+        The denominator's conditions.
+    """
+    output = str(metadata.get("output", "lambda_sensor"))
+    inputs = list(metadata["inputs"])
+    ranges = {k: v for k, v in dict(metadata.get("training_ranges") or {}).items()
+              if not k.startswith("|")}
+    transitions = find_transitions(fine, window=config.event_window, min_cut=config.min_cut,
+                                   levels=config.levels, lambda_channel=output)
+    transitions = _enable(transitions, fine, config)
+    trace = generate_residuals(model, recording, inputs, output, ranges, config.range_margin)
+    steady = steady_windows(trace, recording, config.window, config.coolant_min)
+    events = [(t.time, t.direction) for t in transitions]
+    events += lambda_steps(trace, recording.raster)
+    ev_windows = event_windows(trace, events, config.window)
+    bias = float(np.median([w.mean for w in steady])) if steady else None
+    return TripAnalysis(
+        name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
+        steady=steady, events=ev_windows,
+        implausible=_implausible(recording, transitions, config, output),
+        mixture_bias=bias, iumpr=iumpr_denominator(recording, iumpr))
+
+
+def analyse_recording(name: str, recording: Recording, model: Any,
+                      metadata: Mapping[str, Any], config: MonitorConfig,
+                      iumpr: IumprDefinition | None = None) -> TripAnalysis:
+    """Analyse a trip held in memory (any raster at least as fine as the event raster).
+
+    Parameters
+    ----------
+    name : str
+        How the trip is called in results.
+    recording : Recording
+        The trip.
+    model : NARX
+        The healthy-sensor model.
+    metadata : mapping
+        The model file's metadata.
+    config : MonitorConfig
+        Enable conditions and windows.
+    iumpr : IumprDefinition, optional
+        The denominator's conditions.
+    """
+    from o2diag.io import resample_recording
+
+    raster = float(metadata.get("raster", 0.1))
+    fine = (recording if abs(recording.raster - config.event_raster) < 1e-12
+            else resample_recording(recording, config.event_raster))
+    coarse = (recording if abs(recording.raster - raster) < 1e-12
+              else resample_recording(recording, raster))
+    return analyse_trip(name, coarse, fine, model, metadata, config, iumpr)
+
+
+def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: MonitorConfig,
+                 channel_map: Any = None, iumpr: IumprDefinition | None = None
+                 ) -> TripAnalysis:
+    """Analyse a measurement file, read once onto the model raster and the event raster.
+
+    Parameters
+    ----------
+    path : path-like
+        The trip (any format :func:`o2diag.io.load_measurement` reads).
+    model : NARX
+        The healthy-sensor model.
+    metadata : mapping
+        The model file's metadata.
+    config : MonitorConfig
+        Enable conditions and windows.
+    channel_map : ChannelMap or path-like, optional
+        The trip's channel map (its ``[engine]`` data derive the air charge when needed).
+    iumpr : IumprDefinition, optional
+        The denominator's conditions.
+    """
+    from pathlib import Path
+
+    from o2diag.io import load_measurements
+
+    raster = float(metadata.get("raster", 0.1))
+    from o2diag.prep import derive_from_map
+
+    coarse, fine = load_measurements(path, (raster, config.event_raster), channel_map)
+    coarse = derive_from_map(coarse, channel_map)
+    return analyse_trip(Path(path).name, coarse, fine, model, metadata, config, iumpr)

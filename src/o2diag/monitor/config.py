@@ -1,0 +1,115 @@
+"""The monitor's configuration: enable conditions, windows, maturation, specification.
+
+Every number a calibration engineer sets lives here, with its unit; the configuration is
+stored in the model file with the thresholds calibrated for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from o2diag.exceptions import ParameterError
+
+__all__ = ["RULES", "MonitorConfig"]
+
+#: Decision rules: ``transitions`` (default: the sensor's dead time and time constant at each
+#: fuel cut-off entry and exit, per direction), ``thesis`` (eq. 5.4 on windows of steady
+#: closed-loop operation, as the thesis wrote it), ``residual_events`` (eq. 5.4 on residual
+#: windows that follow each λ event).
+RULES = ("transitions", "thesis", "residual_events")
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Configuration of the sensor monitor.
+
+    Attributes
+    ----------
+    rule : one of :data:`RULES`
+    window : residual window length N in samples of T_s (thesis: 50) [samples]
+    event_raster : raster on which fuel cut-off answers are timed [s]
+    event_window : longest answer looked for after a fuel cut-off edge [s]
+    min_cut : shortest fuel cut-off with an evaluable entry and exit [s]
+    levels : crossing levels, fractions of the way in φ = 1/λ [-]
+    maturation_failing, maturation_last : a direction fails when ``maturation_failing`` of
+        its last ``maturation_last`` windows fail; it passes when ``maturation_last``
+        windows were evaluated without that [-]
+    coolant_min : enable only with the coolant at least this warm (when logged) [°C]
+    tau_nominal : nominal time constant of the installed sensor, τ_nom (DESIGN.md §1) [s]
+    must_pass_delay, must_pass_factor : aged within specification, ΔT and k [s], [-]
+    must_detect_delay, must_detect_factor : threshold parts, ΔT and k [s], [-]
+    false_alarm : per-trip false-alarm probability the thresholds are set for [-]
+    range_margin : relative margin on the training data's ranges [-]
+    mixture_bias_limit : median residual above which a mixture fault (injector, MAF, leak:
+        not the sensor) is noted [-]
+    stuck_std : λ standard deviation below which a running engine's reading is stuck [-]
+    bootstrap : resamples behind the isolation confidence [-]
+    random_state : seed of the bootstrap
+    """
+
+    rule: str = "transitions"
+    window: int = 50
+    event_raster: float = 0.02
+    event_window: float = 5.0
+    min_cut: float = 1.5
+    levels: tuple[float, float] = (0.2, 0.8)
+    maturation_failing: int = 3
+    maturation_last: int = 4
+    coolant_min: float = 60.0
+    tau_nominal: float = 0.075
+    must_pass_delay: float = 0.05
+    must_pass_factor: float = 1.5
+    must_detect_delay: float = 0.30
+    must_detect_factor: float = 3.0
+    false_alarm: float = 1e-3
+    range_margin: float = 0.05
+    mixture_bias_limit: float = 0.03
+    stuck_std: float = 1e-4
+    bootstrap: int = 200
+    random_state: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise ParameterError(f"monitor rule {self.rule!r}; expected one of "
+                                 f"{', '.join(RULES)}")
+        if self.window < 5:
+            raise ParameterError(f"window {self.window} samples must be at least 5")
+        if not 1 <= self.maturation_failing <= self.maturation_last <= 16:
+            raise ParameterError(f"maturation {self.maturation_failing} of "
+                                 f"{self.maturation_last}: need 1 ≤ m ≤ n ≤ 16")
+        if not 0 < self.false_alarm < 0.5:
+            raise ParameterError(f"false-alarm probability {self.false_alarm} must be "
+                                 "within (0, 0.5)")
+        if not 0 < self.levels[0] < self.levels[1] < 1:
+            raise ParameterError(f"levels {self.levels} must be 0 < a < b < 1")
+        if not (self.must_pass_delay < self.must_detect_delay
+                and 1 <= self.must_pass_factor < self.must_detect_factor):
+            raise ParameterError("must-pass severities must lie below the must-detect ones")
+        for name in ("event_raster", "event_window", "min_cut", "tau_nominal"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form."""
+        d = asdict(self)
+        d["levels"] = list(self.levels)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MonitorConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are refused.
+
+        Parameters
+        ----------
+        data : dict
+            As written by :meth:`to_dict`.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ParameterError(f"unknown monitor setting(s) {unknown}")
+        d = dict(data)
+        if "levels" in d:
+            d["levels"] = tuple(float(x) for x in d["levels"])
+        return cls(**d)

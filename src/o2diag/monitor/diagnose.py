@@ -1,0 +1,110 @@
+"""A verdict per trip (DESIGN.md §4): ``ok``, ``fault``, ``implausible`` or ``not_evaluated``,
+with the pattern, the reason, the windows that decided and the per-direction estimates."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.calibration import DIRECTIONS, Calibration
+from o2diag.monitor.isolation import estimates, isolate
+
+__all__ = ["VERDICTS", "diagnose"]
+
+#: The verdicts of DESIGN.md §4.
+VERDICTS = ("ok", "fault", "implausible", "not_evaluated")
+
+
+def _label(direction: str) -> str:
+    return direction.replace("_", "-")
+
+
+def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None = None
+             ) -> dict[str, Any]:
+    """The diagnosis object of one trip.
+
+    Parameters
+    ----------
+    analysis : TripAnalysis
+        The trip, analysed with the calibration's configuration.
+    calibration : Calibration
+        Reference and thresholds.
+    rule : str, optional
+        Decision rule; default the configuration's (``transitions``).
+    """
+    config = calibration.config
+    rule = rule or config.rule
+    decided = calibration.decide(analysis, rule)
+    windows = calibration.transition_windows(analysis)
+    est = estimates(windows)
+    th = calibration.thresholds[rule]
+    evaluated = sum(len(w) for w, _, _ in decided.values())
+    failed = sum(sum(f) for _, f, _ in decided.values())
+    faults = {d: mat for d, (_, _, mat) in decided.items() if mat.state == "fault"}
+    passes = {d: mat for d, (_, _, mat) in decided.items() if mat.state == "pass"}
+    deciding: list[dict[str, Any]] = []
+    pattern: str | None = None
+    confidence: float | None = None
+    detected_at: float | None = None
+    if analysis.implausible:
+        verdict, reason = "implausible", analysis.implausible
+    elif faults:
+        verdict = "fault"
+        iso = calibration.thresholds["transitions"]["values"]
+        if iso is not None:
+            pattern, confidence = isolate(windows, iso, config)
+        m, n = config.maturation_failing, config.maturation_last
+        parts = []
+        for d, mat in faults.items():
+            wins, fails, _ = decided[d]
+            at = int(mat.decided_at)  # type: ignore[arg-type]
+            span = range(max(0, at - n + 1), at + 1)
+            deciding += [{"direction": d, "window": i, "time": float(wins[i].start if
+                                                                    rule != "transitions"
+                                                                    else wins[i].time),
+                          "failed": bool(fails[i])} for i in span]
+            t = deciding[-1]["time"]
+            detected_at = t if detected_at is None else min(detected_at, t)
+            parts.append(f"{m} of the last {n} {'' if d == 'all' else _label(d) + ' '}"
+                         f"windows failed (window {at}, t = {t:.1f} s)")
+        reason = "; ".join(parts)
+        if pattern is None:
+            reason += "; the fuel cut-off answers do not name a pattern"
+    elif len(passes) == len(decided) and decided:
+        verdict = "ok"
+        reason = ", ".join(f"{mat.evaluated} {'' if d == 'all' else _label(d) + ' '}windows "
+                           f"evaluated, {mat.failed} failed" for d, mat in passes.items())
+    else:
+        verdict = "not_evaluated"
+        need = config.maturation_last
+        if rule == "transitions" and calibration.reference is None:
+            reason = ("the calibration trips had no evaluable fuel cut-off answers, so the "
+                      "transitions rule cannot decide; diagnose with --rule thesis or "
+                      "residual_events")
+        elif rule == "transitions" and not analysis.transitions:
+            reason = "no fuel cut-off in the trip: the sensor's answer cannot be timed"
+        else:
+            reason = ("too few windows to mature: " + ", ".join(
+                f"{w[2].evaluated} {'' if d == 'all' else _label(d) + ' '}of {need}"
+                for d, w in decided.items()))
+    directions = {d: {**est[d], "state": decided[d][2].state if d in decided else None}
+                  for d in DIRECTIONS}
+    notes = []
+    if analysis.mixture_bias is not None and abs(analysis.mixture_bias) > \
+            config.mixture_bias_limit:
+        notes.append(f"median residual {analysis.mixture_bias:+.3f} in steady closed loop: a "
+                     "mixture fault (injector, air-mass meter, exhaust leak) rather than the "
+                     "sensor's response")
+    numerator = verdict in ("ok", "fault")
+    return {
+        "file": analysis.name, "verdict": verdict, "pattern": pattern,
+        "confidence": confidence, "reason": reason, "rule": rule,
+        "windows_evaluated": int(evaluated), "windows_failed": int(failed),
+        "directions": directions,
+        "thresholds": th["values"], "detected_at_s": detected_at,
+        "deciding_windows": deciding,
+        "mixture_bias": analysis.mixture_bias, "notes": notes,
+        "iumpr": {"numerator": bool(numerator), "denominator": analysis.iumpr["denominator"],
+                  "conditions": analysis.iumpr},
+        "transitions": {"found": len(analysis.transitions), "evaluated": len(windows)},
+    }

@@ -1,0 +1,98 @@
+"""Which of the six patterns (DESIGN.md §1), with a confidence and per-direction estimates.
+
+Per direction, the trip's median extra dead time and time-constant factor of its fuel
+cut-off answers (:class:`~o2diag.monitor.calibration.TransitionWindow`) estimate the sensor's
+ΔT and k in that direction. A direction is affected when its median crosses a threshold;
+both directions make a symmetric pattern, one an asymmetric one (rich-to-lean = λ rising,
+the entry into a cut-off; lean-to-rich = λ falling, its exit). Delay against slow compares the
+two medians, each relative to its must-detect severity.
+
+The confidence is the share of bootstrap resamples of the trip's answers (per direction,
+with replacement) that give the same pattern: it says how firmly this trip's data support
+the pattern; ``o2diag evaluate`` checks it against the accuracy it achieves (reliability).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from o2diag.monitor.calibration import DIRECTIONS, TransitionWindow
+from o2diag.monitor.config import MonitorConfig
+
+__all__ = ["estimates", "isolate"]
+
+
+def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any],
+             config: MonitorConfig) -> str | None:
+    affected = [d for d, (e, f) in med.items()
+                if np.isfinite(e) and (e >= thresholds[d]["extra_delay_s"]
+                                       or f >= thresholds[d]["tau_factor"])]
+    if not affected:
+        return None
+    delay = max(med[d][0] for d in affected) / config.must_detect_delay
+    slow = max(med[d][1] - 1.0 for d in affected) / (config.must_detect_factor - 1.0)
+    kind = "delay" if delay >= slow else "slow"
+    where = "symmetric" if len(affected) == 2 else affected[0]
+    return f"{where}_{kind}"
+
+
+def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
+    """Per direction: median extra delay and time-constant factor, with their uncertainty
+    (1.2533 σ / √n, the standard error of a median) and the number of answers.
+
+    Parameters
+    ----------
+    windows : sequence of TransitionWindow
+        One trip's evaluated answers.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for d in DIRECTIONS:
+        e = np.array([w.extra_delay for w in windows if w.direction == d])
+        f = np.array([w.tau_factor for w in windows if w.direction == d])
+        if e.size == 0:
+            out[d] = {"extra_delay_s": None, "tau_factor": None, "n": 0,
+                      "extra_delay_s_uncertainty": None, "tau_factor_uncertainty": None}
+            continue
+        se = 1.2533 / np.sqrt(e.size)
+        out[d] = {"extra_delay_s": float(np.median(e)), "tau_factor": float(np.median(f)),
+                  "n": int(e.size),
+                  "extra_delay_s_uncertainty": float(se * np.std(e)) if e.size > 1 else None,
+                  "tau_factor_uncertainty": float(se * np.std(f)) if e.size > 1 else None}
+    return out
+
+
+def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
+            config: MonitorConfig) -> tuple[str | None, float | None]:
+    """The pattern of a trip's answers and the bootstrap confidence in it.
+
+    Parameters
+    ----------
+    windows : sequence of TransitionWindow
+        One trip's evaluated answers.
+    thresholds : mapping
+        Per direction ``{"extra_delay_s": J, "tau_factor": J}``.
+    config : MonitorConfig
+        Must-detect severities, bootstrap size and seed.
+    """
+    by_dir = {d: np.array([[w.extra_delay, w.tau_factor] for w in windows
+                           if w.direction == d]).reshape(-1, 2) for d in DIRECTIONS}
+    nan2 = (float("nan"), float("nan"))
+    med = {d: (tuple(np.median(v, axis=0)) if v.size else nan2) for d, v in by_dir.items()}
+    pattern = _pattern(med, thresholds, config)
+    if pattern is None:
+        return None, None
+    rng = np.random.default_rng(config.random_state)
+    same = 0
+    for _ in range(config.bootstrap):
+        draw = {}
+        for d, v in by_dir.items():
+            if v.size:
+                pick = v[rng.integers(0, v.shape[0], v.shape[0])]
+                draw[d] = tuple(np.median(pick, axis=0))
+            else:
+                draw[d] = nan2
+        same += _pattern(draw, thresholds, config) == pattern
+    return pattern, same / config.bootstrap

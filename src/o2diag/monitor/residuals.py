@@ -1,0 +1,118 @@
+"""Residual generation (thesis eq. 5.1): r(t) = λ(t) − λ̂(t), λ̂ from the closed-loop NARX.
+
+The model runs on every stretch where the reading is a sensor response it can follow (no fuel
+cut-off, sensor ready, finite inputs and output); after each gap or disabled stretch it is
+re-initialized from the measured values (the first ``max_lag_`` samples, which carry no
+residual). Samples whose inputs or output lie outside the training data's ranges keep their
+λ̂ but are marked as not evaluable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from o2diag.exceptions import ChannelError
+from o2diag.recording import Recording
+
+__all__ = ["ResidualTrace", "generate_residuals"]
+
+
+@dataclass
+class ResidualTrace:
+    """λ, λ̂ and r on the samples of a recording (all arrays over all its samples).
+
+    Attributes
+    ----------
+    time : time stamps [s]
+    segment : index of the recording's segment of each sample
+    measured : the sensor's λ [-]
+    predicted : the model's λ̂ (NaN where the model did not run) [-]
+    residual : λ − λ̂ (NaN where not evaluable) [-]
+    in_range : inputs and output inside the training ranges
+    """
+
+    time: NDArray[np.float64]
+    segment: NDArray[np.int64]
+    measured: NDArray[np.float64]
+    predicted: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    in_range: NDArray[np.bool_]
+
+    @property
+    def evaluable(self) -> NDArray[np.bool_]:
+        """Samples with a residual."""
+        return np.isfinite(self.residual)
+
+
+def _stretches(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
+def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
+                       output: str = "lambda_sensor",
+                       training_ranges: Mapping[str, Sequence[float]] | None = None,
+                       range_margin: float = 0.05) -> ResidualTrace:
+    """Closed-loop residual of a trip, re-initialized after every gap or disabled stretch.
+
+    Parameters
+    ----------
+    model : NARX
+        Fitted on ``inputs`` → ``output`` at the recording's raster.
+    recording : Recording
+        The trip on the model raster T_s.
+    inputs : sequence of str
+        The model's input channels, in its order.
+    output : str
+        The sensor channel.
+    training_ranges : mapping, optional
+        ``{channel: [min, max]}`` of the training data (the model file's); samples outside
+        (widened by ``range_margin`` of the span) are not evaluated.
+    range_margin : float
+        Relative widening of the ranges. [-]
+    """
+    missing = [c for c in [*inputs, output] if c not in recording.channels]
+    if missing:
+        raise ChannelError(f"{recording.origin or 'recording'}: channel(s) {missing} needed by "
+                           f"the model are missing (has {sorted(recording.channels)})")
+    k = int(model.max_lag_)
+    parts: dict[str, list[NDArray[np.float64]]] = {n: [] for n in
+                                                   ("time", "y", "yhat", "r", "seg")}
+    ranges_ok = []
+    for si, seg in enumerate(recording.segments):
+        y = seg.data[output]
+        u = np.column_stack([seg.data[c] for c in inputs])
+        valid = np.isfinite(y) & np.all(np.isfinite(u), axis=1)
+        if "fuel_cut" in seg.data:
+            valid &= seg.data["fuel_cut"] < 0.5
+        if "sensor_ready" in seg.data:
+            valid &= seg.data["sensor_ready"] > 0.5
+        yhat = np.full(y.size, np.nan)
+        runs = [(a, b) for a, b in _stretches(valid) if b - a > k + 1]
+        if runs:
+            sims = model.simulate([u[a:b] for a, b in runs], [y[a:a + k] for a, b in runs])
+            for (a, b), s in zip(runs, sims, strict=True):
+                yhat[a + k:b] = s[k:]
+        inside = np.ones(y.size, dtype=bool)
+        for c, (lo, hi) in (training_ranges or {}).items():
+            if c not in seg.data:
+                continue
+            pad = range_margin * (hi - lo)
+            x = seg.data[c]
+            inside &= (x >= lo - pad) & (x <= hi + pad)
+        parts["time"].append(seg.time)
+        parts["y"].append(y)
+        parts["yhat"].append(yhat)
+        parts["r"].append(np.where(inside, y - yhat, np.nan))
+        parts["seg"].append(np.full(y.size, si, dtype=np.float64))
+        ranges_ok.append(inside)
+    return ResidualTrace(np.concatenate(parts["time"]),
+                         np.concatenate(parts["seg"]).astype(np.int64),
+                         np.concatenate(parts["y"]), np.concatenate(parts["yhat"]),
+                         np.concatenate(parts["r"]), np.concatenate(ranges_ok))

@@ -1,0 +1,417 @@
+"""The monitor's jobs on files and simulated fleets, composed from the stages: calibrate a
+model file, diagnose trips, evaluate on labelled or simulated trips (``o2diag calibrate``,
+``diagnose``, ``evaluate``).
+
+Trips are analysed one per task (serially, or on dask.distributed with ``workers`` or
+``scheduler``); the analysis holds no threshold, so one analysis serves every rule.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from o2diag._parallel import map_tasks
+from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+from o2diag.exceptions import FileFormatError, ParameterError
+from o2diag.monitor.analysis import TripAnalysis, analyse_file, analyse_recording
+from o2diag.monitor.calibration import Calibration, calibrate
+from o2diag.monitor.config import RULES, MonitorConfig
+from o2diag.monitor.decision import trouble_codes
+from o2diag.monitor.diagnose import diagnose
+from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses
+
+__all__ = ["TRIP_MIX", "calibrate_fleet", "calibrate_model", "diagnose_files", "evaluate_fleet",
+           "evaluate_labels", "evaluate_simulated", "load_calibrated", "read_labels",
+           "simulate_spec", "simulated_specs"]
+
+Progress = Callable[[Iterable[Any]], Iterable[Any]]
+
+#: Trip types of a simulated fleet, in turn.
+TRIP_MIX = ("wltc", "urban", "mixed", "highway", "idle_heavy", "nedc", "mixed")
+
+
+def _analyse_file_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
+                       channel_map: Any) -> TripAnalysis:
+    return analyse_file(path, model, meta, config, channel_map)
+
+
+def _analyse_files(files: Sequence[str | Path], model: Any, meta: dict[str, Any],
+                   config: MonitorConfig, channel_map: Any, workers: int | None,
+                   scheduler: str | None, progress: Progress | None) -> list[TripAnalysis]:
+    return map_tasks(_analyse_file_task, [str(f) for f in files],
+                     (model, meta, config, channel_map), workers, scheduler, progress)
+
+
+def load_calibrated(model_path: str | Path) -> tuple[Any, dict[str, Any], Calibration]:
+    """A model file with its monitor calibration.
+
+    Parameters
+    ----------
+    model_path : path-like
+        A model written by ``o2diag calibrate``.
+    """
+    from o2diag.narx import load
+
+    model, meta = load(model_path)
+    if not meta.get("monitor"):
+        raise ParameterError(f"{model_path}: the model has no monitor calibration; run "
+                             "o2diag calibrate MODEL.o2m HEALTHY... first")
+    try:
+        cal = Calibration.from_dict(meta["monitor"])
+    except ParameterError as exc:
+        raise FileFormatError(f"{model_path}: {exc}") from None
+    return model, meta, cal
+
+
+def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
+                    faulty: Sequence[str | Path] = (), output: str | Path | None = None,
+                    channel_map: Any = None, config: MonitorConfig | None = None,
+                    workers: int | None = None, scheduler: str | None = None,
+                    progress: Progress | None = None) -> dict[str, Any]:
+    """Calibrate the monitor on trips and write the thresholds into a model file.
+
+    Parameters
+    ----------
+    model_path : path-like
+        The trained model (``o2diag train``).
+    healthy : sequence of path-like
+        Trips with a sensor within specification.
+    faulty : sequence of path-like, optional
+        Trips with a known sensor fault (they split the false-alarm budget).
+    output : path-like, optional
+        The calibrated model; default: replace ``model_path`` atomically.
+    channel_map : ChannelMap or path-like, optional
+        The trips' channel map.
+    config : MonitorConfig, optional
+        Enable conditions, maturation, specification, false-alarm target.
+    workers, scheduler : optional
+        Parallel analysis (see :func:`o2diag._parallel.map_tasks`).
+    progress : callable, optional
+        Wraps the iteration over analysed trips.
+    """
+    from o2diag.narx import load, save
+
+    model, meta = load(model_path)
+    config = config or MonitorConfig()
+    analyses = _analyse_files([*healthy, *faulty], model, meta, config, channel_map, workers,
+                              scheduler, progress)
+    cal = calibrate(analyses[:len(healthy)], config, analyses[len(healthy):])
+    meta = dict(meta)
+    meta["monitor"] = cal.to_dict()
+    meta["enable"] = {"rule": config.rule, "config": config.to_dict()}
+    meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
+    target = Path(output) if output else Path(model_path)
+    save(model, target, meta)
+    return {"model": str(target), "rule": config.rule, "thresholds": cal.thresholds,
+            "reference": cal.to_dict()["reference"], "held_out": cal.held_out,
+            "data": cal.data}
+
+
+def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
+                   channel_map: Any = None, rule: str | None = None,
+                   workers: int | None = None, scheduler: str | None = None,
+                   progress: Progress | None = None) -> list[dict[str, Any]]:
+    """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
+    order given (taken as consecutive driving cycles of one car).
+
+    Parameters
+    ----------
+    model_path : path-like
+        A calibrated model.
+    files : sequence of path-like
+        The trips.
+    channel_map : ChannelMap or path-like, optional
+        The trips' channel map.
+    rule : str, optional
+        Decision rule (default the calibration's).
+    workers, scheduler : optional
+        Parallel analysis.
+    progress : callable, optional
+        Wraps the iteration over analysed trips.
+    """
+    model, meta, cal = load_calibrated(model_path)
+    if rule is not None and rule not in RULES:
+        raise ParameterError(f"rule {rule!r}; expected one of {', '.join(RULES)}")
+    analyses = _analyse_files(files, model, meta, cal.config, channel_map, workers, scheduler,
+                              progress)
+    out = [diagnose(a, cal, rule) for a in analyses]
+    for d, code in zip(out, trouble_codes([d["pattern"] if d["verdict"] == "fault" else None
+                                           for d in out]), strict=True):
+        d["dtc"] = code
+    return out
+
+
+def read_labels(path: str | Path) -> list[tuple[Path, TripLabel]]:
+    """The trips of a ``labels.csv`` (DESIGN.md §4) with their truth.
+
+    Parameters
+    ----------
+    path : path-like
+        Columns ``file`` (relative to the labels file), ``fault``, ``severity``, ``aged``,
+        ``onset_s`` (the last two optional).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read the labels ({exc})") from None
+    rows = list(csv.DictReader(text.splitlines()))
+    if not rows or "file" not in rows[0] or "fault" not in rows[0]:
+        raise FileFormatError(f"{path}: labels need the columns file and fault")
+    out = []
+    for i, row in enumerate(rows, start=2):
+        where = f"{path}: line {i}"
+        fault = (row.get("fault") or "").strip() or None
+        if fault is not None and fault not in FAULT_PATTERNS and fault not in NON_SENSOR:
+            raise FileFormatError(f"{where}: fault {fault!r} is not one of "
+                                  f"{', '.join(FAULT_PATTERNS + NON_SENSOR)}")
+        sev_text = (row.get("severity") or "").strip()
+        try:
+            severity = float(sev_text) if sev_text else None
+            onset = float((row.get("onset_s") or "").strip() or 0.0)
+        except ValueError:
+            raise FileFormatError(f"{where}: severity and onset_s must be numbers") from None
+        if fault in FAULT_PATTERNS and severity is None:
+            raise FileFormatError(f"{where}: fault {fault} needs a severity")
+        aged_text = (row.get("aged") or "").strip().lower()
+        if aged_text not in ("", "true", "false", "1", "0", "yes", "no"):
+            raise FileFormatError(f"{where}: aged {aged_text!r} must be true or false")
+        out.append((path.parent / row["file"].strip(),
+                    TripLabel(fault, severity, aged_text in ("true", "1", "yes"), onset)))
+    return out
+
+
+def _evaluate(diagnoses_by_rule: dict[str, list[dict[str, Any]]], labels: list[TripLabel],
+              cal: Calibration) -> dict[str, Any]:
+    return {"rules": {rule: evaluate_diagnoses(ds, labels, cal.config)
+                      for rule, ds in diagnoses_by_rule.items()},
+            "default_rule": cal.config.rule}
+
+
+def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map: Any = None,
+                    workers: int | None = None, scheduler: str | None = None,
+                    progress: Progress | None = None) -> dict[str, Any]:
+    """Evaluate a calibrated model on the trips a labels file names, under every rule.
+
+    Parameters
+    ----------
+    model_path : path-like
+        A calibrated model.
+    labels_path : path-like
+        The labels (DESIGN.md §4).
+    channel_map : ChannelMap or path-like, optional
+        The trips' channel map.
+    workers, scheduler : optional
+        Parallel analysis.
+    progress : callable, optional
+        Wraps the iteration over analysed trips.
+    """
+    model, meta, cal = load_calibrated(model_path)
+    pairs = read_labels(labels_path)
+    analyses = _analyse_files([p for p, _ in pairs], model, meta, cal.config, channel_map,
+                              workers, scheduler, progress)
+    labels = [lab for _, lab in pairs]
+    by_rule = {rule: [diagnose(a, cal, rule) for a in analyses] for rule in RULES}
+    result = _evaluate(by_rule, labels, cal)
+    result["diagnoses"] = by_rule[cal.config.rule]
+    return result
+
+
+# --- simulated fleets -------------------------------------------------------------------------
+def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = None,
+                    per_pattern: int | None = None, severities: dict[str, tuple[float, ...]]
+                    | None = None, non_sensor: int | None = None) -> list[dict[str, Any]]:
+    """A simulated evaluation fleet: healthy parts in varied environments, aged parts within
+    specification, the six patterns, and non-sensor faults, over a mix of trip types.
+
+    Parameters
+    ----------
+    n_healthy : int
+        Healthy trips.
+    random_state : int
+        Seed of every draw (parts, environments, trips, noise).
+    n_aged : int, optional
+        Aged-within-specification trips; default ``n_healthy // 2``.
+    per_pattern : int, optional
+        Trips per pattern and severity; default ``max(2, n_healthy // 10)``.
+    severities : dict, optional
+        ``{"delay": (ΔT, …), "slow": (k, …)}``; default the must-detect values and above:
+        (0.3, 0.5) s and (3, 5).
+    non_sensor : int, optional
+        Trips per non-sensor condition; default ``max(1, n_healthy // 20)``.
+    """
+    if n_healthy < 0:
+        raise ParameterError(f"{n_healthy} healthy trips")
+    rng = np.random.default_rng(random_state)
+    sev = severities or {"delay": (0.3, 0.5), "slow": (3.0, 5.0)}
+    n_aged = n_healthy // 2 if n_aged is None else n_aged
+    per = max(2, n_healthy // 10) if per_pattern is None else per_pattern
+    ns = max(1, n_healthy // 20) if non_sensor is None else non_sensor
+    specs: list[dict[str, Any]] = []
+
+    def add(kind: str, **extra: Any) -> None:
+        what = extra.get("fault") or ("aged" if extra.get("aged") else "healthy")
+        specs.append({"name": f"trip{len(specs):04d}_{kind}_{what}",
+                      "cycle": kind, "seed": int(rng.integers(1 << 30)),
+                      "ambient": float(rng.uniform(-5, 35)),
+                      "altitude": float(rng.uniform(0, 1500)),
+                      "start": "cold" if rng.random() < 0.2 else "warm", **extra})
+
+    for i in range(n_healthy):
+        add(TRIP_MIX[i % len(TRIP_MIX)])
+    for i in range(n_aged):
+        add(TRIP_MIX[i % len(TRIP_MIX)], aged=True,
+            aged_factor=float(rng.uniform(1.0, 1.5)), aged_delay=float(rng.uniform(0, 0.05)))
+    j = 0
+    for p in FAULT_PATTERNS:
+        for s in sev["delay" if p in DELAY_PATTERNS else "slow"]:
+            for _ in range(per):
+                add(("wltc", "nedc", "urban", "highway")[j % 4], fault=p, severity=float(s))
+                j += 1
+    sizes = {"injector_drift": (0.08, -0.08), "maf_drift": (0.10, -0.10),
+             "exhaust_leak": (0.03, 0.05)}
+    for cond in NON_SENSOR:
+        for i in range(ns):
+            add(("wltc", "nedc")[i % 2], fault=cond, severity=sizes[cond][i % 2])
+    return specs
+
+
+def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, TripLabel]:
+    """The recording and truth of one :func:`simulated_specs` entry.
+
+    Parameters
+    ----------
+    spec : dict
+        One entry.
+    raster : float
+        Logging raster. [s]
+    """
+    from o2diag.recording import Recording, Segment
+    from o2diag.sim import Fault, SensorParams, simulate
+    from o2diag.sim.params import EngineParams, Environment
+
+    seed = int(spec["seed"])
+    sensor = SensorParams().sample(seed)
+    engine = EngineParams().sample(seed + 1)
+    if spec.get("aged"):
+        sensor = replace(sensor, aged_tau_factor=spec["aged_factor"],
+                         aged_extra_delay=spec["aged_delay"])
+    fault = None
+    cond = spec.get("fault")
+    if cond in FAULT_PATTERNS:
+        fault = Fault(cond, spec["severity"])
+    elif cond == "injector_drift":
+        engine = replace(engine, injector_bias=engine.injector_bias + spec["severity"])
+    elif cond == "exhaust_leak":
+        engine = replace(engine, exhaust_leak=spec["severity"])
+    env = Environment(ambient_temperature=spec["ambient"], altitude=spec["altitude"],
+                      start=spec["start"])
+    rec = simulate(spec["cycle"], fault=fault, sensor=sensor, engine=engine, environment=env,
+                   raster=raster, random_state=seed + 2)
+    if cond == "maf_drift":  # the ECU fuels by speed density: a drifted MAF misleads the model
+        scale = 1.0 + spec["severity"]
+        rec = Recording([Segment(s.time, {**s.data, "maf": s.data["maf"] * scale})
+                         for s in rec.segments], rec.units, rec.metadata, rec.raster)
+    label = TripLabel(cond, spec.get("severity"), bool(spec.get("aged")), 0.0, spec["cycle"])
+    return rec, label
+
+
+def _simulated_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
+                    config: MonitorConfig) -> tuple[TripAnalysis, TripLabel]:
+    rec, label = simulate_spec(spec)
+    return analyse_recording(spec["name"], rec, model, meta, config), label
+
+
+def evaluate_simulated(model_path: str | Path, n_healthy: int, random_state: int = 0,
+                       workers: int | None = None, scheduler: str | None = None,
+                       progress: Progress | None = None, n_aged: int | None = None,
+                       per_pattern: int | None = None, non_sensor: int | None = None
+                       ) -> dict[str, Any]:
+    """Evaluate a calibrated model on a simulated fleet (:func:`simulated_specs`).
+
+    Parameters
+    ----------
+    model_path : path-like
+        A calibrated model.
+    n_healthy : int
+        Healthy trips (the other classes scale with it).
+    random_state : int
+        Seed of the fleet.
+    workers, scheduler : optional
+        Parallel simulation and analysis.
+    progress : callable, optional
+        Wraps the iteration over finished trips.
+    n_aged, per_pattern, non_sensor : int, optional
+        Class sizes, as :func:`simulated_specs`.
+    """
+    model, meta, cal = load_calibrated(model_path)
+    specs = simulated_specs(n_healthy, random_state, n_aged=n_aged, per_pattern=per_pattern,
+                            non_sensor=non_sensor)
+    return evaluate_fleet(model, meta, cal, specs, workers, scheduler, progress)
+
+
+def evaluate_fleet(model: Any, meta: dict[str, Any], cal: Calibration,
+                   specs: Sequence[dict[str, Any]], workers: int | None = None,
+                   scheduler: str | None = None, progress: Progress | None = None
+                   ) -> dict[str, Any]:
+    """Evaluate a model and calibration held in memory on simulated trips.
+
+    Parameters
+    ----------
+    model : NARX
+        The healthy-sensor model.
+    meta : dict
+        Its metadata.
+    cal : Calibration
+        The monitor's calibration.
+    specs : sequence of dict
+        :func:`simulated_specs` entries.
+    workers, scheduler : optional
+        Parallel simulation and analysis.
+    progress : callable, optional
+        Wraps the iteration over finished trips.
+    """
+    done = map_tasks(_simulated_task, list(specs), (model, meta, cal.config), workers,
+                     scheduler, progress)
+    analyses = [a for a, _ in done]
+    labels = [lab for _, lab in done]
+    by_rule = {rule: [diagnose(a, cal, rule) for a in analyses] for rule in RULES}
+    result = _evaluate(by_rule, labels, cal)
+    result["fleet"] = list(specs)
+    result["diagnoses"] = by_rule[cal.config.rule]
+    return result
+
+
+def calibrate_fleet(model: Any, meta: dict[str, Any], healthy: Sequence[dict[str, Any]],
+                    config: MonitorConfig | None = None, workers: int | None = None,
+                    scheduler: str | None = None, progress: Progress | None = None
+                    ) -> Calibration:
+    """Calibrate on simulated healthy trips held in memory (the demo's calibration trips).
+
+    Parameters
+    ----------
+    model : NARX
+        The healthy-sensor model.
+    meta : dict
+        Its metadata (inputs, output, ranges).
+    healthy : sequence of dict
+        :func:`simulated_specs` entries of healthy or aged-within-specification sensors.
+    config : MonitorConfig, optional
+        The monitor's configuration.
+    workers, scheduler : optional
+        Parallel simulation and analysis.
+    progress : callable, optional
+        Wraps the iteration over finished trips.
+    """
+    config = config or MonitorConfig()
+    done = map_tasks(_simulated_task, list(healthy), (model, meta, config), workers,
+                     scheduler, progress)
+    if any(lab.fault for _, lab in done):
+        raise ParameterError("calibration trips must have a healthy sensor")
+    return calibrate([a for a, _ in done], config)
