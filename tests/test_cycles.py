@@ -8,6 +8,7 @@ from o2diag.sim.cycles import (
     get_cycle,
     highway_trip,
     idle_heavy_trip,
+    mixed_trip,
     nedc,
     speed_torque_sweep,
     steady_state_map,
@@ -78,6 +79,11 @@ def test_iumpr_trip_types():
     # highway: ≥ 300 s cumulative at ≥ 40 km/h and ≥ 600 s since start
     assert np.sum(highway.vehicle_speed >= 40) >= 300 and highway.duration >= 600
     assert highway.vehicle_speed.max() >= 95
+    # mixed: meets the whole general denominator in one trip
+    for seed in range(4):
+        mixed = mixed_trip(seed)
+        assert mixed.duration >= 600 and np.sum(mixed.vehicle_speed >= 40) >= 300
+        assert _longest_run(mixed.vehicle_speed <= 1.6) >= 30
 
 
 def test_synthetic_trips_follow_the_seed():

@@ -63,3 +63,35 @@ def test_scudderfish_msl(shared_dir, name):
     assert np.nanmax(rec["lambda_controller"]) == pytest.approx(1.0)  # Gego fixed at 100
     assert 0.6 < np.nanmedian(rec["lambda_sensor"]) < 1.4
     assert rec.duration > 150
+
+
+def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
+    """A model trained on the first part of the MX-5 log, calibrated on the first two parts
+    (healthy, unlabelled), judges the last part: only false alarms can be measured. The log
+    has no fuel cut-off (DFCO never active), so the default rule cannot decide there and says
+    why; the residual rules give verdicts."""
+    from o2diag.io import write_recording
+    from o2diag.monitoring import calibrate_model, diagnose_files
+    from o2diag.pipeline import train_model
+    from o2diag.prep import derive_from_map
+    from o2diag.recording import Recording
+
+    cmap = EXAMPLES / "speeduino_mx5.toml"
+    rec = derive_from_map(load_measurement(
+        shared_dir / "data/logs/speeduino_mx5_2020-08-16_long.mlg", cmap, raster=0.02), cmap)
+    files = []
+    for i, (a, b) in enumerate([(0, 1000), (1300, 1900), (2400, 3200)]):
+        part = Recording([s for s in rec.segments if s.start >= a and s.stop <= b],
+                         rec.units, rec.metadata, rec.raster)
+        files.append(write_recording(part, tmp_path / f"part{i}.mf4"))
+    trained = train_model(files[:1], tmp_path / "m.o2m", epochs=60, training="closed")
+    assert trained["inputs"] == ["air_mass", "lambda_controller"]  # what the log has
+    cal = calibrate_model(tmp_path / "m.o2m", files[:2], output=tmp_path / "c.o2m")
+    assert cal["thresholds"]["transitions"]["values"] is None
+    default = diagnose_files(tmp_path / "c.o2m", files[2:])
+    assert default[0]["verdict"] == "not_evaluated"
+    assert "no evaluable fuel cut-off" in default[0]["reason"]
+    for rule in ("thesis", "residual_events"):
+        (d,) = diagnose_files(tmp_path / "c.o2m", files[2:], rule=rule)
+        assert d["verdict"] == "ok", (rule, d["reason"])
+        assert d["windows_evaluated"] >= 15

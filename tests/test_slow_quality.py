@@ -78,3 +78,16 @@ def test_demo_runs_every_stage_and_faults_raise_the_residual(tmp_path):
     assert len(faults) == 6
     assert all(v > healthy for v in faults.values()), rms
     assert result["train"]["metrics"]["test"]["R"] > 0.8
+    # the monitor, calibrated on a healthy fleet, judges trips it never saw
+    for name in ("calibration.json", "evaluation.json"):
+        assert (tmp_path / name).exists(), name
+    for part in ("files", "fleet"):
+        ev = result["evaluation"][part]["rules"]["transitions"]
+        assert ev["false_alarms"]["healthy"]["count"] == 0, part
+        assert ev["false_alarms"]["aged"]["count"] == 0, part
+        must = ev["detection"]["must_detect"]
+        assert must["n"] >= 6 and must["count"] == must["n"], (part, must)
+        assert ev["isolation"]["accuracy"]["count"] == ev["isolation"]["accuracy"]["n"]
+        assert ev["false_isolation_non_sensor"]["count"] == 0
+    thesis = result["evaluation"]["fleet"]["rules"]["thesis"]["detection"]["must_detect"]
+    assert thesis["count"] < thesis["n"]  # the literal rule on steady windows misses faults

@@ -381,7 +381,8 @@ def calibrate(
     = 1e-3,
     rule: Annotated[str, typer.Option(help="Default decision rule: transitions, thesis or "
                                            "residual_events.")] = "transitions",
-    window: Annotated[int, typer.Option(help="Residual window N [samples of T_s].")] = 50,
+    window: Annotated[str, typer.Option(help="Residual window N: samples of T_s (50) or "
+                                             "seconds (5s).")] = "50",
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Calibrated model; "
                                                 "default: replace MODEL atomically.")] = None,
     channels: ChannelsOpt = None,
@@ -399,9 +400,9 @@ def calibrate(
     if output is not None and output.suffix != ".o2m":
         raise ParameterError(f"{output}: a model file ends in .o2m")
     _make_folders(workdir)
-    config = MonitorConfig(rule=rule, false_alarm=false_alarm, window=window)
+    config = MonitorConfig(rule=rule, false_alarm=false_alarm)
     result = calibrate_model(model, healthy, faulty or [], output, channels, config,
-                             workers, scheduler, _bar("analysing trips", json_out))
+                             workers, scheduler, _bar("analysing trips", json_out), window)
     if workdir is not None:
         write_json(workdir / "calibration.json", result)
     if json_out:
@@ -505,6 +506,32 @@ def evaluate(
         _emit_json(result)
         return
     _print_evaluation(result)
+
+
+@app.command()
+def report(
+    workdir: Annotated[Path, typer.Argument(help="Folder the stages wrote into (--workdir).")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="The HTML file.")]
+    = Path("report.html"),
+    model: Annotated[Path | None, typer.Option(help="Model file (default WORKDIR/model.o2m).")]
+    = None,
+    channels: ChannelsOpt = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """One self-contained HTML report of a workdir: data, spectrum, PCA, linear and NARX
+    results, model card, calibration, residuals, decision planes, trips, evaluation."""
+    from o2diag.report.html import build_report
+
+    if output.suffix.lower() not in (".html", ".htm"):
+        raise ParameterError(f"{output}: the report is an .html file")
+    parent = output.parent if str(output.parent) else Path(".")
+    if not parent.is_dir():
+        raise ParameterError(f"{output}: cannot write, folder {parent} does not exist")
+    path = build_report(workdir, output, model, channels)
+    if json_out:
+        _emit_json({"report": str(path), "bytes": path.stat().st_size})
+        return
+    typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 
 def _fmt_rate(r: dict[str, Any]) -> str:

@@ -21,7 +21,7 @@ from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.exceptions import FileFormatError, ParameterError
 from o2diag.monitor.analysis import TripAnalysis, analyse_file, analyse_recording
 from o2diag.monitor.calibration import Calibration, calibrate
-from o2diag.monitor.config import RULES, MonitorConfig
+from o2diag.monitor.config import RULES, MonitorConfig, window_samples
 from o2diag.monitor.decision import trouble_codes
 from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses
@@ -73,7 +73,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
                     faulty: Sequence[str | Path] = (), output: str | Path | None = None,
                     channel_map: Any = None, config: MonitorConfig | None = None,
                     workers: int | None = None, scheduler: str | None = None,
-                    progress: Progress | None = None) -> dict[str, Any]:
+                    progress: Progress | None = None, window: str | int | None = None
+                    ) -> dict[str, Any]:
     """Calibrate the monitor on trips and write the thresholds into a model file.
 
     Parameters
@@ -94,11 +95,15 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
         Parallel analysis (see :func:`o2diag._parallel.map_tasks`).
     progress : callable, optional
         Wraps the iteration over analysed trips.
+    window : str or int, optional
+        Residual window: samples (``50``) or seconds (``"5s"``); overrides ``config``'s.
     """
     from o2diag.narx import load, save
 
     model, meta = load(model_path)
     config = config or MonitorConfig()
+    if window is not None:
+        config = replace(config, window=window_samples(window, float(meta.get("raster", 0.1))))
     analyses = _analyse_files([*healthy, *faulty], model, meta, config, channel_map, workers,
                               scheduler, progress)
     cal = calibrate(analyses[:len(healthy)], config, analyses[len(healthy):])
@@ -241,15 +246,15 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
     per_pattern : int, optional
         Trips per pattern and severity; default ``max(2, n_healthy // 10)``.
     severities : dict, optional
-        ``{"delay": (ΔT, …), "slow": (k, …)}``; default the must-detect values and above:
-        (0.3, 0.5) s and (3, 5).
+        ``{"delay": (ΔT, …), "slow": (k, …)}``; default two grey-zone values, the
+        must-detect one and one above: (0.1, 0.2, 0.3, 0.5) s and (2, 2.5, 3, 5).
     non_sensor : int, optional
         Trips per non-sensor condition; default ``max(1, n_healthy // 20)``.
     """
     if n_healthy < 0:
         raise ParameterError(f"{n_healthy} healthy trips")
     rng = np.random.default_rng(random_state)
-    sev = severities or {"delay": (0.3, 0.5), "slow": (3.0, 5.0)}
+    sev = severities or {"delay": (0.1, 0.2, 0.3, 0.5), "slow": (2.0, 2.5, 3.0, 5.0)}
     n_aged = n_healthy // 2 if n_aged is None else n_aged
     per = max(2, n_healthy // 10) if per_pattern is None else per_pattern
     ns = max(1, n_healthy // 20) if non_sensor is None else non_sensor

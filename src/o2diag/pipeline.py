@@ -127,16 +127,20 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
     from o2diag.narx import load
 
     train_files = [workdir / t.file for t in plan if t.file.startswith("train_")]
-    steps = ["inspect", "linear", "train", "residuals", "calibrate", "evaluate"]
+    steps = ["inspect", "linear", "train", "residuals", "calibrate", "evaluate", "report"]
+    figures = workdir / "figures"
+    figures.mkdir(exist_ok=True)
     out: dict[str, Any] = {}
     for step in progress(steps, "later stages"):
         if step == "inspect":
-            report = inspect_file(workdir / "wltc_healthy.mf4", raster=0.1)
+            report = inspect_file(workdir / "wltc_healthy.mf4", raster=0.1, plots=figures)
+            write_json(workdir / "inspect.json", report)
             out["inspect"] = {"lines": report["lines"], "pca_table": report["pca"]["table"]
                               if report["pca"] else None}
         elif step == "linear":
             tables = linear_tables(train_files, input_sets=[("air_mass", "fuel_mass"),
-                                                            MODEL28_INPUTS], workdir=workdir)
+                                                            MODEL28_INPUTS], workdir=workdir,
+                                   plots=figures)
             best: dict[str, float] = {}
             for row in tables["rows"]:
                 if row["range"] == "all" and row["fit_simulation"] is not None:
@@ -145,7 +149,7 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
             out["linear_best_fit_all"] = best
         elif step == "train":
             out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
-                                       training="closed")
+                                       training="closed", plots=figures)
         elif step == "residuals":
             from o2diag.monitor.residuals import generate_residuals
 
@@ -163,8 +167,12 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
             out["residuals"] = rows
         elif step == "calibrate":
             out["calibration"] = _demo_calibration(workdir, seed)
-        else:
+        elif step == "evaluate":
             out["evaluation"] = _demo_evaluation(workdir, seed)
+        else:
+            from o2diag.report.html import build_report
+
+            out["report"] = str(build_report(workdir, workdir / "report.html"))
     write_json(workdir / "demo.json", out)
     return out
 

@@ -162,7 +162,8 @@ def load_measurement(
         :class:`~o2diag.io.channelmap.ChannelMap`). Without one, channel names are kept.
     raster : float, optional
         Target raster T_s [s]; default the map's, else 0.1 s. A file o2diag wrote, loaded
-        without map and raster, is read exactly at its own raster.
+        without a map, keeps its segments: it is read exactly at its own raster, or
+        resampled segment by segment to ``raster``.
     delimiter, decimal : str, optional
         CSV only; detected by default.
     """
@@ -175,8 +176,11 @@ def load_measurement(
     cmap = channel_map
     if cmap is not None and not isinstance(cmap, ChannelMap):
         cmap = load_channel_map(cmap)
-    if cmap is None and raster is None and fmt in _WRITABLE and _is_own(path, fmt):
-        return read_recording(path)
+    if cmap is None and fmt in _WRITABLE and _is_own(path, fmt):
+        own = read_recording(path)  # its segments and units as written
+        if raster is None or abs(own.raster - raster) < 1e-12:
+            return own
+        return resample_recording(own, raster)
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
                    time=cmap.time if cmap is not None else None)
     return build_recording(raw, cmap, raster)
@@ -208,12 +212,16 @@ def load_measurements(
     from o2diag.io.channelmap import ChannelMap, load_channel_map
     from o2diag.io.raw import build_recording
 
-    format_of(path)
+    fmt = format_of(path)
     if not Path(path).is_file():
         raise FileFormatError(f"{path}: no such file")
     cmap = channel_map
     if cmap is not None and not isinstance(cmap, ChannelMap):
         cmap = load_channel_map(cmap)
+    if cmap is None and fmt in _WRITABLE and _is_own(path, fmt):
+        own = read_recording(path)  # its segments and units as written
+        return [own if abs(own.raster - r) < 1e-12 else resample_recording(own, r)
+                for r in rasters]
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
                    time=cmap.time if cmap is not None else None)
     return [build_recording(raw, cmap, r) for r in rasters]

@@ -124,7 +124,7 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
     output = str(metadata.get("output", "lambda_sensor"))
     inputs = list(metadata["inputs"])
     ranges = {k: v for k, v in dict(metadata.get("training_ranges") or {}).items()
-              if not k.startswith("|")}
+              if not k.startswith("|") or k == f"|d{output}/dt|"}
     transitions = find_transitions(fine, window=config.event_window, min_cut=config.min_cut,
                                    levels=config.levels, lambda_channel=output)
     transitions = _enable(transitions, fine, config)

@@ -342,7 +342,10 @@ def _transition_thresholds(reference: TransitionReference, healthy: Sequence[Tri
                                                  max(meds_f, default=1.0)]}
     p_total = _solve_window_probability(config.false_alarm, counts, m, n)
 
-    def values(share: float) -> dict[str, dict[str, float]]:
+    floor_delay = 0.5 * (config.must_pass_delay + config.must_detect_delay)
+    floor_factor = float(np.sqrt(config.must_pass_factor * config.must_detect_factor))
+
+    def data_values(share: float) -> dict[str, dict[str, float]]:
         out = {}
         for d, (te, tf) in tails.items():
             je = te.threshold(share * p_total) - te.center
@@ -351,14 +354,36 @@ def _transition_thresholds(reference: TransitionReference, healthy: Sequence[Tri
                       "tau_factor": config.must_pass_factor + jf}
         return out
 
+    def values(share: float) -> dict[str, dict[str, float]]:
+        return {d: {"extra_delay_s": max(v["extra_delay_s"], floor_delay),
+                    "tau_factor": max(v["tau_factor"], floor_factor)}
+                for d, v in data_values(share).items()}
+
     share, notes = 0.5, ["equal marginal quantiles of the two statistics (no faulty trips)"]
     if faulty:
         share, note = _best_share(reference, faulty, config, values)
         notes = [note]
-    vals = values(share)
+    vals, from_data = values(share), data_values(share)
+    bound = {d: {k: ("data" if from_data[d][k] >= vals[d][k] else "grey-zone middle")
+                 for k in vals[d]} for d in vals}
+    # what the final thresholds give for a sensor at the must-pass limit
+    p_final = {d: min(1.0, te.probability(te.center + vals[d]["extra_delay_s"]
+                                          - config.must_pass_delay)
+                      + tf.probability(tf.center + (vals[d]["tau_factor"]
+                                                    - config.must_pass_factor)
+                                       / config.must_pass_factor))
+               for d, (te, tf) in tails.items()}
+    trip_final = 1.0 - float(np.prod([1.0 - trip_false_alarm(p_final[d], counts[d], m, n)
+                                      for d in DIRECTIONS]))
     notes.append(f"thresholds above the must-pass sensor (ΔT {config.must_pass_delay:g} s, "
-                 f"k {config.must_pass_factor:g}) by the healthy within-trip spread")
-    return {"rule": "transitions", "values": vals, "window_failure_probability": p_total,
+                 f"k {config.must_pass_factor:g}) by the healthy within-trip spread, and at "
+                 f"least the middle of the grey zone (ΔT {floor_delay:.3g} s, k "
+                 f"{floor_factor:.3g}): the apparent k and ΔT of a fuel cut-off answer are "
+                 "not exactly the sensor's, so a part in specification keeps a margin")
+    return {"rule": "transitions", "values": vals, "bound_by": bound,
+            "isolation_values": from_data,
+            "trip_false_alarm_must_pass": trip_final,
+            "window_failure_probability": p_total,
             "share_extra_delay": share, "windows_per_trip": counts,
             "maturation": [m, n], "false_alarm_target": config.false_alarm,
             "noise_scale": {d: {"extra_delay_s": te.scale, "tau_factor": tf.scale}

@@ -11,7 +11,7 @@ from typing import Any
 
 from o2diag.exceptions import ParameterError
 
-__all__ = ["RULES", "MonitorConfig"]
+__all__ = ["RULES", "MonitorConfig", "window_samples"]
 
 #: Decision rules: ``transitions`` (default: the sensor's dead time and time constant at each
 #: fuel cut-off entry and exit, per direction), ``thesis`` (eq. 5.4 on windows of steady
@@ -113,3 +113,30 @@ class MonitorConfig:
         if "levels" in d:
             d["levels"] = tuple(float(x) for x in d["levels"])
         return cls(**d)
+
+
+def window_samples(text: str | int, raster: float) -> int:
+    """A window length given in samples (``"50"``) or seconds (``"5s"``), in samples of T_s.
+
+    Parameters
+    ----------
+    text : str or int
+        The length.
+    raster : float
+        T_s. [s]
+
+    Examples
+    --------
+    >>> window_samples("5s", 0.1), window_samples("50", 0.1), window_samples(30, 0.1)
+    (50, 50, 30)
+    """
+    if isinstance(text, int):
+        return text
+    value = text.strip().lower()
+    try:
+        if value.endswith("s"):
+            return max(1, round(float(value[:-1]) / raster))
+        return int(value)
+    except ValueError:
+        raise ParameterError(f"window {text!r} must read like 50 (samples) or 5s (seconds)"
+                             ) from None

@@ -50,7 +50,8 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         verdict, reason = "implausible", analysis.implausible
     elif faults:
         verdict = "fault"
-        iso = calibration.thresholds["transitions"]["values"]
+        trans = calibration.thresholds["transitions"]
+        iso = trans.get("isolation_values") or trans["values"]
         if iso is not None:
             pattern, confidence = isolate(windows, iso, config)
         m, n = config.maturation_failing, config.maturation_last
@@ -92,9 +93,10 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     notes = []
     if analysis.mixture_bias is not None and abs(analysis.mixture_bias) > \
             config.mixture_bias_limit:
-        notes.append(f"median residual {analysis.mixture_bias:+.3f} in steady closed loop: a "
-                     "mixture fault (injector, air-mass meter, exhaust leak) rather than the "
-                     "sensor's response")
+        notes.append(f"median residual {analysis.mixture_bias:+.3f} in steady closed loop: "
+                     "the model and the engine disagree on the mixture (an injector, the "
+                     "air-mass meter, an exhaust leak, or operation the training data did not "
+                     "cover); not the sensor's response")
     numerator = verdict in ("ok", "fault")
     return {
         "file": analysis.name, "verdict": verdict, "pattern": pattern,

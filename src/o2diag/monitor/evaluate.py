@@ -97,7 +97,11 @@ def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[Tri
             sum(d["verdict"] == "implausible" for c in ("healthy", "aged")
                 for d, _ in classes.get(c, [])),
             sum(len(classes.get(c, [])) for c in ("healthy", "aged"))),
-        "detection": {"must_detect": count("must_detect", is_fault)},
+        "detection": {"must_detect": count("must_detect", is_fault),
+                      "must_detect_matured": rate(
+                          sum(d["verdict"] == "fault" for d, _ in classes.get("must_detect", [])),
+                          sum(d["verdict"] in ("fault", "ok")
+                              for d, _ in classes.get("must_detect", [])))},
         "false_isolation_non_sensor": count(
             "non_sensor", lambda d, _: d["verdict"] in ("fault", "implausible")),
         "not_evaluated": rate(sum(d["verdict"] == "not_evaluated" for d in diagnoses),
@@ -127,7 +131,10 @@ def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[Tri
         pred = d["pattern"] or "none"
         confusion[str(lab.fault)][pred] = confusion[str(lab.fault)].get(pred, 0) + 1
     correct = [d["pattern"] == lab.fault for d, lab in detected]
+    must = [d["pattern"] == lab.fault for d, lab in detected
+            if _severity_class(lab, config) == "must_detect"]
     out["isolation"] = {"accuracy": rate(sum(correct), len(correct)),
+                        "accuracy_must_detect": rate(sum(must), len(must)),
                         "confusion": {k: v for k, v in confusion.items() if v},
                         "reliability": _reliability(detected)}
     delays = [d["detected_at_s"] - lab.onset for d, lab in detected

@@ -2,7 +2,10 @@
 
 Per direction, the trip's median extra dead time and time-constant factor of its fuel
 cut-off answers (:class:`~o2diag.monitor.calibration.TransitionWindow`) estimate the sensor's
-ΔT and k in that direction. A direction is affected when its median crosses a threshold;
+ΔT and k in that direction. Once a trip is detected, a direction is affected when its median
+crosses the data-calibrated limit above the must-pass sensor (the detection thresholds may sit
+higher, at the middle of the grey zone: a fault found in one direction is then still seen in
+the other when it is there);
 both directions make a symmetric pattern, one an asymmetric one (rich-to-lean = λ rising,
 the entry into a cut-off; lean-to-rich = λ falling, its exit). Delay against slow compares the
 two medians, each relative to its must-detect severity.

@@ -3,8 +3,8 @@
 The model runs on every stretch where the reading is a sensor response it can follow (no fuel
 cut-off, sensor ready, finite inputs and output); after each gap or disabled stretch it is
 re-initialized from the measured values (the first ``max_lag_`` samples, which carry no
-residual). Samples whose inputs or output lie outside the training data's ranges keep their
-λ̂ but are marked as not evaluable.
+residual). Samples whose inputs, output or |dλ/dt| lie outside the training data's ranges, and
+samples at the reading's clamp, keep their λ̂ but carry no residual.
 """
 
 from __future__ import annotations
@@ -55,6 +55,17 @@ def _stretches(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
                     strict=True))
 
 
+def _at_clamp(y: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Samples on the reading's upper clamp: a plateau (≥ 3 samples) at the maximum, lean
+    of λ = 1.2."""
+    finite = y[np.isfinite(y)]
+    if finite.size == 0:
+        return np.zeros(y.size, dtype=bool)
+    top = float(finite.max())
+    at = np.isfinite(y) & (y >= top - 1e-9)
+    return at if (top > 1.2 and at.sum() >= 3) else np.zeros(y.size, dtype=bool)
+
+
 def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
                        output: str = "lambda_sensor",
                        training_ranges: Mapping[str, Sequence[float]] | None = None,
@@ -72,8 +83,9 @@ def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
     output : str
         The sensor channel.
     training_ranges : mapping, optional
-        ``{channel: [min, max]}`` of the training data (the model file's); samples outside
-        (widened by ``range_margin`` of the span) are not evaluated.
+        ``{channel: [min, max]}`` of the training data (the model file's, with
+        ``|dlambda_sensor/dt|``); samples outside (widened by ``range_margin`` of the span),
+        and samples on the reading's clamp, are not evaluated.
     range_margin : float
         Relative widening of the ranges. [-]
     """
@@ -101,11 +113,16 @@ def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
                 yhat[a + k:b] = s[k:]
         inside = np.ones(y.size, dtype=bool)
         for c, (lo, hi) in (training_ranges or {}).items():
+            pad = range_margin * (hi - lo)
+            if c.startswith("|d"):  # |dλ/dt|, the rate of change the training data saw
+                rate = np.abs(np.gradient(y, seg.time)) if y.size > 1 else np.zeros(y.size)
+                inside &= rate <= hi + pad
+                continue
             if c not in seg.data:
                 continue
-            pad = range_margin * (hi - lo)
             x = seg.data[c]
             inside &= (x >= lo - pad) & (x <= hi + pad)
+        inside &= ~_at_clamp(y)
         parts["time"].append(seg.time)
         parts["y"].append(y)
         parts["yhat"].append(yhat)

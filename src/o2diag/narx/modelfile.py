@@ -23,7 +23,7 @@ from o2diag.narx.model import NARX
 from o2diag.narx.network import Network
 from o2diag.narx.trainers import TrainingHistory
 
-__all__ = ["FORMAT_VERSION", "load", "save"]
+__all__ = ["FORMAT_VERSION", "load", "model_document", "save"]
 
 FORMAT_VERSION = 1
 _MEMBERS = {"model.json", "weights.npz"}
@@ -173,3 +173,17 @@ def load(path: str | os.PathLike[str]) -> tuple[NARX, dict[str, Any]]:
     model.theta_ = theta.copy()
     model.network_ = net
     return model, dict(doc.get("metadata", {}))
+
+
+def model_document(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The model file's ``model.json`` as a dict (after :func:`load`'s checks), for model
+    cards and reports.
+
+    Parameters
+    ----------
+    path : path-like
+        The model file.
+    """
+    load(path)  # every check, before the description is trusted
+    doc = json.loads(_read_members(Path(path))["model.json"].decode("utf-8"))
+    return dict(doc)

@@ -1,0 +1,93 @@
+"""The monitor's quality targets (issue 6) on a simulated evaluation fleet the model and the
+calibration never saw: at least 100 healthy and aged-within-specification trips, 10 trips per
+pattern at must-detect severity, non-sensor faults, over a mix of trip types.
+
+    python benchmarks/monitor_evaluation.py [--healthy 70] [--workers 2] [--out result.json]
+
+Trains Model 28 on a simulated steady-state map and sweep (as ``o2diag demo``), calibrates
+on a healthy simulated fleet (from healthy trips alone), then evaluates every rule; prints
+each rate with its count and 95 % Clopper–Pearson interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--healthy", type=int, default=70, help="healthy trips (aged: half)")
+    parser.add_argument("--per-pattern", type=int, default=5,
+                        help="trips per pattern and severity (two severities)")
+    parser.add_argument("--calibration", type=int, default=20, help="healthy calibration trips")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+
+    from o2diag.io import write_recording
+    from o2diag.monitoring import calibrate_fleet, evaluate_fleet, simulated_specs
+    from o2diag.pipeline import train_model
+    from o2diag.sim import simulate
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        files = []
+        for i, cycle in enumerate(("steady_map", "sweep")):
+            path = Path(tmp) / f"{cycle}.mf4"
+            write_recording(simulate(cycle, raster=0.01, random_state=args.seed + i), path)
+            files.append(path)
+        train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed")
+        from o2diag.narx import load
+
+        model, meta = load(Path(tmp) / "model.o2m")
+    t_train = time.perf_counter() - t0
+    cal_specs = simulated_specs(args.calibration, args.seed + 100, n_aged=0, per_pattern=0,
+                                non_sensor=0)
+    t0 = time.perf_counter()
+    cal = calibrate_fleet(model, meta, cal_specs, workers=args.workers)
+    t_cal = time.perf_counter() - t0
+    specs = simulated_specs(args.healthy, args.seed + 200, per_pattern=args.per_pattern,
+                            non_sensor=max(2, args.healthy // 14))
+    t0 = time.perf_counter()
+    result = evaluate_fleet(model, meta, cal, specs, workers=args.workers)
+    t_eval = time.perf_counter() - t0
+    print(f"train {t_train:.0f} s, calibrate on {len(cal_specs)} trips {t_cal:.0f} s, "
+          f"evaluate {len(specs)} trips {t_eval:.0f} s ({t_eval / len(specs):.2f} s per trip)")
+    print("thresholds:", json.dumps(cal.thresholds["transitions"]["values"]))
+    print("held-out healthy calibration trips:", json.dumps(cal.held_out))
+    for rule, r in result["rules"].items():
+        print(f"\n== rule {rule}{' (default)' if rule == result['default_rule'] else ''}")
+        print("trips", r["trips"])
+        for name, v in (("false alarms healthy", r["false_alarms"]["healthy"]),
+                        ("false alarms aged", r["false_alarms"]["aged"]),
+                        ("detected must-detect", r["detection"]["must_detect"]),
+                        ("detected must-detect, matured trips",
+                         r["detection"]["must_detect_matured"]),
+                        ("right pattern, detected must-detect",
+                         r["isolation"]["accuracy_must_detect"]),
+                        ("right pattern, all detected", r["isolation"]["accuracy"]),
+                        ("sensor blamed on non-sensor faults", r["false_isolation_non_sensor"]),
+                        ("not evaluated", r["not_evaluated"]),
+                        ("matured on denominator trips",
+                         r["iumpr"]["matured_among_denominator_trips"])):
+            lo, hi = v["interval"]
+            print(f"  {name:38s} {v['count']:4d} / {v['n']:4d}  [{lo:.3f}, {hi:.3f}]")
+        print("  IUMPR", r["iumpr"]["numerator"], "/", r["iumpr"]["denominator"],
+              r["iumpr"]["by_trip_type"])
+        print("  per pattern", {p: f"{v['count']}/{v['n']}"
+                                for p, v in r["detection"]["per_pattern"].items()})
+        print("  confusion", r["isolation"]["confusion"])
+        print("  reliability", r["isolation"]["reliability"])
+        print("  time to detection", r["time_to_detection_s"])
+    if args.out:
+        args.out.write_text(json.dumps({"thresholds": cal.thresholds, "held_out": cal.held_out,
+                                        "result": result}, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

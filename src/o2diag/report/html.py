@@ -1,0 +1,439 @@
+"""One self-contained HTML report of a workdir (``o2diag report WORKDIR -o report.html``).
+
+The stages write their results into the workdir (DESIGN.md §4): ``model.o2m`` (the model, its
+training summary and, once calibrated, the monitor), ``inspect.json``, ``linear.json``,
+``sweep.json``, ``calibration.json``, ``diagnosis.ndjson``, ``evaluation.json``, the figures the
+stage commands drew with ``--plots WORKDIR/figures``, and the trips (named by ``labels.csv`` or
+``diagnosis.ndjson``). The report assembles what is there — a missing stage is named with the
+command that makes it — and draws the data and monitor figures itself from the model and the
+trips. Every figure is embedded as a ``data:`` URI; the file loads nothing from anywhere.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from o2diag import __version__
+from o2diag._files import write_text
+from o2diag.exceptions import FileFormatError
+
+__all__ = ["build_report"]
+
+_CSS = """
+body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;
+max-width:1100px;color:#222;line-height:1.4}
+h1{border-bottom:2px solid #444}h2{border-bottom:1px solid #bbb;margin-top:2em}
+table{border-collapse:collapse;margin:0.8em 0;font-size:0.85em}
+th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}
+th{background:#f0f0f0}td.l,th.l{text-align:left}
+figure{margin:1em 0}figcaption{font-size:0.85em;color:#555}
+img{max-width:100%;border:1px solid #eee}
+.missing{color:#a33;font-style:italic}.ok{color:#070}.fault{color:#b00;font-weight:bold}
+.note{font-size:0.85em;color:#555}
+"""
+
+_MAX_TRIPS = 8
+
+
+def _esc(x: object) -> str:
+    return html.escape(str(x))
+
+
+def _fmt(x: object, digits: int = 3) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        if not np.isfinite(x):
+            return "–"
+        return f"{x:.{digits}g}" if abs(x) >= 1e4 or (x != 0 and abs(x) < 1e-3) else \
+            f"{x:.{digits}f}"
+    return _esc(x)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]], left: int = 1) -> str:
+    head = "".join(f"<th class='l'>{_esc(h)}</th>" if i < left else f"<th>{_esc(h)}</th>"
+                   for i, h in enumerate(header))
+    body = "".join("<tr>" + "".join(
+        f"<td class='l'>{_fmt(c)}</td>" if i < left else f"<td>{_fmt(c)}</td>"
+        for i, c in enumerate(r)) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _figure(path: Path, caption: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    kind = "svg+xml" if path.suffix == ".svg" else "png"
+    return (f"<figure><img alt='{_esc(caption)}' src='data:image/{kind};base64,{data}'>"
+            f"<figcaption>{_esc(caption)}</figcaption></figure>")
+
+
+def _missing(what: str, command: str) -> str:
+    return f"<p class='missing'>{_esc(what)} not in this workdir: {_esc(command)}</p>"
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(f"{path}: not a readable result file ({exc})") from None
+
+
+def _rate(r: dict[str, Any] | None) -> str:
+    if not r or not r.get("n"):
+        return "– (0)"
+    lo, hi = r["interval"]
+    return f"{r['count']}/{r['n']} = {100 * r['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _stage_figures(workdir: Path, patterns: Sequence[tuple[str, str]]) -> str:
+    out = []
+    folder = workdir / "figures"
+    for pattern, caption in patterns:
+        for path in sorted(folder.glob(pattern)) if folder.is_dir() else []:
+            out.append(_figure(path, f"{caption} ({path.name})"))
+    return "".join(out)
+
+
+def _model_card(meta: dict[str, Any], doc: dict[str, Any]) -> str:
+    params = doc.get("params", {})
+    metrics = doc.get("metrics", {})
+    rows = [("inputs", ", ".join(meta.get("inputs", []))), ("output", meta.get("output")),
+            ("raster T_s [s]", meta.get("raster")),
+            ("input lags [samples]", json.dumps(doc.get("input_lags"))),
+            ("output lags [samples]", json.dumps(doc.get("output_lags"))),
+            ("layers", " – ".join(str(s) for s in doc.get("sizes", []))),
+            ("activation", params.get("activation")), ("trainer", params.get("trainer")),
+            ("training", params.get("training")),
+            ("stop", doc.get("training", {}).get("stop")),
+            ("epochs", doc.get("training", {}).get("epochs")),
+            ("training files", ", ".join(meta.get("training_files", []))),
+            ("closed-loop fit on training data [%]", meta.get("closed_loop_fit_percent_train")),
+            ("model written by o2diag", doc.get("o2diag_version")),
+            ("report written by o2diag", __version__)]
+    out = _table(["", ""], rows, left=2)
+    out += _table(["split", "R", "MSE (normalized)", "samples"],
+                  [(k, v.get("R"), v.get("mse"), v.get("n")) for k, v in metrics.items()])
+    ranges = meta.get("training_ranges") or {}
+    out += _table(["channel", "training min", "training max"],
+                  [(k, v[0], v[1]) for k, v in ranges.items()])
+    for note in meta.get("notes", []):
+        out += f"<p class='note'>{_esc(note)}</p>"
+    return out
+
+
+def _calibration(cal: Any) -> str:
+    th = cal.thresholds
+    out = ""
+    values = th["transitions"]["values"]
+    if values:
+        rows = [(d.replace("_", "-"), v["extra_delay_s"], v["tau_factor"],
+                 th["transitions"]["bound_by"][d]["extra_delay_s"],
+                 th["transitions"]["bound_by"][d]["tau_factor"])
+                for d, v in values.items()]
+        out += _table(["direction", "J_delay [s]", "J_factor [-]", "J_delay set by",
+                       "J_factor set by"], rows)
+        out += (f"<p>Per-trip false-alarm target {th['transitions']['false_alarm_target']:g}; "
+                f"window failure probability {th['transitions']['window_failure_probability']:.3g}"
+                f"; per-trip false alarm of a must-pass sensor at these thresholds "
+                f"{th['transitions']['trip_false_alarm_must_pass']:.2g}; maturation "
+                f"{th['transitions']['maturation'][0]} of the last "
+                f"{th['transitions']['maturation'][1]} windows.</p>")
+    for note in th["transitions"].get("notes", []):
+        out += f"<p class='note'>{_esc(note)}</p>"
+    out += _table(["rule", "J_μ", "J_σ"],
+                  [(r, th[r]["values"]["J_mu"], th[r]["values"]["J_sigma"])
+                   for r in ("thesis", "residual_events")])
+    if cal.reference is not None:
+        ref = cal.reference
+        out += _table(["direction", "T_ref = a + b·1000/n: a [s]", "b", "τ_ref: a [s]", "b",
+                       "engine speed [rpm]", "answers"],
+                      [(d.replace("_", "-"), *ref.dead_time[d], *ref.time_constant[d],
+                        f"{ref.speed_range[d][0]:.0f}–{ref.speed_range[d][1]:.0f}",
+                        ref.n_events[d]) for d in ref.dead_time])
+    ho = cal.held_out
+    if ho:
+        out += _table(["rule", "held-out healthy trips: false alarms"],
+                      [(r, _rate(v["false_alarm_trips"])) for r, v in ho.items()])
+    out += (f"<p class='note'>Calibrated on {len(cal.data.get('healthy', []))} healthy trips"
+            + (f" and {len(cal.data.get('faulty', []))} faulty trips" if cal.data.get("faulty")
+               else "") + ".</p>")
+    return out
+
+
+def _evaluation(ev: dict[str, Any], title: str) -> str:
+    rules = list(ev["rules"])
+    rows: list[list[object]] = []
+    for name, key in (("false alarms, healthy", lambda r: r["false_alarms"]["healthy"]),
+                      ("false alarms, aged within specification",
+                       lambda r: r["false_alarms"]["aged"]),
+                      ("detected, must-detect faults", lambda r: r["detection"]["must_detect"]),
+                      ("right pattern, detected faults", lambda r: r["isolation"]["accuracy"]),
+                      ("sensor blamed, non-sensor faults",
+                       lambda r: r["false_isolation_non_sensor"]),
+                      ("not evaluated", lambda r: r["not_evaluated"]),
+                      ("matured on IUMPR-denominator trips",
+                       lambda r: r["iumpr"]["matured_among_denominator_trips"])):
+        rows.append([name, *(_rate(key(ev["rules"][r])) for r in rules)])
+    rows.append(["IUMPR numerator / denominator",
+                 *(f"{ev['rules'][r]['iumpr']['numerator']} / "
+                   f"{ev['rules'][r]['iumpr']['denominator']}" for r in rules)])
+    out = f"<h3>{_esc(title)}</h3>"
+    out += _table(["count/n = rate [95 % Clopper–Pearson]",
+                   *(r + (" (default)" if r == ev["default_rule"] else "") for r in rules)],
+                  rows, left=len(rules) + 1)
+    default = ev["rules"][ev["default_rule"]]
+    curve = [(p, row["severity"], _rate(row)) for p, rows_ in default["severity_curve"].items()
+             for row in rows_]
+    if curve:
+        out += "<p>Detection against severity (default rule; ΔT in s, k as factor):</p>"
+        out += _table(["pattern", "severity", "detected"], curve, left=3)
+    conf = default["isolation"]["confusion"]
+    if conf:
+        preds = sorted({p for v in conf.values() for p in v})
+        out += "<p>Isolation confusion matrix (rows: truth, columns: named pattern):</p>"
+        out += _table(["truth", *preds], [(t, *(v.get(p, 0) for p in preds))
+                                          for t, v in conf.items()])
+    rel = default["isolation"]["reliability"]
+    if rel:
+        out += _table(["stated confidence", "mean", "accuracy"],
+                      [(f"{r['confidence'][0]:.2f}–{r['confidence'][1]:.2f}",
+                        r["mean_confidence"], _rate(r["accuracy"])) for r in rel])
+    by = default["iumpr"]["by_trip_type"]
+    out += _table(["trip type", "trips", "numerator", "denominator"],
+                  [(k, v["trips"], v["numerator"], v["denominator"]) for k, v in by.items()])
+    ttd = default["time_to_detection_s"]
+    if ttd.get("n"):
+        out += (f"<p>Time to detection: median {ttd['median']:.0f} s, longest "
+                f"{ttd['max']:.0f} s ({ttd['n']} faults).</p>")
+    return out
+
+
+def _trip_files(workdir: Path) -> list[tuple[Path, str]]:
+    """The trips the report shows, with their truth where a labels file gives it."""
+    labels = workdir / "labels.csv"
+    if labels.is_file():
+        from o2diag.monitoring import read_labels
+
+        return [(p, lab.fault or ("aged" if lab.aged else "healthy"))
+                for p, lab in read_labels(labels) if p.is_file()]
+    diag = workdir / "diagnosis.ndjson"
+    if diag.is_file():
+        out = []
+        for line in diag.read_text(encoding="utf-8").splitlines():
+            if line.strip():
+                name = json.loads(line)["file"]
+                if (workdir / name).is_file():
+                    out.append((workdir / name, "unlabelled"))
+        return out
+    return []
+
+
+def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
+                      tmp: Path, channel_map: Any) -> str:
+    from o2diag.monitor.analysis import analyse_file
+    from o2diag.monitor.diagnose import diagnose
+    from o2diag.report.monitor_figures import (
+        plot_decision_plane,
+        plot_residual_distributions,
+        plot_transition_plane,
+        plot_trip_timeline,
+    )
+
+    trips = _trip_files(workdir)[:_MAX_TRIPS]
+    if not trips:
+        return _missing("trips to show", "o2diag diagnose MODEL TRIP... --workdir WORKDIR")
+    analyses = [analyse_file(p, model, meta, cal.config, channel_map) for p, _ in trips]
+    diagnoses = [diagnose(a, cal) for a in analyses]
+    cls = ["healthy" if lab in ("healthy", "aged", "unlabelled") else "faulty"
+           for _, lab in trips]
+    out = "<h2>Residuals and decisions</h2>"
+    res = {c: np.concatenate([a.trace.residual[a.trace.evaluable] for a, k in
+                              zip(analyses, cls, strict=True) if k == c] or [np.zeros(0)])
+           for c in ("healthy", "faulty")}
+    out += _figure(plot_residual_distributions({k: v for k, v in res.items() if v.size},
+                                               tmp / "residuals.png"),
+                   "Fig 5.6: residual distributions of healthy (incl. aged) and faulty trips")
+    for rule, title, attr in (("thesis", "Steady closed-loop windows (the thesis's rule)",
+                               "steady"),
+                              ("residual_events", "Windows after λ events", "events")):
+        th = cal.thresholds[rule]["values"]
+        wins = {c: [w for a, k in zip(analyses, cls, strict=True) if k == c
+                    for w in getattr(a, attr)] for c in ("healthy", "faulty")}
+        out += _figure(plot_decision_plane(wins, th["J_mu"], th["J_sigma"],
+                                           tmp / f"plane_{rule}.png", title),
+                       f"Fig 5.7: decision plane, rule {rule}")
+    tw = {c: [w for a, k in zip(analyses, cls, strict=True) if k == c
+              for w in cal.transition_windows(a)] for c in ("healthy", "faulty")}
+    out += _figure(plot_transition_plane(tw, cal.thresholds["transitions"]["values"],
+                                         tmp / "transitions.png"),
+                   "The default rule: every evaluated fuel cut-off answer of the trips shown")
+    out += "<h2>Trips</h2>"
+    rows = []
+    for (path, lab), d in zip(trips, diagnoses, strict=True):
+        est = d["directions"]
+        rows.append((path.name, lab, d["verdict"], d["pattern"], d["confidence"],
+                     est["rich_to_lean"]["extra_delay_s"], est["rich_to_lean"]["tau_factor"],
+                     est["lean_to_rich"]["extra_delay_s"], est["lean_to_rich"]["tau_factor"],
+                     d["reason"]))
+    out += _table(["trip", "truth", "verdict", "pattern", "confidence", "R→L ΔT̂ [s]", "R→L k̂",
+                   "L→R ΔT̂ [s]", "L→R k̂", "reason"], rows, left=4)
+    for a, d in zip(analyses, diagnoses, strict=True):
+        img = plot_trip_timeline(a, d, cal.transition_windows(a),
+                                 cal.thresholds["transitions"]["values"],
+                                 tmp / f"trip_{a.name}.png")
+        out += _figure(img, f"{a.name}: λ, λ̂, residual and the fuel cut-off answers; "
+                            f"{d['verdict']} — {d['reason']}")
+    return out
+
+
+def build_report(workdir: str | Path, output: str | Path, model_path: str | Path | None = None,
+                 channel_map: Any = None) -> Path:
+    """Assemble the report of a workdir into one self-contained HTML file, atomically.
+
+    Parameters
+    ----------
+    workdir : path-like
+        Where the stages wrote their results.
+    output : path-like
+        The HTML file.
+    model_path : path-like, optional
+        Default ``WORKDIR/model.o2m``.
+    channel_map : ChannelMap or path-like, optional
+        The trips' channel map (to redraw their timelines).
+    """
+    from o2diag.io import load_measurement
+    from o2diag.monitor.calibration import Calibration
+    from o2diag.narx import load
+    from o2diag.narx.modelfile import model_document
+    from o2diag.prep import derive_from_map
+    from o2diag.report.monitor_figures import plot_drive_traces, plot_normalized
+
+    workdir = Path(workdir)
+    if not workdir.is_dir():
+        raise FileFormatError(f"{workdir}: no such workdir")
+    model_file = Path(model_path) if model_path else workdir / "model.o2m"
+    parts = [f"<h1>o2diag report: {_esc(workdir.name)}</h1>",
+             f"<p class='note'>o2diag {__version__}; results of the workdir "
+             f"{_esc(workdir.name)}.</p>"]
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        model = meta = doc = cal = None
+        if model_file.is_file():
+            model, meta = load(model_file)
+            doc = model_document(model_file)
+            if meta.get("monitor"):
+                cal = Calibration.from_dict(meta["monitor"])
+        # data overview
+        parts.append("<h2>Data</h2>")
+        training = [workdir / f for f in (meta or {}).get("training_files", [])
+                    if (workdir / f).is_file()]
+        if training:
+            for i, path in enumerate(training[:3]):
+                rec = derive_from_map(load_measurement(path, channel_map, 0.1), channel_map)
+                parts.append(_figure(plot_drive_traces(rec, tmp / f"train{i}.png",
+                                                       f"Training data {path.name}"),
+                                     f"Figs 4.2–4.4: training data {path.name}"))
+                if i == 0 and meta:
+                    parts.append(_figure(plot_normalized(rec, [*meta["inputs"], meta["output"]],
+                                                         tmp / "normalized.png", path.name),
+                                         "Figs 5.4–5.5: model inputs and output, normalized"))
+        else:
+            parts.append(_missing("training data", "o2diag train FILE... -o WORKDIR/model.o2m "
+                                  "with the files in WORKDIR"))
+        # spectrum and PCA
+        parts.append("<h2>Noise and input selection</h2>")
+        insp = workdir / "inspect.json"
+        if insp.is_file():
+            report = _read_json(insp)
+            lines = report.get("lines") or []
+            parts.append(_table(["line [Hz]", "amplitude", "moves with operating point"],
+                                [(ln.get("frequency"), ln.get("amplitude"),
+                                  ln.get("moves_with_operating_point")) for ln in lines])
+                         if lines else "<p>No narrow-band line in λ.</p>")
+            pca = report.get("pca")
+            if pca and pca.get("table"):
+                ratio = pca.get("explained_variance_ratio", [])
+                head = ["channel", *(f"PC{i + 1} ({100 * r:.1f} %)"
+                                     for i, r in enumerate(ratio[:len(pca["table"][0]) - 1]))]
+                parts.append("<p>Table 4.1: loadings of the principal components of the "
+                             "candidate inputs (explained variance in brackets)</p>")
+                parts.append(_table(head, pca["table"]))
+        else:
+            parts.append(_missing("inspect.json", "o2diag inspect FILE --workdir WORKDIR"))
+        parts.append(_stage_figures(workdir, [("*_spectrum.png", "Fig 4.7: spectrum of λ"),
+                                              ("*_pca_explained.png", "Fig 4.5: explained "
+                                               "variance"),
+                                              ("*_pca_loadings.png", "Fig 4.6: loadings")]))
+        # linear
+        parts.append("<h2>Linear identification (Tables 4.2–4.7)</h2>")
+        lin = workdir / "linear.json"
+        if lin.is_file():
+            rows = _read_json(lin).get("rows", [])
+            parts.append(_table(["inputs", "model", "engine-speed range", "fit simulation [%]",
+                                 "fit prediction [%]"],
+                                [(", ".join(r.get("inputs", [])), r.get("model"),
+                                  r.get("range"), r.get("fit_simulation"),
+                                  r.get("fit_prediction")) for r in rows], left=3))
+        else:
+            parts.append(_missing("linear.json", "o2diag linear FILE... --workdir WORKDIR"))
+        parts.append(_stage_figures(workdir, [("linear_arx_structure_*.png",
+                                               "Fig 4.14: ARX structure selection"),
+                                              ("linear_best_fit_*.png",
+                                               "Figs 4.8–4.13: measured against simulated")]))
+        # NARX
+        parts.append("<h2>NARX model (Table 4.8, Figs 4.18–4.20)</h2>")
+        sweep = workdir / "sweep.json"
+        if sweep.is_file():
+            rows = _read_json(sweep).get("rows", [])
+            parts.append(_table(["#", "R train", "R val", "R test", "MSE", "delay", "hidden",
+                                 "trainer", "closed-loop fit test [%]"],
+                                [(r["number"], r["r_train"], r["r_validation"], r["r_test"],
+                                  r["mse"], r["delay"], "-".join(map(str, r["hidden"])),
+                                  r["trainer"], r["closed_loop_fit_test"]) for r in rows]))
+        else:
+            parts.append(_missing("sweep.json (the Table 4.8 search)",
+                                  "o2diag sweep FILE... --workdir WORKDIR"))
+        parts.append(_stage_figures(workdir, [("narx_blocks.png", "Figs 4.18–4.19: measured "
+                                               "and model output per split"),
+                                              ("narx_regression.png", "Fig 4.20: regression")]))
+        parts.append("<h2>Model card</h2>")
+        if meta is not None and doc is not None:
+            parts.append(_model_card(meta, doc))
+        else:
+            parts.append(_missing("model.o2m", "o2diag train FILE... -o WORKDIR/model.o2m"))
+        # monitor
+        parts.append("<h2>Monitor calibration</h2>")
+        if cal is not None:
+            parts.append(_calibration(cal))
+            parts.append(_monitor_sections(workdir, model, meta or {}, cal, tmp, channel_map))
+        else:
+            parts.append(_missing("a calibrated monitor", "o2diag calibrate MODEL HEALTHY... "
+                                  "-o WORKDIR/model.o2m"))
+        parts.append("<h2>Evaluation</h2>")
+        evf = workdir / "evaluation.json"
+        if evf.is_file():
+            ev = _read_json(evf)
+            if "rules" in ev:
+                parts.append(_evaluation(ev, "Labelled trips"))
+            else:
+                for name, part in ev.items():
+                    if isinstance(part, dict) and "rules" in part:
+                        parts.append(_evaluation(part, {"files": "The labelled trip files",
+                                                        "fleet": "A fresh simulated fleet"}
+                                                 .get(name, name)))
+        else:
+            parts.append(_missing("evaluation.json", "o2diag evaluate MODEL --labels "
+                                  "labels.csv --workdir WORKDIR"))
+    page = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+            f"<title>o2diag report {_esc(workdir.name)}</title><style>{_CSS}</style></head>"
+            f"<body>{''.join(parts)}</body></html>\n")
+    return write_text(output, page)

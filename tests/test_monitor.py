@@ -1,0 +1,232 @@
+"""The monitor: fuel cut-off answers, maturation and trip rates, calibration, isolation,
+verdicts, IUMPR, intervals, model-file round trip."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from o2diag.exceptions import ParameterError
+from o2diag.monitor import (
+    LEAN_TO_RICH,
+    RICH_TO_LEAN,
+    Calibration,
+    MonitorConfig,
+    analyse_recording,
+    calibrate,
+    clopper_pearson,
+    diagnose,
+    find_transitions,
+    iumpr_denominator,
+    mature,
+    trip_false_alarm,
+    trouble_codes,
+)
+from o2diag.recording import Recording, Segment
+
+
+# --- fuel cut-off answers against a closed form ------------------------------------------------
+def _cut_recording(td_in: float, tau_in: float, td_out: float, tau_out: float,
+                   cut: tuple[float, float] = (10.0, 16.0), lam_after: float = 0.95,
+                   clamp: float = 2.0, raster: float = 0.01) -> Recording:
+    """A reading that answers a fuel cut-off as a first-order lag with dead time on φ."""
+    t = np.arange(0.0, 25.0, raster)
+    t0, t1 = cut
+    phi = np.ones_like(t)
+    a = t >= t0 + td_in
+    phi[a] = np.exp(-(t[a] - t0 - td_in) / tau_in)  # φ → 0 (air)
+    b = t >= t1 + td_out
+    phi_e = 1.0 / lam_after
+    phi[b] = phi_e * (1.0 - np.exp(-(t[b] - t1 - td_out) / tau_out))
+    phi[(t >= t1) & (t < t1 + td_out)] = 0.0 if td_out > 0 else phi[(t >= t1)][0]
+    lam = np.minimum(1.0 / np.maximum(phi, 1e-6), clamp)
+    data = {"lambda_sensor": lam, "fuel_cut": ((t >= t0) & (t < t1)).astype(float),
+            "engine_speed": np.full(t.size, 2000.0)}
+    return Recording([Segment(t, data)], dict.fromkeys(data, "-"), {}, raster)
+
+
+def test_transitions_recover_dead_time_and_time_constant():
+    rec = _cut_recording(0.15, 0.08, 0.22, 0.11)
+    entry, exit_ = find_transitions(rec)
+    assert entry.direction == RICH_TO_LEAN and exit_.direction == LEAN_TO_RICH
+    assert entry.dead_time == pytest.approx(0.15, abs=2e-3)
+    assert entry.time_constant == pytest.approx(0.08, abs=2e-3)
+    assert exit_.dead_time == pytest.approx(0.22, abs=2e-3)
+    assert exit_.time_constant == pytest.approx(0.11, abs=2e-3)
+    assert entry.lambda_end == pytest.approx(2.0) and exit_.lambda_end == pytest.approx(0.95)
+
+
+def test_transitions_refuse_short_cuts_and_a_silent_reading():
+    short = _cut_recording(0.1, 0.08, 0.1, 0.08, cut=(10.0, 10.8))
+    assert all("shorter" in t.reason for t in find_transitions(short))
+    silent = _cut_recording(0.1, 0.08, 0.1, 0.08)
+    for seg in silent.segments:
+        seg.data["lambda_sensor"][:] = 1.0
+    reasons = {t.reason for t in find_transitions(silent)}
+    assert reasons == {"the reading does not rise far enough",
+                       "the reading was not lean at the exit"}
+
+
+# --- maturation, trip rates, codes, intervals ---------------------------------------------------
+def test_trip_false_alarm_matches_monte_carlo():
+    rng = np.random.default_rng(1)
+    p, windows, m, n = 0.2, 40, 3, 4
+    hits = [mature(rng.random(windows) < p, m, n).state == "fault" for _ in range(20000)]
+    assert trip_false_alarm(p, windows, m, n) == pytest.approx(np.mean(hits), abs=0.012)
+    assert trip_false_alarm(p, 2, m, n) == 0.0  # two windows can never hold three failures
+
+
+def test_mature_and_trouble_codes():
+    assert mature([True, True, False, True], 3, 4).decided_at == 3
+    assert mature([True, True], 3, 4).state == "pending"
+    codes = trouble_codes(["lean_to_rich_delay", None, "symmetric_delay", "symmetric_delay"])
+    assert [c["status"] for c in codes] == ["pending", None, "pending", "confirmed"]
+    assert codes[3]["codes"] == ["P015A", "P015B"]
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 20), (3, 20), (20, 20), (7, 113)])
+def test_clopper_pearson_against_scipy(k, n):
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+    assert clopper_pearson(k, n) == pytest.approx((ci.low, ci.high), abs=1e-9)
+
+
+def test_iumpr_denominator_conditions():
+    t = np.arange(0.0, 700.0, 1.0)
+    speed = np.where(t < 40, 0.0, 60.0)  # 40 s idle, then 660 s at 60 km/h
+    rec = Recording.from_arrays(t, {"vehicle_speed": speed}, {"vehicle_speed": "km/h"})
+    d = iumpr_denominator(rec)
+    assert d["denominator"] and d["longest_idle_s"] == pytest.approx(40.0)
+    short = Recording.from_arrays(t[:500], {"vehicle_speed": speed[:500]},
+                                  {"vehicle_speed": "km/h"})
+    assert not iumpr_denominator(short)["denominator"]
+
+
+def test_config_checks_and_round_trip():
+    cfg = MonitorConfig(window=30, false_alarm=1e-2)
+    assert MonitorConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ParameterError, match="rule"):
+        MonitorConfig(rule="fuzzy")
+    with pytest.raises(ParameterError, match="unknown monitor setting"):
+        MonitorConfig.from_dict({"windw": 3})
+
+
+# --- end to end on simulated trips ----------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_model():
+    from o2diag.narx import NARX
+    from o2diag.pipeline import training_data
+    from o2diag.sim import simulate
+
+    rec = simulate("nedc", raster=0.1, random_state=0)
+    inputs = ["air_mass", "fuel_mass", "lambda_controller"]
+    us, ys, ranges = training_data([rec], inputs, "lambda_sensor", 3.0)
+    model = NARX(3, 3, (4,), epochs=15, random_state=0).fit(us, ys)
+    meta = {"raster": 0.1, "inputs": inputs, "output": "lambda_sensor",
+            "training_ranges": ranges}
+    return model, meta
+
+
+def _trip(model_meta, seed, fault=None, sensor=None, engine=None, cycle="nedc"):
+    from o2diag.sim import SensorParams, simulate
+    from o2diag.sim.params import EngineParams
+
+    model, meta = model_meta
+    rec = simulate(cycle, fault=fault, sensor=sensor or SensorParams().sample(seed),
+                   engine=engine or EngineParams().sample(seed), raster=0.02,
+                   random_state=seed)
+    return rec, analyse_recording(f"trip{seed}", rec, model, meta, MonitorConfig())
+
+
+@pytest.fixture(scope="module")
+def calibrated(small_model):
+    healthy = [_trip(small_model, s)[1] for s in (11, 12, 13, 14)]
+    return calibrate(healthy, MonitorConfig())
+
+
+def test_calibration_holds_thresholds_above_the_must_pass_sensor(calibrated):
+    th = calibrated.thresholds["transitions"]
+    for d in (RICH_TO_LEAN, LEAN_TO_RICH):
+        assert 0.175 <= th["values"][d]["extra_delay_s"] < 0.3
+        assert 2.12 <= th["values"][d]["tau_factor"] < 3.0
+    assert 0 < th["window_failure_probability"] < 0.5
+    assert th["trip_false_alarm_must_pass"] <= 1e-3
+    assert calibrated.held_out["transitions"]["false_alarm_trips"]["count"] == 0
+    assert calibrated.reference.n_events[RICH_TO_LEAN] >= 40
+
+
+@pytest.mark.parametrize(("fault", "expected"), [
+    (None, None),
+    ("aged", None),
+    (("symmetric_delay", 0.3), "symmetric_delay"),
+    (("rich_to_lean_delay", 0.3), "rich_to_lean_delay"),
+    (("lean_to_rich_slow", 3.0), "lean_to_rich_slow"),
+    (("symmetric_slow", 3.0), "symmetric_slow"),
+])
+def test_verdicts_and_patterns(small_model, calibrated, fault, expected):
+    from o2diag.sim import Fault, SensorParams
+
+    sensor = None
+    if fault == "aged":  # at the must-pass limit: k = 1.5, ΔT = 0.05 s
+        sensor = replace(SensorParams().sample(21), aged_tau_factor=1.5, aged_extra_delay=0.05)
+    f = Fault(*fault) if isinstance(fault, tuple) else None
+    _, analysis = _trip(small_model, 21, fault=f, sensor=sensor)
+    d = diagnose(analysis, calibrated)
+    if expected is None:
+        assert d["verdict"] == "ok", d["reason"]
+        assert d["windows_failed"] <= 2
+    else:
+        assert d["verdict"] == "fault" and d["pattern"] == expected, d["reason"]
+        assert d["confidence"] >= 0.9
+        kind, sev = fault
+        for direction in (RICH_TO_LEAN, LEAN_TO_RICH):
+            est = d["directions"][direction]
+            acts = (kind.startswith("symmetric") or kind.startswith(direction))
+            if "delay" in kind:
+                target = sev if acts else 0.0
+                assert est["extra_delay_s"] == pytest.approx(target, abs=0.05), direction
+            else:
+                assert (est["tau_factor"] > 2.2) == acts, direction
+        assert d["deciding_windows"] and d["detected_at_s"] is not None
+
+
+def test_non_sensor_fault_and_stuck_reading(small_model, calibrated):
+    from o2diag.sim.params import EngineParams
+
+    engine = replace(EngineParams().sample(31), injector_bias=0.08, exhaust_leak=0.03)
+    _, analysis = _trip(small_model, 31, engine=engine)
+    assert diagnose(analysis, calibrated)["verdict"] == "ok"
+    rec, _ = _trip(small_model, 32)
+    stuck = Recording([Segment(s.time, {**s.data, "lambda_sensor": np.full(s.n_samples, 1.0)})
+                       for s in rec.segments], rec.units, rec.metadata, rec.raster)
+    model, meta = small_model
+    d = diagnose(analyse_recording("stuck", stuck, model, meta, MonitorConfig()), calibrated)
+    assert d["verdict"] == "implausible" and "stuck" in d["reason"]
+
+
+def test_short_trip_is_not_evaluated_and_counts_no_numerator(small_model, calibrated):
+    _, analysis = _trip(small_model, 41, cycle="highway")
+    d = diagnose(analysis, calibrated)
+    if d["verdict"] == "not_evaluated":
+        assert not d["iumpr"]["numerator"] and "of 4" in d["reason"]
+    else:  # a highway trip with enough cut-offs matures, and passes
+        assert d["verdict"] == "ok"
+
+
+def test_calibration_survives_the_model_file(small_model, calibrated, tmp_path):
+    from o2diag.monitoring import load_calibrated
+    from o2diag.narx import save
+
+    model, meta = small_model
+    save(model, tmp_path / "m.o2m", {**meta, "monitor": calibrated.to_dict()})
+    _, _, back = load_calibrated(tmp_path / "m.o2m")
+    assert back.to_dict() == Calibration.from_dict(calibrated.to_dict()).to_dict()
+    _, analysis = _trip(small_model, 51)
+    assert diagnose(analysis, back) == diagnose(analysis, calibrated)
+
+
+def test_calibration_needs_healthy_trips(small_model):
+    with pytest.raises(ParameterError, match="at least 2 healthy"):
+        calibrate([_trip(small_model, 61)[1]])

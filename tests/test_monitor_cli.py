@@ -1,0 +1,207 @@
+"""train → calibrate → diagnose → evaluate on CSV trips with a channel map and channel names
+and units other than o2diag's own (the issue's "done when")."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from o2diag.cli import main
+from o2diag.exceptions import FileFormatError
+from o2diag.monitoring import read_labels
+
+#: o2diag channel → (the logger's name, its unit, factor from o2diag's unit to it)
+LOGGER = {
+    "engine_speed": ("nEng", "1/min", 1.0),
+    "vehicle_speed": ("vVeh", "km/h", 1.0),
+    "air_mass": ("mAirCyl", "mg/Hub", 1.0),
+    "fuel_mass": ("mFuCyl", "mg/Hub", 1.0),
+    "maf": ("dmAirHfm", "g/s", 1000.0 / 3600.0),
+    "rail_pressure": ("pRail", "MPa", 0.1),
+    "lambda_controller": ("facLamCtl", "%", 100.0),
+    "lambda_sensor": ("lamSnsUp", "-", 1.0),
+    "coolant_temperature": ("tCoolant", "degC", 1.0),
+    "fuel_cut": ("stDFCO", "-", 1.0),
+    "sensor_ready": ("stSnsRdy", "-", 1.0),
+}
+
+MAP = """
+[options]
+raster = 0.1
+
+[channels]
+engine_speed = "nEng"
+vehicle_speed = "vVeh"
+air_mass = "mAirCyl"
+fuel_mass = "mFuCyl"
+maf = "dmAirHfm"
+rail_pressure = "pRail"
+lambda_controller = { name = "facLamCtl", convention = "percent_neutral_100" }
+lambda_sensor = "lamSnsUp"
+coolant_temperature = "tCoolant"
+fuel_cut = { name = "stDFCO", kind = "flag" }
+sensor_ready = { name = "stSnsRdy", kind = "flag" }
+"""
+
+
+def _write_csv(path, seed, fault=None):
+    from o2diag.sim import Fault, SensorParams, simulate
+
+    rec = simulate("nedc", fault=Fault(*fault) if fault else None,
+                   sensor=SensorParams().sample(seed), raster=0.02, random_state=seed)
+    cols = {"Zeit": rec.time}
+    units = {"Zeit": "s"}
+    for ours, (name, unit, factor) in LOGGER.items():
+        cols[name] = rec[ours] * factor
+        units[name] = unit
+    frame = pd.DataFrame(cols)
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(";".join(frame.columns) + "\n")
+        fh.write(";".join(units[c] for c in frame.columns) + "\n")
+        frame.to_csv(fh, sep=";", header=False, index=False, float_format="%.6g")
+
+
+@pytest.fixture(scope="module")
+def trips(tmp_path_factory):
+    root = tmp_path_factory.mktemp("csv_trips")
+    (root / "logger.toml").write_text(MAP.replace('raster = 0.1', 'raster = 0.1\ntime = "Zeit"'),
+                                      encoding="utf-8")
+    for i, seed in enumerate((3, 4, 5, 6)):
+        _write_csv(root / f"healthy{i}.csv", seed)
+    _write_csv(root / "faulty_slow.csv", 7, ("symmetric_slow", 3.0))
+    _write_csv(root / "faulty_delay.csv", 8, ("lean_to_rich_delay", 0.3))
+    return root
+
+
+@pytest.fixture(scope="module")
+def chain(trips):
+    """train → calibrate → diagnose through the command line, once for the module."""
+    import contextlib
+    import io
+
+    cmap = str(trips / "logger.toml")
+    model = str(trips / "model.o2m")
+    calibrated = str(trips / "calibrated.o2m")
+    outputs = {}
+    for name, args in (
+        ("train", ["train", str(trips / "healthy0.csv"), "--channels", cmap, "--delays", "3",
+                   "--hidden", "4", "--epochs", "15", "-o", model, "--json"]),
+        ("calibrate", ["calibrate", model, *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)),
+                       "--channels", cmap, "-o", calibrated, "--json"]),
+        ("diagnose", ["diagnose", calibrated, str(trips / "healthy0.csv"),
+                      str(trips / "faulty_slow.csv"), str(trips / "faulty_delay.csv"),
+                      "--channels", cmap, "--json", "--workdir", str(trips)]),
+    ):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            code = main(args)
+        assert code == 0, name
+        outputs[name] = buf.getvalue()
+    return trips, cmap, calibrated, outputs
+
+
+def test_train_calibrate_diagnose_evaluate_on_foreign_csv(chain, capsys):
+    trips, cmap, calibrated, out = chain
+    trained = json.loads(out["train"])
+    assert trained["inputs"] == ["air_mass", "fuel_mass", "maf", "rail_pressure",
+                                 "lambda_controller"]
+    cal = json.loads(out["calibrate"])
+    assert cal["held_out"]["transitions"]["false_alarm_trips"]["count"] == 0
+    verdicts = [json.loads(line) for line in out["diagnose"].strip().splitlines()]
+    assert [v["verdict"] for v in verdicts] == ["ok", "fault", "fault"]
+    assert [v["pattern"] for v in verdicts] == [None, "symmetric_slow", "lean_to_rich_delay"]
+    assert verdicts[1]["dtc"]["codes"] == ["P0133"]
+    assert verdicts[2]["dtc"] == {"codes": ["P015B"], "status": "confirmed"}
+    assert (trips / "diagnosis.ndjson").read_text().count("\n") == 3
+    est = verdicts[2]["directions"]["lean_to_rich"]["extra_delay_s"]
+    assert est == pytest.approx(0.3, abs=0.06)
+    labels = trips / "labels.csv"
+    labels.write_text("file,fault,severity,aged\nhealthy0.csv,,,false\n"
+                      "faulty_slow.csv,symmetric_slow,3,false\n"
+                      "faulty_delay.csv,lean_to_rich_delay,0.3,false\n")
+    assert main(["evaluate", calibrated, "--labels", str(labels), "--channels", cmap,
+                 "--json", "--workdir", str(trips)]) == 0
+    ev = json.loads(capsys.readouterr().out)["rules"]["transitions"]
+    assert ev["detection"]["must_detect"]["count"] == 2
+    assert ev["false_alarms"]["healthy"] == {"count": 0, "n": 1, "rate": 0.0,
+                                             "interval": [0.0, 0.975]}
+    assert ev["isolation"]["accuracy"]["count"] == 2
+    assert (trips / "evaluation.json").is_file()
+
+
+def _report(chain, tmp_path):
+    trips, cmap, calibrated, _ = chain
+    out = tmp_path / "report.html"
+    assert main(["report", str(trips), "-o", str(out), "--model", calibrated,
+                 "--channels", cmap]) == 0
+    return out
+
+
+def test_report_is_self_contained(chain, tmp_path):
+    import base64
+    import io
+    import re
+
+    from matplotlib.image import imread
+
+    page = _report(chain, tmp_path).read_text(encoding="utf-8")
+    for section in ("Data", "Model card", "Monitor calibration", "Residuals and decisions",
+                    "Trips", "Evaluation", "Fig 5.6", "Fig 5.7", "faulty_delay.csv"):
+        assert section in page, section
+    refs = re.findall(r"""(?:src|href)\s*=\s*['"]([^'"]*)['"]""", page)
+    assert refs and all(r.startswith("data:") for r in refs), [r[:40] for r in refs
+                                                               if not r.startswith("data:")]
+    assert "@import" not in page and "url(" not in page
+    images = re.findall(r"src='data:image/png;base64,([^']*)'", page)
+    assert len(images) >= 8
+    for data in images:
+        pixels = imread(io.BytesIO(base64.b64decode(data)), format="png")
+        assert pixels.ndim == 3 and float(pixels[..., :3].std()) > 0.01  # not blank
+    assert "not in this workdir" in page  # stages not run here are named, not hidden
+
+
+def test_report_renders_in_a_browser(chain, tmp_path):
+    import shutil
+    import subprocess
+
+    browser = next((b for b in ("chromium", "chromium-browser", "google-chrome")
+                    if shutil.which(b)), None)
+    if browser is None:
+        pytest.skip("no headless browser (Debian: apt-get install chromium); the static "
+                    "check of the report still ran")
+    page = _report(chain, tmp_path)
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                    "--hide-scrollbars", "--window-size=1200,1600",
+                    f"--screenshot={shot}", page.as_uri()],
+                   check=False, capture_output=True, timeout=120)
+    assert shot.is_file(), "the browser wrote no screenshot"
+    from matplotlib.image import imread
+
+    pixels = imread(shot)
+    assert pixels.shape[0] >= 1000 and float(pixels[..., :3].std()) > 0.02
+
+
+def test_monitor_commands_refuse_bad_input(trips, tmp_path, capsys):
+    cmap = str(trips / "logger.toml")
+    uncalibrated = tmp_path / "u.o2m"
+    assert main(["train", str(trips / "healthy0.csv"), "--channels", cmap, "--delays", "2",
+                 "--hidden", "3", "--epochs", "3", "-o", str(uncalibrated)]) == 0
+    capsys.readouterr()
+    assert main(["diagnose", str(uncalibrated), str(trips / "healthy1.csv")]) == 2
+    assert "no monitor calibration" in capsys.readouterr().err
+    bad = tmp_path / "broken.csv"
+    bad.write_text("Zeit;nEng\ns;1/min\n0;800\n0.02;abc\n")
+    assert main(["calibrate", str(uncalibrated), str(bad), str(bad), "--channels", cmap]) == 2
+    assert "broken.csv" in capsys.readouterr().err
+    assert main(["evaluate", str(uncalibrated)]) == 2
+    assert "--labels FILE or --simulate N" in capsys.readouterr().err
+    labels = tmp_path / "labels.csv"
+    labels.write_text("file,fault\nx.csv,slow_sensor\n")
+    with pytest.raises(FileFormatError, match="line 2: fault 'slow_sensor'"):
+        read_labels(labels)
+    labels.write_text("file,fault,severity\nx.csv,symmetric_slow,\n")
+    with pytest.raises(FileFormatError, match="needs a severity"):
+        read_labels(labels)
