@@ -124,3 +124,43 @@ def test_damaged_files_raise_typed_errors(tmp_path):
     text.write_text("time,x\ns,-\n0,1\n0.1,abc\n")
     with pytest.raises(FileFormatError, match="non-numeric"):
         read_recording(text)
+
+
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_a_killed_write_leaves_the_previous_file(tmp_path, sig):
+    """A child process rewrites a large file over and over; killed mid-write, the target
+    still holds the previous complete file, the leftover temporary carries the marker, and
+    the next write cleans it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    target = tmp_path / "big.parquet"
+    target.write_bytes(b"previous complete file")
+    child = subprocess.Popen([sys.executable, "-c", f"""
+import numpy as np
+from o2diag._files import write_text
+big = "x" * 50_000_000
+while True:
+    write_text({str(target)!r}, big)
+"""])
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(f".*{TMP_MARKER}*")):
+            assert time.monotonic() < deadline, "the child never started writing"
+            assert child.poll() is None
+            time.sleep(0.005)
+        child.send_signal(getattr(signal, sig))
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    data = target.read_bytes()
+    assert data == b"previous complete file" or len(data) == 50_000_000  # never half-written
+    left = list(tmp_path.glob(f".*{TMP_MARKER}*"))
+    if left:  # a killed writer leaves its temporary, recognisably named
+        assert all(TMP_MARKER in p.name for p in left)
+    with atomic_path(tmp_path / "next.csv") as tmp:
+        tmp.write_text("x")
+    assert not list(tmp_path.glob(f".*{TMP_MARKER}*"))  # cleaned by the next write

@@ -230,3 +230,49 @@ def test_calibration_survives_the_model_file(small_model, calibrated, tmp_path):
 def test_calibration_needs_healthy_trips(small_model):
     with pytest.raises(ParameterError, match="at least 2 healthy"):
         calibrate([_trip(small_model, 61)[1]])
+
+
+def test_gaps_reinitialize_the_model_and_windows_never_span_them(small_model, calibrated):
+    """NaN inside a trip splits it: the residual restarts after the gap from measured values,
+    and no window crosses it."""
+    rec, _ = _trip(small_model, 71)
+    model, meta = small_model
+    seg = rec.segments[0]
+    lam = seg.data["lambda_sensor"].copy()
+    hole = (seg.time > 300) & (seg.time < 305)
+    lam[hole] = np.nan
+    from o2diag.io import resample_recording
+    from o2diag.monitor.residuals import generate_residuals
+    from o2diag.monitor.windows import steady_windows
+
+    holed = Recording([Segment(seg.time, {**seg.data, "lambda_sensor": lam})], rec.units,
+                      rec.metadata, rec.raster)
+    coarse = resample_recording(holed, 0.1)
+    trace = generate_residuals(model, coarse, meta["inputs"], "lambda_sensor")
+    gap = (trace.time > 300) & (trace.time < 305)
+    assert not np.any(np.isfinite(trace.residual[gap]))
+    after = np.flatnonzero(trace.time >= 305)[:model.max_lag_ + 1]
+    assert np.isnan(trace.residual[after[0]])  # re-initialized: its first samples are data
+    for w in steady_windows(trace, coarse, 50, 60.0):
+        assert not (w.start < 305 and w.stop > 300)
+    d = diagnose(analyse_recording("holed", holed, model, meta, MonitorConfig()), calibrated)
+    assert d["verdict"] in ("ok", "not_evaluated")
+
+
+def test_a_reading_pinned_at_its_clamp_is_implausible(small_model, calibrated):
+    rec, _ = _trip(small_model, 72)
+    pinned = Recording([Segment(s.time, {**s.data, "lambda_sensor": np.full(s.n_samples, 2.0)})
+                        for s in rec.segments], rec.units, rec.metadata, rec.raster)
+    model, meta = small_model
+    d = diagnose(analyse_recording("pinned", pinned, model, meta, MonitorConfig()), calibrated)
+    assert d["verdict"] == "implausible" and "stuck at 2" in d["reason"]
+
+
+def test_operation_outside_the_training_ranges_is_reported(small_model, calibrated):
+    model, meta = small_model
+    narrow = {**meta, "training_ranges": {**meta["training_ranges"],
+                                          "air_mass": [100.0, 150.0]}}
+    _, analysis = _trip((model, narrow), 73)
+    d = diagnose(analysis, calibrated)
+    assert d["outside_training_range"] > 0.3
+    assert any("outside the training data" in n for n in d["notes"])

@@ -92,7 +92,8 @@ def chain(trips):
                        "--channels", cmap, "-o", calibrated, "--json"]),
         ("diagnose", ["diagnose", calibrated, str(trips / "healthy0.csv"),
                       str(trips / "faulty_slow.csv"), str(trips / "faulty_delay.csv"),
-                      "--channels", cmap, "--json", "--workdir", str(trips)]),
+                      "--channels", cmap, "--json", "--workdir", str(trips),
+                      "--plots", str(trips / "figures")]),
     ):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
@@ -115,6 +116,8 @@ def test_train_calibrate_diagnose_evaluate_on_foreign_csv(chain, capsys):
     assert verdicts[1]["dtc"]["codes"] == ["P0133"]
     assert verdicts[2]["dtc"] == {"codes": ["P015B"], "status": "confirmed"}
     assert (trips / "diagnosis.ndjson").read_text().count("\n") == 3
+    assert (trips / "figures" / "faulty_delay_timeline.png").stat().st_size > 10_000
+    assert (trips / "figures" / "fuel_cut_off_answers.png").is_file()
     est = verdicts[2]["directions"]["lean_to_rich"]["extra_delay_s"]
     assert est == pytest.approx(0.3, abs=0.06)
     labels = trips / "labels.csv"
@@ -151,8 +154,8 @@ def test_report_is_self_contained(chain, tmp_path):
                     "Trips", "Evaluation", "Fig 5.6", "Fig 5.7", "faulty_delay.csv"):
         assert section in page, section
     refs = re.findall(r"""(?:src|href)\s*=\s*['"]([^'"]*)['"]""", page)
-    assert refs and all(r.startswith("data:") for r in refs), [r[:40] for r in refs
-                                                               if not r.startswith("data:")]
+    outside = [r[:40] for r in refs if not r.startswith(("data:", "#"))]
+    assert refs and not outside, outside  # images inline, links only within the page
     assert "@import" not in page and "url(" not in page
     images = re.findall(r"src='data:image/png;base64,([^']*)'", page)
     assert len(images) >= 8
@@ -205,3 +208,26 @@ def test_monitor_commands_refuse_bad_input(trips, tmp_path, capsys):
     labels.write_text("file,fault,severity\nx.csv,symmetric_slow,\n")
     with pytest.raises(FileFormatError, match="needs a severity"):
         read_labels(labels)
+
+
+def test_parallel_diagnosis_and_recalibration_are_identical(chain, tmp_path):
+    """The same verdicts one by one and on two dask workers; the same calibration twice gives
+    byte-identical model files (no time stamps, no absolute paths inside)."""
+    import contextlib
+    import io
+
+    trips, cmap, calibrated, out = chain
+    files = [str(trips / f) for f in ("healthy0.csv", "faulty_slow.csv", "faulty_delay.csv")]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["diagnose", calibrated, *files, "--channels", cmap, "--json",
+                     "--workers", "2"]) == 0
+    assert buf.getvalue() == out["diagnose"]
+    again = tmp_path / "again.o2m"
+    assert main(["calibrate", str(trips / "model.o2m"),
+                 *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,
+                 "-o", str(again), "--json"]) == 0
+    assert again.read_bytes() == (trips / "calibrated.o2m").read_bytes()
+    from o2diag.narx.modelfile import model_document
+
+    assert str(trips) not in json.dumps(model_document(again))

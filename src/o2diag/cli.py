@@ -60,9 +60,33 @@ def _make_folders(*folders: Path | None) -> None:
             folder.mkdir(parents=True, exist_ok=True)
 
 
+_STATE = {"quiet": False}
+
+
+@app.callback()
+def _options(
+    verbose: Annotated[int, typer.Option("-v", "--verbose", count=True,
+                                         help="Log the stages' steps (-vv: debug).")] = 0,
+    quiet: Annotated[bool, typer.Option("-q", "--quiet", help="Errors only: no progress "
+                                                              "bars, no notes.")] = False,
+) -> None:
+    """Model-based diagnosis of wideband exhaust oxygen sensors (UEGO) for OBD."""
+    import logging
+
+    level = (logging.ERROR if quiet else logging.DEBUG if verbose >= 2
+             else logging.INFO if verbose == 1 else logging.WARNING)
+    logging.basicConfig(level=level, format="o2diag: %(levelname)s: %(message)s",
+                        stream=sys.stderr, force=True)
+    logging.getLogger("o2diag").setLevel(level)
+    for noisy in ("distributed", "asammdf", "matplotlib", "numba", "numexpr"):
+        logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
+    _STATE["quiet"] = quiet
+
+
 def _progress(items: Sequence[T], label: str, quiet: bool) -> Iterable[T]:
-    """Iterate with a rich progress bar on a terminal; silent otherwise or with --json."""
-    if quiet or not sys.stderr.isatty():
+    """Iterate with a rich progress bar on a terminal; silent otherwise, with --json or with
+    --quiet."""
+    if quiet or _STATE["quiet"] or not sys.stderr.isatty():
         yield from items
         return
     from rich.progress import Progress
@@ -177,7 +201,7 @@ def demo(
     if json_out:
         _emit_json(result)
         return
-    _print_demo(result)
+    _print_demo(result, workdir)
 
 
 @app.command()
@@ -433,6 +457,8 @@ def diagnose(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     workdir: WorkdirOpt = None,
+    plots: Annotated[Path | None, typer.Option(help="Folder for a timeline per trip and the "
+                                                    "fuel cut-off answers' plane.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object per trip "
                                                           "(NDJSON) on stdout.")] = False,
 ) -> None:
@@ -441,9 +467,9 @@ def diagnose(
     from o2diag.monitoring import diagnose_files
 
     _parallel(workers, scheduler)
-    _make_folders(workdir)
+    _make_folders(workdir, plots)
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
-                             _bar("diagnosing", json_out))
+                             _bar("diagnosing", json_out), plots)
     lines = [json.dumps(r, sort_keys=True, allow_nan=False) for r in results]
     if workdir is not None:
         write_text(workdir / "diagnosis.ndjson", "\n".join(lines) + "\n")
@@ -642,7 +668,7 @@ def _print_inspection(r: dict[str, Any]) -> None:
         console.print(f"  {rk['channel']}: {rk['reason']}")
 
 
-def _print_demo(result: dict[str, Any]) -> None:
+def _print_demo(result: dict[str, Any], workdir: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -689,7 +715,7 @@ def _print_demo(result: dict[str, Any]) -> None:
                          ("a fresh simulated fleet", result["evaluation"]["fleet"])):
             console.print(f"Evaluation on {name}:")
             _print_evaluation(ev)
-    console.print(f"files and summary in {result['workdir']}")
+    console.print(f"files, summary and report.html in {workdir}")
 
 
 def _one_line(what: object) -> str:

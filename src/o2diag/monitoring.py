@@ -9,6 +9,7 @@ Trips are analysed one per task (serially, or on dask.distributed with ``workers
 from __future__ import annotations
 
 import csv
+import logging
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -32,13 +33,20 @@ __all__ = ["TRIP_MIX", "calibrate_fleet", "calibrate_model", "diagnose_files", "
 
 Progress = Callable[[Iterable[Any]], Iterable[Any]]
 
+_log = logging.getLogger(__name__)
+
 #: Trip types of a simulated fleet, in turn.
 TRIP_MIX = ("wltc", "urban", "mixed", "highway", "idle_heavy", "nedc", "mixed")
 
 
 def _analyse_file_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
                        channel_map: Any) -> TripAnalysis:
-    return analyse_file(path, model, meta, config, channel_map)
+    analysis = analyse_file(path, model, meta, config, channel_map)
+    _log.info("%s: %d fuel cut-off edges (%d evaluable), %d steady and %d event windows",
+              analysis.name, len(analysis.transitions),
+              sum(t.evaluable for t in analysis.transitions), len(analysis.steady),
+              len(analysis.events))
+    return analysis
 
 
 def _analyse_files(files: Sequence[str | Path], model: Any, meta: dict[str, Any],
@@ -113,6 +121,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
     target = Path(output) if output else Path(model_path)
     save(model, target, meta)
+    _log.info("calibrated on %d healthy and %d faulty trips; wrote %s", len(healthy),
+              len(faulty), target)
     return {"model": str(target), "rule": config.rule, "thresholds": cal.thresholds,
             "reference": cal.to_dict()["reference"], "held_out": cal.held_out,
             "data": cal.data}
@@ -121,7 +131,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
 def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                    channel_map: Any = None, rule: str | None = None,
                    workers: int | None = None, scheduler: str | None = None,
-                   progress: Progress | None = None) -> list[dict[str, Any]]:
+                   progress: Progress | None = None, plots: Path | None = None
+                   ) -> list[dict[str, Any]]:
     """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
     order given (taken as consecutive driving cycles of one car).
 
@@ -139,6 +150,8 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         Parallel analysis.
     progress : callable, optional
         Wraps the iteration over analysed trips.
+    plots : Path, optional
+        Folder for a timeline per trip and the plane of the fuel cut-off answers.
     """
     model, meta, cal = load_calibrated(model_path)
     if rule is not None and rule not in RULES:
@@ -149,6 +162,15 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     for d, code in zip(out, trouble_codes([d["pattern"] if d["verdict"] == "fault" else None
                                            for d in out]), strict=True):
         d["dtc"] = code
+    if plots is not None:
+        from o2diag.report.monitor_figures import plot_transition_plane, plot_trip_timeline
+
+        values = cal.thresholds["transitions"]["values"]
+        for a, d in zip(analyses, out, strict=True):
+            plot_trip_timeline(a, d, cal.transition_windows(a), values,
+                               plots / f"{Path(a.name).stem}_timeline.png")
+        plot_transition_plane({a.name: cal.transition_windows(a) for a in analyses[:9]},
+                              values, plots / "fuel_cut_off_answers.png")
     return out
 
 

@@ -8,6 +8,7 @@ steps, and write the trips, a ``labels.csv`` (DESIGN.md §4) and ``simulation.js
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -30,6 +31,8 @@ __all__ = [
     "train_model",
     "training_data",
 ]
+
+_log = logging.getLogger(__name__)
 
 #: Must-detect severities of DESIGN.md §1: ΔT = 0.30 s, k = 3.
 DEMO_SEVERITY = {p: (0.30 if p in DELAY_PATTERNS else 3.0) for p in FAULT_PATTERNS}
@@ -112,7 +115,7 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
             row[f"tau_{d}"] = float(np.mean([s.time_constant for s in mine]))
         step_rows.append(row)
     _write_labels(workdir / "labels.csv", trips_out)
-    result = {"workdir": str(workdir), "seed": seed, "raster": raster, "trips": trips_out,
+    result = {"workdir": Path(workdir).name, "seed": seed, "raster": raster, "trips": trips_out,
               "step_tests": step_rows}
     if stages:
         result.update(_later_stages(workdir, plan, progress, seed))
@@ -216,6 +219,15 @@ def _demo_evaluation(workdir: Path, seed: int) -> dict[str, Any]:
     return result
 
 
+def _name_of(source: Any) -> str | None:
+    """A file's name for result files (no absolute paths inside them); a parsed channel map
+    by the name of the file it came from."""
+    if source is None:
+        return None
+    origin = getattr(source, "origin", source)
+    return Path(str(origin)).name if origin else None
+
+
 def _write_labels(path: Path, trips: list[dict[str, Any]]) -> None:
     """labels.csv of DESIGN.md §4 for the test trips (the training files are left out)."""
     lines = ["file,fault,severity,aged,onset_s"]
@@ -291,7 +303,7 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
     gaps = checks.get("gaps") or [[a.stop, b.start] for a, b in
                                   zip(rec.segments[:-1], rec.segments[1:], strict=True)]
     result: dict[str, Any] = {
-        "file": str(path), "raster": rec.raster, "segments": len(rec.segments),
+        "file": Path(path).name, "raster": rec.raster, "segments": len(rec.segments),
         "duration": rec.duration, "samples": rec.n_samples,
         "gaps": [{"start": g[0], "end": g[1], "length": g[1] - g[0]} for g in gaps],
         "channels": channels, "notes": rec.metadata.get("notes", []),
@@ -374,7 +386,7 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
             plot_best_fit(time, y, sims, plots / f"linear_best_fit_{k}.png",
                           f"{output} from {', '.join(inputs)}")
     result = table.to_dict()
-    result["files"] = [str(f) for f in files]
+    result["files"] = [Path(f).name for f in files]
     if workdir is not None:
         write_json(workdir / "linear.json", result)
         table.write_csv(workdir / "linear.csv")
@@ -483,6 +495,8 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         notes.append(f"inputs {sorted(set(wanted) - set(present))} are not logged; "
                      f"training on {present}")
     us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * delays * raster))
+    _log.info("training a NARX %s on %d samples in %d stretches of %d file(s), inputs %s",
+              "-".join(map(str, hidden)), sum(y.size for y in ys), len(ys), len(recs), present)
     model = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
                  random_state=random_state, training=training).fit(us, ys)
     if plots is not None:
@@ -507,7 +521,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                  "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
     metadata = {
         "raster": raster, "resampling": "zero-phase anti-aliased, linear interpolation",
-        "channel_map": str(channel_map) if channel_map is not None else None,
+        "channel_map": _name_of(channel_map),
         "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
         "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
         "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
@@ -605,7 +619,7 @@ def sweep_models(files: Sequence[str | Path], grid: str = "thesis", channel_map:
     us, ys, _ = training_data(recs, present, output, max(3.0, 3 * longest * raster))
     rows = run_sweep(us, ys, configs, epochs=epochs, workers=workers, scheduler=scheduler,
                      progress=progress)
-    result = {"files": [str(f) for f in files], "inputs": present, "epochs": epochs,
+    result = {"files": [Path(f).name for f in files], "inputs": present, "epochs": epochs,
               "rows": [asdict(r) for r in rows]}
     if workdir is not None:
         write_json(workdir / "sweep.json", result)

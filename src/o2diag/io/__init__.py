@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from o2diag.exceptions import FileFormatError
+from o2diag.exceptions import ChannelError, FileFormatError, ParameterError
 from o2diag.io.resample import resample_recording
 from o2diag.recording import Recording
 
@@ -87,7 +87,12 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         from o2diag.io.text import read_csv as reader
     else:
         from o2diag.io.columnar import read_parquet as reader
-    return reader(path)
+    try:
+        return reader(path)
+    except FileFormatError:
+        raise
+    except (ParameterError, ChannelError) as exc:  # the samples do not make a recording
+        raise FileFormatError(f"{path}: {exc}") from None
 
 
 def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,

@@ -9,6 +9,7 @@ gives a byte-identical file.
 from __future__ import annotations
 
 import gc
+import logging
 import os
 import sys
 from datetime import UTC, datetime
@@ -66,15 +67,27 @@ def open_mdf(path: str | os.PathLike[str]) -> Any:
     from asammdf import MDF
 
     message = None
+    # objects older than this call are frozen out of the collector, so the collection below
+    # only visits what asammdf built here (milliseconds, not a whole-heap collection)
+    gc.freeze()
+    log = logging.getLogger("asammdf")
+    level = log.level
+    log.setLevel(logging.CRITICAL)  # a damaged file is reported once, by the error below
     try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # asammdf raises many types on a damaged file
-        message = f"{path}: not a readable MDF file ({' '.join(str(exc).split())})"
+        try:
+            mdf = MDF(str(path))
+        except Exception as exc:  # asammdf raises many types on a damaged file
+            message = f"{path}: not a readable MDF file ({' '.join(str(exc).split())})"
+        if message is not None:
+            # finalize the half-built MDF object (held in a reference cycle) now: left to a
+            # later garbage collection, its __del__ can run inside an unrelated compile()
+            # and trip CPython 3.11.7's AST check ("AST constructor recursion depth
+            # mismatch")
+            _collect_quietly()
+    finally:
+        log.setLevel(level)
+        gc.unfreeze()
     if message is not None:
-        # finalize the half-built MDF object (held in a reference cycle) now: left to a
-        # later garbage collection, its __del__ can run inside an unrelated compile() and
-        # trip CPython 3.11.7's AST check ("AST constructor recursion depth mismatch")
-        _collect_quietly()
         raise FileFormatError(message)
     return mdf
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
 from o2diag.monitor.isolation import estimates, isolate
@@ -97,6 +99,11 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                      "the model and the engine disagree on the mixture (an injector, the "
                      "air-mass meter, an exhaust leak, or operation the training data did not "
                      "cover); not the sensor's response")
+    ran = np.isfinite(analysis.trace.predicted)
+    outside = float(1.0 - analysis.trace.in_range[ran].mean()) if ran.any() else 0.0
+    if outside > 0.1:
+        notes.append(f"{100 * outside:.0f} % of the modelled samples lie outside the training "
+                     "data's ranges (inputs, λ or |dλ/dt|): no residual there")
     numerator = verdict in ("ok", "fault")
     return {
         "file": analysis.name, "verdict": verdict, "pattern": pattern,
@@ -106,6 +113,7 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         "thresholds": th["values"], "detected_at_s": detected_at,
         "deciding_windows": deciding,
         "mixture_bias": analysis.mixture_bias, "notes": notes,
+        "outside_training_range": outside,
         "iumpr": {"numerator": bool(numerator), "denominator": analysis.iumpr["denominator"],
                   "conditions": analysis.iumpr},
         "transitions": {"found": len(analysis.transitions), "evaluated": len(windows)},

@@ -4,8 +4,10 @@ Per direction, the trip's median extra dead time and time-constant factor of its
 cut-off answers (:class:`~o2diag.monitor.calibration.TransitionWindow`) estimate the sensor's
 ΔT and k in that direction. Once a trip is detected, a direction is affected when its median
 crosses the data-calibrated limit above the must-pass sensor (the detection thresholds may sit
-higher, at the middle of the grey zone: a fault found in one direction is then still seen in
-the other when it is there);
+higher, at the middle of the grey zone), or when it carries at least half the severity of the
+strongest direction and more than a sensor within specification could (the apparent k of the
+two directions are not equally sensitive, so a symmetric fault near the limit can cross in one
+direction only);
 both directions make a symmetric pattern, one an asymmetric one (rich-to-lean = λ rising,
 the entry into a cut-off; lean-to-rich = λ falling, its exit). Delay against slow compares the
 two medians, each relative to its must-detect severity.
@@ -30,13 +32,26 @@ __all__ = ["estimates", "isolate"]
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any],
              config: MonitorConfig) -> str | None:
-    affected = [d for d, (e, f) in med.items()
-                if np.isfinite(e) and (e >= thresholds[d]["extra_delay_s"]
-                                       or f >= thresholds[d]["tau_factor"])]
-    if not affected:
+    crossed = [d for d, (e, f) in med.items()
+               if np.isfinite(e) and (e >= thresholds[d]["extra_delay_s"]
+                                      or f >= thresholds[d]["tau_factor"])]
+    if not crossed:
         return None
-    delay = max(med[d][0] for d in affected) / config.must_detect_delay
-    slow = max(med[d][1] - 1.0 for d in affected) / (config.must_detect_factor - 1.0)
+    # severity scores: 1 at the must-detect severity, per statistic
+    delay_score = {d: e / config.must_detect_delay for d, (e, _) in med.items()
+                   if np.isfinite(e)}
+    slow_score = {d: (f - 1.0) / (config.must_detect_factor - 1.0) for d, (_, f) in med.items()
+                  if np.isfinite(f)}
+    score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
+    floor = max(config.must_pass_delay / config.must_detect_delay,
+                (config.must_pass_factor - 1.0) / (config.must_detect_factor - 1.0))
+    strongest = max(score[d] for d in crossed)
+    # the other direction is affected too when it carries at least half the strongest
+    # direction's severity and more than a sensor in specification could
+    affected = [d for d in score if d in crossed
+                or (score[d] >= 0.5 * strongest and score[d] > floor)]
+    delay = max(delay_score[d] for d in affected)
+    slow = max(slow_score[d] for d in affected)
     kind = "delay" if delay >= slow else "slow"
     where = "symmetric" if len(affected) == 2 else affected[0]
     return f"{where}_{kind}"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import re
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -74,6 +75,11 @@ def _figure(path: Path, caption: str) -> str:
     kind = "svg+xml" if path.suffix == ".svg" else "png"
     return (f"<figure><img alt='{_esc(caption)}' src='data:image/{kind};base64,{data}'>"
             f"<figcaption>{_esc(caption)}</figcaption></figure>")
+
+
+def _h2(title: str) -> str:
+    anchor = re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-")
+    return f"<h2 id='{anchor}'>{_esc(title)}</h2>"
 
 
 def _missing(what: str, command: str) -> str:
@@ -255,7 +261,7 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
     diagnoses = [diagnose(a, cal) for a in analyses]
     cls = ["healthy" if lab in ("healthy", "aged", "unlabelled") else "faulty"
            for _, lab in trips]
-    out = "<h2>Residuals and decisions</h2>"
+    out = _h2("Residuals and decisions")
     res = {c: np.concatenate([a.trace.residual[a.trace.evaluable] for a, k in
                               zip(analyses, cls, strict=True) if k == c] or [np.zeros(0)])
            for c in ("healthy", "faulty")}
@@ -276,7 +282,7 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
     out += _figure(plot_transition_plane(tw, cal.thresholds["transitions"]["values"],
                                          tmp / "transitions.png"),
                    "The default rule: every evaluated fuel cut-off answer of the trips shown")
-    out += "<h2>Trips</h2>"
+    out += _h2("Trips")
     rows = []
     for (path, lab), d in zip(trips, diagnoses, strict=True):
         est = d["directions"]
@@ -333,7 +339,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
             if meta.get("monitor"):
                 cal = Calibration.from_dict(meta["monitor"])
         # data overview
-        parts.append("<h2>Data</h2>")
+        parts.append(_h2("Data"))
         training = [workdir / f for f in (meta or {}).get("training_files", [])
                     if (workdir / f).is_file()]
         if training:
@@ -350,7 +356,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
             parts.append(_missing("training data", "o2diag train FILE... -o WORKDIR/model.o2m "
                                   "with the files in WORKDIR"))
         # spectrum and PCA
-        parts.append("<h2>Noise and input selection</h2>")
+        parts.append(_h2("Noise and input selection"))
         insp = workdir / "inspect.json"
         if insp.is_file():
             report = _read_json(insp)
@@ -374,7 +380,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                                                "variance"),
                                               ("*_pca_loadings.png", "Fig 4.6: loadings")]))
         # linear
-        parts.append("<h2>Linear identification (Tables 4.2–4.7)</h2>")
+        parts.append(_h2("Linear identification (Tables 4.2–4.7)"))
         lin = workdir / "linear.json"
         if lin.is_file():
             rows = _read_json(lin).get("rows", [])
@@ -390,7 +396,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                                               ("linear_best_fit_*.png",
                                                "Figs 4.8–4.13: measured against simulated")]))
         # NARX
-        parts.append("<h2>NARX model (Table 4.8, Figs 4.18–4.20)</h2>")
+        parts.append(_h2("NARX model (Table 4.8, Figs 4.18–4.20)"))
         sweep = workdir / "sweep.json"
         if sweep.is_file():
             rows = _read_json(sweep).get("rows", [])
@@ -405,20 +411,20 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         parts.append(_stage_figures(workdir, [("narx_blocks.png", "Figs 4.18–4.19: measured "
                                                "and model output per split"),
                                               ("narx_regression.png", "Fig 4.20: regression")]))
-        parts.append("<h2>Model card</h2>")
+        parts.append(_h2("Model card"))
         if meta is not None and doc is not None:
             parts.append(_model_card(meta, doc))
         else:
             parts.append(_missing("model.o2m", "o2diag train FILE... -o WORKDIR/model.o2m"))
         # monitor
-        parts.append("<h2>Monitor calibration</h2>")
+        parts.append(_h2("Monitor calibration"))
         if cal is not None:
             parts.append(_calibration(cal))
             parts.append(_monitor_sections(workdir, model, meta or {}, cal, tmp, channel_map))
         else:
             parts.append(_missing("a calibrated monitor", "o2diag calibrate MODEL HEALTHY... "
                                   "-o WORKDIR/model.o2m"))
-        parts.append("<h2>Evaluation</h2>")
+        parts.append(_h2("Evaluation"))
         evf = workdir / "evaluation.json"
         if evf.is_file():
             ev = _read_json(evf)
@@ -433,6 +439,10 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         else:
             parts.append(_missing("evaluation.json", "o2diag evaluate MODEL --labels "
                                   "labels.csv --workdir WORKDIR"))
+    heads = re.findall(r"<h2 id='([^']*)'>([^<]*)</h2>", "".join(parts))
+    toc = ("<nav><p>" + " · ".join(f"<a href='#{a}'>{t}</a>" for a, t in heads)
+           + "</p></nav>")
+    parts.insert(2, toc)
     page = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
             f"<title>o2diag report {_esc(workdir.name)}</title><style>{_CSS}</style></head>"
             f"<body>{''.join(parts)}</body></html>\n")
