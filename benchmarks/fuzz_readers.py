@@ -295,6 +295,9 @@ def run(cases: int = 10000, seed: int = 0, folder: Path | None = None) -> dict[s
         finally:
             signal.signal(signal.SIGALRM, old)
         seconds = time.perf_counter() - t_all
+    import gc
+
+    gc.collect()  # a decoder that corrupted memory would crash here, not hide
     return {"cases": cases, "seconds": seconds, "outcomes": dict(outcomes),
             "crashes": crashes, "slowest_case_s": slowest[0], "slowest_format": slowest[1]}
 

@@ -164,3 +164,23 @@ while True:
     with atomic_path(tmp_path / "next.csv") as tmp:
         tmp.write_text("x")
     assert not list(tmp_path.glob(f".*{TMP_MARKER}*"))  # cleaned by the next write
+
+
+def _segfault(path):
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGSEGV)
+
+
+def _hostile_ok(path):
+    return {"path": path}
+
+
+def test_mdf_decoding_is_isolated_from_crashes(tmp_path):
+    """A decoder that crashes on a damaged file costs a typed error, not the process."""
+    from o2diag.io.mdf import decode_isolated
+
+    with pytest.raises(FileFormatError, match="decoder crashed on this file"):
+        decode_isolated(_segfault, tmp_path / "bad.mf4")
+    assert decode_isolated(_hostile_ok, tmp_path / "x.mf4") == {"path": str(tmp_path / "x.mf4")}

@@ -177,7 +177,8 @@ def test_report_renders_in_a_browser(chain, tmp_path):
     page = _report(chain, tmp_path)
     shot = tmp_path / "shot.png"
     subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
-                    "--hide-scrollbars", "--window-size=1200,1600",
+                    "--hide-scrollbars", "--virtual-time-budget=10000",
+                    "--window-size=1200,1600",
                     f"--screenshot={shot}", page.as_uri()],
                    check=False, capture_output=True, timeout=120)
     assert shot.is_file(), "the browser wrote no screenshot"

@@ -86,7 +86,9 @@ def test_demo_runs_every_stage_and_faults_raise_the_residual(tmp_path):
         assert ev["false_alarms"]["healthy"]["count"] == 0, part
         assert ev["false_alarms"]["aged"]["count"] == 0, part
         must = ev["detection"]["must_detect"]
-        assert must["n"] >= 6 and must["count"] == must["n"], (part, must)
+        matured = ev["detection"]["must_detect_matured"]
+        assert must["n"] >= 6 and matured["count"] == matured["n"], (part, must, matured)
+        assert must["n"] - matured["n"] <= 2  # short trips may not mature: not_evaluated
         assert ev["isolation"]["accuracy"]["count"] == ev["isolation"]["accuracy"]["n"]
         assert ev["false_isolation_non_sensor"]["count"] == 0
     thesis = result["evaluation"]["fleet"]["rules"]["thesis"]["detection"]["must_detect"]

@@ -98,6 +98,17 @@ def _progress(items: Sequence[T], label: str, quiet: bool) -> Iterable[T]:
             bar.advance(task)
 
 
+def _status(label: str, quiet: bool) -> Any:
+    """A rich spinner for one long step on a terminal; nothing otherwise."""
+    import contextlib
+
+    if quiet or _STATE["quiet"] or not sys.stderr.isatty():
+        return contextlib.nullcontext()
+    from rich.console import Console
+
+    return Console(stderr=True).status(label)
+
+
 def _parse_aged(text: str | None) -> tuple[float, float]:
     if text is None:
         return 1.0, 0.0
@@ -307,10 +318,11 @@ def train(
         raise ParameterError(f"--hidden {hidden!r} must read like 8,8") from None
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
     _make_folders(plots)
-    result = train_model(files, output_model, channels, raster, names, delays=delays,
-                         hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
-                         random_state=seed, training="closed" if closed_loop else "open",
-                         plots=plots)
+    with _status(f"training the NARX ({trainer}, up to {epochs} epochs)", json_out):
+        result = train_model(files, output_model, channels, raster, names, delays=delays,
+                             hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
+                             random_state=seed, training="closed" if closed_loop else "open",
+                             plots=plots)
     if json_out:
         _emit_json(result)
         return
@@ -553,7 +565,8 @@ def report(
     parent = output.parent if str(output.parent) else Path(".")
     if not parent.is_dir():
         raise ParameterError(f"{output}: cannot write, folder {parent} does not exist")
-    path = build_report(workdir, output, model, channels)
+    with _status("building the report (re-analysing the trips shown)", json_out):
+        path = build_report(workdir, output, model, channels)
     if json_out:
         _emit_json({"report": str(path), "bytes": path.stat().st_size})
         return
@@ -580,7 +593,11 @@ def _print_evaluation(result: dict[str, Any]) -> None:
     rows = [("false alarms, healthy", lambda r: r["false_alarms"]["healthy"]),
             ("false alarms, aged within spec.", lambda r: r["false_alarms"]["aged"]),
             ("detected, must-detect faults", lambda r: r["detection"]["must_detect"]),
-            ("right pattern, detected faults", lambda r: r["isolation"]["accuracy"]),
+            ("detected, must-detect, matured trips",
+             lambda r: r["detection"]["must_detect_matured"]),
+            ("right pattern, detected must-detect",
+             lambda r: r["isolation"]["accuracy_must_detect"]),
+            ("right pattern, all detected faults", lambda r: r["isolation"]["accuracy"]),
             ("sensor blamed, non-sensor faults", lambda r: r["false_isolation_non_sensor"]),
             ("not evaluated (all trips)", lambda r: r["not_evaluated"]),
             ("matured, IUMPR-denominator trips",
@@ -593,11 +610,11 @@ def _print_evaluation(result: dict[str, Any]) -> None:
     console.print(table)
     default = result["rules"][result["default_rule"]]
     per = Table(title=f"Rule {result['default_rule']}: detection per pattern and severity")
-    for col in ("pattern", "severity", "detected"):
+    for col in ("pattern", "severity", "detected (matured trips)", "not evaluated"):
         per.add_column(col)
     for p, rows_ in default["severity_curve"].items():
         for row in rows_:
-            per.add_row(p, f"{row['severity']:g}", _fmt_rate(row))
+            per.add_row(p, f"{row['severity']:g}", _fmt_rate(row), str(row["not_evaluated"]))
     console.print(per)
 
 

@@ -35,13 +35,21 @@ def _unique(name: str, taken: Mapping[str, object], notes: list[str]) -> str:
 
 
 def read_raw_mdf(path: str | os.PathLike[str]) -> RawLog:
-    """Every channel of an MDF 3 or 4 file, each on its group's time base.
+    """Every channel of an MDF 3 or 4 file, each on its group's time base; decoded in a
+    child process (:func:`o2diag.io.mdf.decode_isolated`).
 
     Parameters
     ----------
     path : path-like
         ``.mf4`` or ``.mdf`` / ``.dat`` file.
     """
+    from o2diag.io.mdf import decode_isolated
+
+    result: RawLog = decode_isolated(_read_raw_mdf_here, path)
+    return result
+
+
+def _read_raw_mdf_here(path: str) -> RawLog:
     from o2diag.io.mdf import open_mdf
 
     mdf = open_mdf(path)

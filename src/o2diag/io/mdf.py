@@ -25,7 +25,7 @@ from o2diag.exceptions import FileFormatError
 from o2diag.io._common import decode_metadata, encode_metadata, storage_array
 from o2diag.recording import Recording, Segment
 
-__all__ = ["open_mdf", "read_mdf", "write_mdf"]
+__all__ = ["decode_isolated", "open_mdf", "read_mdf", "write_mdf"]
 
 _EPOCH = datetime(2000, 1, 1, tzinfo=UTC)
 
@@ -89,7 +89,31 @@ def open_mdf(path: str | os.PathLike[str]) -> Any:
         gc.unfreeze()
     if message is not None:
         raise FileFormatError(message)
+    try:
+        _check_groups(mdf, Path(path))
+    except FileFormatError:
+        mdf.close()
+        raise
     return mdf
+
+
+def _check_groups(mdf: Any, path: Path) -> None:
+    """Refuse data groups whose records cannot be what the file holds: a record size of 0
+    with channels (asammdf would loop forever), or more record bytes than even a highly
+    compressed file could carry."""
+    limit = 1000 * path.stat().st_size + 1_000_000
+    for gi, group in enumerate(mdf.groups):
+        cg = group.channel_group
+        size = int(getattr(cg, "samples_byte_nr", 0)) + int(getattr(cg,
+                                                                   "invalidation_bytes_nr", 0))
+        cycles = int(getattr(cg, "cycles_nr", 0))
+        if len(group.channels) > 1 and int(getattr(cg, "samples_byte_nr", 0)) == 0:
+            raise FileFormatError(f"{path}: data group {gi} has {len(group.channels)} channels "
+                                  "in records of 0 bytes (damaged channel group)")
+        if cycles * size > limit:
+            raise FileFormatError(f"{path}: data group {gi} claims {cycles} records of {size} "
+                                  f"bytes, more than the file's {path.stat().st_size} bytes "
+                                  "could hold (damaged channel group)")
 
 
 def write_mdf(recording: Recording, path: str | os.PathLike[str],
@@ -136,17 +160,87 @@ def write_mdf(recording: Recording, path: str | os.PathLike[str],
     return target
 
 
+#: Longest an MDF file may take to decode. [s]
+DECODE_TIMEOUT = 600.0
+
+
+def _decode_child(func: Any, path: str, conn: Any) -> None:
+    from o2diag.exceptions import O2DiagError
+
+    try:
+        try:
+            result: tuple[str, Any] = ("ok", func(path))
+        except O2DiagError as exc:
+            result = ("error", exc)
+        except BaseException as exc:  # everything becomes a typed error
+            result = ("error", FileFormatError(f"{path}: cannot read MDF content "
+                                               f"({type(exc).__name__}: {exc})"))
+        conn.send(result)
+        conn.close()
+    finally:
+        os._exit(0)  # no interpreter shutdown: a damaged file's objects are never finalized
+
+
+def decode_isolated(func: Any, path: str | os.PathLike[str]) -> Any:
+    """``func(path)`` in a forked child process, so that a damaged MDF file that makes the
+    decoder (asammdf and its C extension) corrupt memory, crash or hang costs a typed error,
+    never the calling process. Runs in-process where fork is unavailable or the caller is a
+    daemonic process (a dask worker).
+
+    Parameters
+    ----------
+    func : callable
+        A module-level function of the path.
+    path : path-like
+        The file.
+    """
+    import multiprocessing as mp
+
+    if ("fork" not in mp.get_all_start_methods() or mp.current_process().daemon
+            or os.environ.get("O2DIAG_MDF_IN_PROCESS")):
+        return func(str(path))
+    ctx = mp.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_decode_child, args=(func, str(path), send))
+    proc.start()
+    send.close()
+    try:
+        if not receive.poll(DECODE_TIMEOUT):
+            raise FileFormatError(f"{path}: decoding took longer than {DECODE_TIMEOUT:g} s "
+                                  "(a damaged MDF file?)")
+        status, payload = receive.recv()
+    except EOFError:
+        proc.join(10)
+        raise FileFormatError(f"{path}: the MDF decoder crashed on this file (exit code "
+                              f"{proc.exitcode}): the file is damaged") from None
+    finally:
+        receive.close()
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+    if status == "ok":
+        return payload
+    raise payload
+
+
 def read_mdf(path: str | os.PathLike[str]) -> Recording:
     """Read an MDF 4 file with o2diag's layout (one data group per segment).
 
     Every data group with a master time channel becomes a segment, in time order; the
-    channels must be the same in every group.
+    channels must be the same in every group. Decoded in a child process
+    (:func:`decode_isolated`).
 
     Parameters
     ----------
     path : path-like
         The ``.mf4`` file.
     """
+    result: Recording = decode_isolated(_read_mdf_here, path)
+    return result
+
+
+def _read_mdf_here(path: str) -> Recording:
     mdf = open_mdf(path)
     try:
         metadata, raster = decode_metadata(_comment_text(mdf.header.comment))

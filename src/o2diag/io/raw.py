@@ -215,11 +215,19 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
         spans = _covered(ch.time[keep], report.gaps)
         coverage = spans if coverage is None else _intersect(coverage, spans)
     segments = []
+    n_source = max(v[0].size for v in prepared.values())
     for start, end in coverage or []:
         first = np.ceil(start / raster - 1e-9)
         last = np.floor(end / raster + 1e-9)
         if last - first < 2:
             continue
+        # never allocate far beyond what the file holds: a damaged time channel can claim
+        # a span of years for a handful of samples
+        if not np.isfinite(last - first) or last - first > max(1000 * n_source, 1_000_000):
+            raise FileFormatError(f"{raw.path}: the time stamps span {end - start:.6g} s for "
+                                  f"{n_source} samples; at a raster of {raster} s that is "
+                                  f"{last - first:.3g} samples (the time channel looks "
+                                  "damaged)")
         grid = np.arange(first, last + 1) * raster + 0.0  # no -0.0
         data = {}
         for target, (t, v, src) in prepared.items():

@@ -112,15 +112,19 @@ def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[Tri
         rows = [(d, lab) for d, lab in classes.get("must_detect", []) if lab.fault == p]
         per_pattern[p] = rate(sum(d["verdict"] == "fault" for d, _ in rows), len(rows))
     out["detection"]["per_pattern"] = per_pattern
-    # severity curve: detection probability against severity per pattern
+    # severity curve: detection probability against severity per pattern, on the trips whose
+    # decision matured (the others are counted beside it)
     curve: dict[str, list[dict[str, Any]]] = {}
     for d, lab in zip(diagnoses, labels, strict=True):
         if lab.sensor_fault:
-            curve.setdefault(str(lab.fault), []).append({"severity": lab.severity,
-                                                         "detected": d["verdict"] == "fault"})
+            curve.setdefault(str(lab.fault), []).append(
+                {"severity": lab.severity, "detected": d["verdict"] == "fault",
+                 "matured": d["verdict"] in ("fault", "ok")})
     out["severity_curve"] = {
-        p: [{"severity": s, **rate(sum(r["detected"] for r in rows if r["severity"] == s),
-                                   sum(r["severity"] == s for r in rows))}
+        p: [{"severity": s,
+             **rate(sum(r["detected"] for r in rows if r["severity"] == s),
+                    sum(r["matured"] for r in rows if r["severity"] == s)),
+             "not_evaluated": sum(not r["matured"] for r in rows if r["severity"] == s)}
             for s in sorted({r["severity"] for r in rows})]
         for p, rows in sorted(curve.items())}
     # isolation among detected sensor faults

@@ -34,7 +34,7 @@ max-width:1100px;color:#222;line-height:1.4}
 h1{border-bottom:2px solid #444}h2{border-bottom:1px solid #bbb;margin-top:2em}
 table{border-collapse:collapse;margin:0.8em 0;font-size:0.85em}
 th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}
-th{background:#f0f0f0}td.l,th.l{text-align:left}
+th{background:#f0f0f0}td.l,th.l{text-align:left}td{vertical-align:top}
 figure{margin:1em 0}figcaption{font-size:0.85em;color:#555}
 img{max-width:100%;border:1px solid #eee}
 .missing{color:#a33;font-style:italic}.ok{color:#070}.fault{color:#b00;font-weight:bold}
@@ -182,7 +182,12 @@ def _evaluation(ev: dict[str, Any], title: str) -> str:
                       ("false alarms, aged within specification",
                        lambda r: r["false_alarms"]["aged"]),
                       ("detected, must-detect faults", lambda r: r["detection"]["must_detect"]),
-                      ("right pattern, detected faults", lambda r: r["isolation"]["accuracy"]),
+                      ("detected, must-detect faults on trips that matured",
+                       lambda r: r["detection"]["must_detect_matured"]),
+                      ("right pattern, detected must-detect faults",
+                       lambda r: r["isolation"]["accuracy_must_detect"]),
+                      ("right pattern, all detected faults (grey zone too)",
+                       lambda r: r["isolation"]["accuracy"]),
                       ("sensor blamed, non-sensor faults",
                        lambda r: r["false_isolation_non_sensor"]),
                       ("not evaluated", lambda r: r["not_evaluated"]),
@@ -197,11 +202,13 @@ def _evaluation(ev: dict[str, Any], title: str) -> str:
                    *(r + (" (default)" if r == ev["default_rule"] else "") for r in rules)],
                   rows, left=len(rules) + 1)
     default = ev["rules"][ev["default_rule"]]
-    curve = [(p, row["severity"], _rate(row)) for p, rows_ in default["severity_curve"].items()
-             for row in rows_]
+    curve = [(p, row["severity"], _rate(row), row.get("not_evaluated", 0))
+             for p, rows_ in default["severity_curve"].items() for row in rows_]
     if curve:
-        out += "<p>Detection against severity (default rule; ΔT in s, k as factor):</p>"
-        out += _table(["pattern", "severity", "detected"], curve, left=3)
+        out += ("<p>Detection against severity (default rule; ΔT in s, k as factor; on the "
+                "trips whose decision matured). Grey zone: between must-pass (ΔT 0.05 s, "
+                "k 1.5) and must-detect (ΔT 0.3 s, k 3).</p>")
+        out += _table(["pattern", "severity", "detected", "not evaluated"], curve, left=3)
     conf = default["isolation"]["confusion"]
     if conf:
         preds = sorted({p for v in conf.values() for p in v})
@@ -286,12 +293,12 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
     rows = []
     for (path, lab), d in zip(trips, diagnoses, strict=True):
         est = d["directions"]
-        rows.append((path.name, lab, d["verdict"], d["pattern"], d["confidence"],
+        rows.append((path.name, lab, d["verdict"], d["pattern"], d["reason"],
+                     d["confidence"],
                      est["rich_to_lean"]["extra_delay_s"], est["rich_to_lean"]["tau_factor"],
-                     est["lean_to_rich"]["extra_delay_s"], est["lean_to_rich"]["tau_factor"],
-                     d["reason"]))
-    out += _table(["trip", "truth", "verdict", "pattern", "confidence", "R→L ΔT̂ [s]", "R→L k̂",
-                   "L→R ΔT̂ [s]", "L→R k̂", "reason"], rows, left=4)
+                     est["lean_to_rich"]["extra_delay_s"], est["lean_to_rich"]["tau_factor"]))
+    out += _table(["trip", "truth", "verdict", "pattern", "reason", "confidence",
+                   "R→L ΔT̂ [s]", "R→L k̂", "L→R ΔT̂ [s]", "L→R k̂"], rows, left=5)
     for a, d in zip(analyses, diagnoses, strict=True):
         img = plot_trip_timeline(a, d, cal.transition_windows(a),
                                  cal.thresholds["transitions"]["values"],

@@ -175,7 +175,6 @@ def plot_transition_plane(windows: Mapping[str, Sequence[TransitionWindow]],
         if thresholds:
             ax.axvline(thresholds[d]["tau_factor"], color="k", ls="--", lw=0.8)
             ax.axhline(thresholds[d]["extra_delay_s"], color="k", ls="--", lw=0.8)
-        ax.set_xscale("log")
         ax.set_xlabel("time-constant factor f = k̂ [-]")
         what = "λ rising, cut-off entry" if d == DIRECTIONS[0] else "λ falling, cut-off exit"
         ax.set_title(f"{d.replace('_', '-')} ({what})", fontsize=9)
