@@ -172,28 +172,12 @@ def load_measurement(
     delimiter, decimal : str, optional
         CSV only; detected by default.
     """
-    from o2diag.io.channelmap import ChannelMap, load_channel_map
-    from o2diag.io.raw import build_recording
-
-    fmt = format_of(path)
-    if not Path(path).is_file():
-        raise FileFormatError(f"{path}: no such file")
-    cmap = channel_map
-    if cmap is not None and not isinstance(cmap, ChannelMap):
-        cmap = load_channel_map(cmap)
-    if cmap is None and fmt in _WRITABLE and _is_own(path, fmt):
-        own = read_recording(path)  # its segments and units as written
-        if raster is None or abs(own.raster - raster) < 1e-12:
-            return own
-        return resample_recording(own, raster)
-    raw = read_raw(path, delimiter=delimiter, decimal=decimal,
-                   time=cmap.time if cmap is not None else None)
-    return build_recording(raw, cmap, raster)
+    return load_measurements(path, (raster,), channel_map, delimiter, decimal)[0]
 
 
 def load_measurements(
     path: str | os.PathLike[str],
-    rasters: tuple[float, ...],
+    rasters: tuple[float | None, ...],
     channel_map: Any = None,
     delimiter: str | None = None,
     decimal: str | None = None,
@@ -207,8 +191,8 @@ def load_measurements(
     ----------
     path : path-like
         As :func:`load_measurement`.
-    rasters : tuple of float
-        Target rasters. [s]
+    rasters : tuple of float or None
+        Target rasters [s]; None as :func:`load_measurement`'s default.
     channel_map : ChannelMap or path-like, optional
         See :func:`load_measurement`.
     delimiter, decimal : str, optional
@@ -225,7 +209,7 @@ def load_measurements(
         cmap = load_channel_map(cmap)
     if cmap is None and fmt in _WRITABLE and _is_own(path, fmt):
         own = read_recording(path)  # its segments and units as written
-        return [own if abs(own.raster - r) < 1e-12 else resample_recording(own, r)
+        return [own if r is None or abs(own.raster - r) < 1e-12 else resample_recording(own, r)
                 for r in rasters]
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
                    time=cmap.time if cmap is not None else None)

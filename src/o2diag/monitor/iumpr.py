@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording
 
 __all__ = ["IumprDefinition", "iumpr_denominator"]
@@ -70,11 +71,9 @@ def iumpr_denominator(recording: Recording, definition: IumprDefinition | None =
         for seg in recording.segments:
             v = seg.data["vehicle_speed"]
             speed_time += float(np.sum(v >= d.speed)) * raster
-            still = np.r_[0, (v <= d.idle_speed).astype(np.int8), 0]
-            edges = np.diff(still)
-            runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
-            if runs.size:
-                idle = max(idle, float(runs.max()) * raster)
+            runs = [b - a for a, b in mask_runs(v <= d.idle_speed)]
+            if runs:
+                idle = max(idle, float(max(runs)) * raster)
     else:
         notes.append("no vehicle_speed: the driving and idle conditions cannot be met")
     ambient_ok = True

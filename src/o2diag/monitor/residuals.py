@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ChannelError
+from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording
 
 __all__ = ["ResidualTrace", "generate_residuals"]
@@ -47,12 +48,6 @@ class ResidualTrace:
     def evaluable(self) -> NDArray[np.bool_]:
         """Samples with a residual."""
         return np.isfinite(self.residual)
-
-
-def _stretches(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
-    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
-                    strict=True))
 
 
 def _at_clamp(y: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -106,7 +101,7 @@ def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
         if "sensor_ready" in seg.data:
             valid &= seg.data["sensor_ready"] > 0.5
         yhat = np.full(y.size, np.nan)
-        runs = [(a, b) for a, b in _stretches(valid) if b - a > k + 1]
+        runs = [(a, b) for a, b in mask_runs(valid) if b - a > k + 1]
         if runs:
             sims = model.simulate([u[a:b] for a, b in runs], [y[a:a + k] for a, b in runs])
             for (a, b), s in zip(runs, sims, strict=True):

@@ -9,6 +9,7 @@ the square root of eq. 5.3) over N samples of T_s.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -17,6 +18,7 @@ from numpy.typing import NDArray
 
 from o2diag.monitor.residuals import ResidualTrace
 from o2diag.monitor.transitions import LEAN_TO_RICH, RICH_TO_LEAN
+from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording
 
 __all__ = ["ResidualWindow", "event_windows", "lambda_steps", "steady_windows"]
@@ -94,20 +96,10 @@ def steady_windows(trace: ResidualTrace, recording: Recording, window: int,
 
 def _runs(mask: NDArray[np.bool_], segment: NDArray[np.int64]) -> list[tuple[int, int]]:
     """Contiguous runs of ``mask`` that stay inside one segment."""
-    breaks = np.r_[True, segment[1:] != segment[:-1]]
+    bounds = [0, *(np.flatnonzero(np.diff(segment) != 0) + 1).tolist(), int(segment.size)]
     out = []
-    start = None
-    for i in range(mask.size):
-        if breaks[i] and start is not None:
-            out.append((start, i))
-            start = None
-        if mask[i] and start is None:
-            start = i
-        elif not mask[i] and start is not None:
-            out.append((start, i))
-            start = None
-    if start is not None:
-        out.append((start, mask.size))
+    for a, b in itertools.pairwise(bounds):
+        out += [(a + i, a + j) for i, j in mask_runs(mask[a:b])]
     return out
 
 

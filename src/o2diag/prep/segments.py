@@ -16,8 +16,8 @@ from scipy.signal import detrend as _detrend
 from o2diag.exceptions import ParameterError
 from o2diag.recording import Recording, Segment
 
-__all__ = ["SPEED_BIN_EDGES", "block_split", "block_split_indices", "detrend", "select_runs",
-           "split_by_speed", "valid_output_stretches"]
+__all__ = ["SPEED_BIN_EDGES", "block_split", "block_split_indices", "detrend", "mask_runs",
+           "select_runs", "split_by_speed", "valid_output_stretches"]
 
 #: Midpoints between the thesis's operating points 1000 / 1500 / 2000 / 2600 / 3100 rpm.
 SPEED_BIN_EDGES = (1250.0, 1750.0, 2300.0, 2850.0)
@@ -99,6 +99,24 @@ def block_split(recording: Recording, fractions: tuple[float, float, float] = (0
     return out[0], out[1], out[2]
 
 
+def mask_runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """The ``(start, stop)`` index pairs (stop exclusive) of the runs where ``mask`` holds.
+
+    Parameters
+    ----------
+    mask : bool array
+        One flag per sample.
+
+    Examples
+    --------
+    >>> mask_runs(np.array([True, True, False, True]))
+    [(0, 2), (3, 4)]
+    """
+    edges = np.diff(np.r_[0, np.asarray(mask).astype(np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
 def select_runs(recording: Recording, mask: NDArray[np.bool_] | list[NDArray[np.bool_]],
                 min_duration: float = 0.0) -> Recording | None:
     """The contiguous runs where ``mask`` holds, as the segments of a new recording.
@@ -123,8 +141,7 @@ def select_runs(recording: Recording, mask: NDArray[np.bool_] | list[NDArray[np.
     min_samples = max(2, int(np.ceil(min_duration / recording.raster - 1e-9)) + 1)
     out = []
     for seg, m in zip(recording.segments, masks, strict=True):
-        edges = np.diff(np.r_[0, m.astype(np.int8), 0])
-        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+        for a, b in mask_runs(m):
             if b - a >= min_samples:
                 out.append(Segment(seg.time[a:b], {k: v[a:b] for k, v in seg.data.items()}))
     if not out:
