@@ -67,3 +67,13 @@ def test_cli_sweep(tmp_path, capsys):
     assert [r["number"] for r in result["rows"]] == [28]
     assert (tmp_path / "wd" / "sweep.csv").read_text().startswith("#,R train")
     assert main(["sweep", str(data), "--workers", "2", "--scheduler", "tcp://x:1"]) == 2
+
+
+def test_thesis_rows_by_number():
+    from o2diag.exceptions import ParameterError
+    from o2diag.pipeline import load_grid
+
+    rows = load_grid("thesis:28,3")
+    assert [r.number for r in rows] == [28, 3] and rows[0].hidden == (8, 8)
+    with pytest.raises(ParameterError, match="no row"):
+        load_grid("thesis:99")

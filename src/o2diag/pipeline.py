@@ -130,7 +130,8 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
     from o2diag.narx import load
 
     train_files = [workdir / t.file for t in plan if t.file.startswith("train_")]
-    steps = ["inspect", "linear", "train", "residuals", "calibrate", "evaluate", "report"]
+    steps = ["inspect", "linear", "train", "sweep", "residuals", "calibrate", "evaluate",
+             "report"]
     figures = workdir / "figures"
     figures.mkdir(exist_ok=True)
     out: dict[str, Any] = {}
@@ -153,6 +154,11 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
         elif step == "train":
             out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
                                        training="closed", plots=figures)
+        elif step == "sweep":  # a few rows of Table 4.8 (the whole search: o2diag sweep)
+            sweep = sweep_models(train_files, DEMO_SWEEP, epochs=40, workdir=workdir)
+            out["sweep"] = [{k: r[k] for k in ("number", "r_train", "r_validation", "r_test",
+                                               "closed_loop_fit_test")}
+                            for r in sweep["rows"]]
         elif step == "residuals":
             from o2diag.monitor.residuals import generate_residuals
 
@@ -179,6 +185,9 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
     write_json(workdir / "demo.json", out)
     return out
 
+
+#: Rows of thesis Table 4.8 the demo trains (delay 3 and 5, one and two layers, LM and SCG).
+DEMO_SWEEP = "thesis:3,14,23,28"
 
 #: The demo's calibration fleet (healthy parts, varied trips and environments) and its fresh
 #: evaluation fleet (never seen by the model nor the calibration).
@@ -537,8 +546,9 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
 
 
 def load_grid(spec: str) -> list[Any]:
-    """``"thesis"`` (Table 4.8) or a TOML file of ``[[config]]`` tables with ``number``,
-    ``delay``, ``hidden`` (list), ``trainer`` and optionally ``learning_rate``.
+    """``"thesis"`` (Table 4.8), some of its rows (``"thesis:14,28"``), or a TOML file of
+    ``[[config]]`` tables with ``number``, ``delay``, ``hidden`` (list), ``trainer`` and
+    optionally ``learning_rate``.
 
     Parameters
     ----------
@@ -551,6 +561,17 @@ def load_grid(spec: str) -> list[Any]:
 
     if spec == "thesis":
         return list(THESIS_GRID)
+    if spec.startswith("thesis:"):
+        try:
+            numbers = [int(v) for v in spec.split(":", 1)[1].split(",") if v.strip()]
+        except ValueError:
+            raise O2DiagErrorAlias(f"grid {spec!r} must read like thesis:14,28") from None
+        rows = {c.number: c for c in THESIS_GRID}
+        unknown = sorted(set(numbers) - set(rows))
+        if unknown or not numbers:
+            raise O2DiagErrorAlias(f"grid {spec!r}: Table 4.8 has no row(s) {unknown}; rows "
+                                   f"are {min(rows)}–{max(rows)}")
+        return [rows[n] for n in numbers]
     try:
         data = tomllib.loads(Path(spec).read_text(encoding="utf-8"))
     except OSError as exc:
