@@ -340,7 +340,8 @@ def train(
 @app.command()
 def sweep(
     files: Annotated[list[Path], typer.Argument(help="Training measurements.")],
-    grid: Annotated[str, typer.Option(help="'thesis' (Table 4.8) or a TOML grid file.")]
+    grid: Annotated[str, typer.Option(help="'thesis' (Table 4.8), some rows ('thesis:14,28') "
+                                           "or a TOML grid file.")]
     = "thesis",
     channels: Annotated[Path | None, typer.Option("--channels",
                                                   help="TOML channel map.")] = None,
