@@ -80,6 +80,9 @@ def _options(
     logging.getLogger("o2diag").setLevel(level)
     for noisy in ("distributed", "asammdf", "matplotlib", "numba", "numexpr"):
         logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
+    # dask sets its own loggers when it is imported (later, on --workers): say so in its config
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED",
+                          "debug" if verbose >= 2 else "error" if quiet else "warning")
     _STATE["quiet"] = quiet
 
 
