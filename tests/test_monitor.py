@@ -85,6 +85,12 @@ def test_mature_and_trouble_codes():
     codes = trouble_codes(["lean_to_rich_delay", None, "symmetric_delay", "symmetric_delay"])
     assert [c["status"] for c in codes] == ["pending", None, "pending", "confirmed"]
     assert codes[3]["codes"] == ["P015A", "P015B"]
+    # a trip that did not mature neither breaks the sequence nor heals; three passes heal
+    seq = ["symmetric_slow", None, "symmetric_slow", None, None, None, None]
+    verdicts = ["fault", "not_evaluated", "fault", "ok", "ok", "not_evaluated", "ok"]
+    states = [c["status"] for c in trouble_codes(seq, verdicts)]
+    assert states == ["pending", "pending", "confirmed", "confirmed", "confirmed", "confirmed",
+                      None]
 
 
 @pytest.mark.parametrize(("k", "n"), [(0, 20), (3, 20), (20, 20), (7, 113)])

@@ -114,7 +114,9 @@ def test_train_calibrate_diagnose_evaluate_on_foreign_csv(chain, capsys):
     assert [v["verdict"] for v in verdicts] == ["ok", "fault", "fault"]
     assert [v["pattern"] for v in verdicts] == [None, "symmetric_slow", "lean_to_rich_delay"]
     assert verdicts[1]["dtc"]["codes"] == ["P0133"]
-    assert verdicts[2]["dtc"] == {"codes": ["P015B"], "status": "confirmed"}
+    # another code on the next trip: both pending, neither failed twice in a row
+    assert verdicts[2]["dtc"] == {"codes": ["P015B"], "confirmed": [], "pending": ["P015B"],
+                                  "status": "pending"}
     assert (trips / "diagnosis.ndjson").read_text().count("\n") == 3
     assert (trips / "figures" / "faulty_delay_timeline.png").stat().st_size > 10_000
     assert (trips / "figures" / "fuel_cut_off_answers.png").is_file()

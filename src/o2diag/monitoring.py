@@ -159,8 +159,9 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     analyses = _analyse_files(files, model, meta, cal.config, channel_map, workers, scheduler,
                               progress)
     out = [diagnose(a, cal, rule) for a in analyses]
-    for d, code in zip(out, trouble_codes([d["pattern"] if d["verdict"] == "fault" else None
-                                           for d in out]), strict=True):
+    codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
+                          [d["verdict"] for d in out])
+    for d, code in zip(out, codes, strict=True):
         d["dtc"] = code
     if plots is not None:
         from o2diag.report.monitor_figures import plot_transition_plane, plot_trip_timeline

@@ -114,28 +114,49 @@ def trip_false_alarm(p: float, windows: int, m: int, n: int) -> float:
     return min(1.0, fired)
 
 
-def trouble_codes(patterns: Sequence[str | None]) -> list[dict[str, Any]]:
+def trouble_codes(patterns: Sequence[str | None], verdicts: Sequence[str] | None = None,
+                  healing_trips: int = 3) -> list[dict[str, Any]]:
     """Pending and confirmed codes over consecutive trips of one car.
+
+    A code is pending after one failing trip and confirmed when the same code fails two
+    consecutive trips; confirmed codes clear after ``healing_trips`` consecutive passing
+    trips. Trips whose decision did not mature neither set, break nor heal anything.
 
     Parameters
     ----------
     patterns : sequence of str or None
-        Per trip in driving order, the detected pattern, or None for a trip without a fault
-        (a trip that did not mature is passed as None too: it neither sets nor clears).
+        Per trip in driving order, the detected pattern, or None for a trip without a fault.
+    verdicts : sequence of str, optional
+        Per trip, the verdict (``ok``, ``fault``, ``implausible``, ``not_evaluated``);
+        without them every trip without a pattern counts as passing.
+    healing_trips : int
+        Consecutive passing trips that clear a confirmed code.
 
     Examples
     --------
     >>> [c["status"] for c in trouble_codes(["symmetric_slow", "symmetric_slow", None])]
     ['pending', 'confirmed', 'confirmed']
+    >>> [c["status"] for c in trouble_codes(["symmetric_slow", None, "symmetric_slow"],
+    ...                                      ["fault", "not_evaluated", "fault"])]
+    ['pending', 'pending', 'confirmed']
     """
     out: list[dict[str, Any]] = []
-    previous_failed = False
-    confirmed: tuple[str, ...] = ()
-    for pattern in patterns:
-        codes = DTC[pattern] if pattern else ()
-        if pattern and previous_failed:
-            confirmed = tuple(sorted(set(confirmed) | set(codes)))
-        status = ("confirmed" if confirmed else "pending" if pattern else None)
-        out.append({"codes": list(confirmed or codes), "status": status})
-        previous_failed = bool(pattern)
+    passes = 0
+    confirmed: set[str] = set()
+    pending: set[str] = set()  # the codes of the last matured trip, when it failed
+    for i, pattern in enumerate(patterns):
+        verdict = verdicts[i] if verdicts is not None else ("fault" if pattern else "ok")
+        if pattern:
+            codes = set(DTC[pattern])
+            confirmed |= codes & pending  # the same code in two consecutive matured trips
+            pending, passes = codes, 0
+        elif verdict == "ok":
+            pending = set()
+            passes += 1
+            if passes >= healing_trips:
+                confirmed = set()
+        waiting = pending - confirmed
+        status = "confirmed" if confirmed else "pending" if waiting else None
+        out.append({"codes": sorted(confirmed | waiting), "confirmed": sorted(confirmed),
+                    "pending": sorted(waiting), "status": status})
     return out
