@@ -209,8 +209,7 @@ def load_measurements(
         cmap = load_channel_map(cmap)
     if cmap is None and fmt in _WRITABLE and _is_own(path, fmt):
         own = read_recording(path)  # its segments and units as written
-        return [own if r is None or abs(own.raster - r) < 1e-12 else resample_recording(own, r)
-                for r in rasters]
+        return [own if r is None else resample_recording(own, r) for r in rasters]
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
                    time=cmap.time if cmap is not None else None)
     return [build_recording(raw, cmap, r) for r in rasters]

@@ -93,7 +93,8 @@ def resample_recording(recording: Recording, raster: float) -> Recording:
     Parameters
     ----------
     recording : Recording
-        The source; segments shorter than three target rasters are dropped.
+        The source, returned as it is when it is on ``raster`` already; otherwise segments
+        shorter than three target rasters are dropped.
     raster : float
         Target raster T_s. [s]
 
@@ -113,6 +114,8 @@ def resample_recording(recording: Recording, raster: float) -> Recording:
 
     if not raster > 0:
         raise ParameterError(f"raster {raster} s must be positive")
+    if abs(recording.raster - raster) < 1e-12:
+        return recording  # already there (recordings are not changed in place)
     segments = []
     for seg in recording.segments:
         first = np.ceil(seg.start / raster - 1e-9)

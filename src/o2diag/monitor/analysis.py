@@ -164,11 +164,9 @@ def analyse_recording(name: str, recording: Recording, model: Any,
     from o2diag.io import resample_recording
 
     raster = float(metadata.get("raster", 0.1))
-    fine = (recording if abs(recording.raster - config.event_raster) < 1e-12
-            else resample_recording(recording, config.event_raster))
-    coarse = (recording if abs(recording.raster - raster) < 1e-12
-              else resample_recording(recording, raster))
-    return analyse_trip(name, coarse, fine, model, metadata, config, iumpr)
+    return analyse_trip(name, resample_recording(recording, raster),
+                        resample_recording(recording, config.event_raster), model, metadata,
+                        config, iumpr)
 
 
 def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: MonitorConfig,
