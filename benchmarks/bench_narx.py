@@ -2,12 +2,14 @@
 
 Run: ``python3 benchmarks/bench_narx.py``. Printed as ratios against baselines measured in the
 same run: closed-loop simulation in samples per second (target ≥ 1 million on one core); one LM
-epoch on 50,000 samples against forming JᵀJ alone with NumPy (target ≤ 2 ×).
+epoch on 50,000 samples (the median of twenty epochs of a running training) against forming
+JᵀJ alone with NumPy (the median of seven; target ≤ 2 ×).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -32,16 +34,24 @@ def main() -> None:
     phi, target = model._regressors(scaled)[0]
     net = model.network_
     theta = model.theta_
-    t0 = time.perf_counter()
-    _, jac = net.jacobian(theta, phi)
-    jj = jac.T @ jac
-    floor = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jac_only = jac.T @ jac  # the floor's own matrix product, for the ratio's denominator
-    jtj = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    train("lm", theta, net.forward, net.jacobian, phi, target, None, None, epochs=1)
-    epoch = time.perf_counter() - t0
+    def median_time(fn: Callable[[], object], repeats: int = 7) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))
+
+    x = np.asfortranarray(phi)
+    buffer = np.empty((x.shape[0], net.n_parameters), order="F")
+    _, jac = net.jacobian(theta, x, buffer)
+    jtj = median_time(lambda: jac.T @ jac)  # the floor: NumPy's JᵀJ alone
+    floor = median_time(lambda: net.jacobian(theta, x, buffer)[1].T @ jac)
+    # a running training's epochs (MATLAB's tr.time), so that the set-up (the Jacobian
+    # buffer's first touch, the initial error) is not counted as an epoch
+    _, hist = train("lm", theta, net, phi, target, None, None, epochs=21)
+    assert len(hist.time) == 21, hist.stop
+    epoch = float(np.median(np.diff(hist.time)))
     print("command: python3 benchmarks/bench_narx.py")
     print(f"Model 28: {net.n_parameters} weights, {phi.shape[0]} rows")
     print(f"closed-loop simulation: {long_u.shape[0] / sim_time / 1e6:.2f} million samples/s "
@@ -49,7 +59,6 @@ def main() -> None:
     print(f"one LM epoch: {epoch:.3f} s; JᵀJ alone (NumPy): {jtj:.3f} s; Jacobian + JᵀJ: "
           f"{floor:.3f} s; LM epoch / JᵀJ = {epoch / jtj:.1f} ×, LM epoch / (J + JᵀJ) = "
           f"{epoch / floor:.2f} ×")
-    del jj, jac_only
 
 
 if __name__ == "__main__":

@@ -39,6 +39,30 @@ def test_jacobian_matches_finite_differences(activation):
     np.testing.assert_allclose(jac, numeric, atol=1e-7)
 
 
+
+def test_jacobian_buffer_threads_state_and_gradient_agree():
+    """The trainers' fast paths (reused buffer, forward pass, row blocks in threads, and the
+    back-propagated gradient of SCG/GDX) give the plain Jacobian's numbers."""
+    rng = np.random.default_rng(2)
+    net = Network(7, (6, 5))
+    theta = nguyen_widrow(net, rng)
+    x = rng.standard_normal((5003, 7))
+    t = rng.standard_normal(5003)
+    y, jac = net.jacobian(theta, x)
+    buffer = np.full((5003, net.n_parameters), np.nan, order="F")
+    state = net.layer_state(theta, np.asfortranarray(x))
+    y2, jac2 = net.jacobian(theta, x, buffer, state, threads=3)
+    assert jac2 is buffer
+    np.testing.assert_array_equal(jac2, jac)
+    np.testing.assert_array_equal(y2, y)
+    _, je = net.gradient(theta, x, t)
+    np.testing.assert_allclose(je, jac.T @ (t - y), rtol=1e-10, atol=1e-9)
+    with pytest.raises(ParameterError, match="Fortran order"):
+        net.jacobian(theta, x, np.empty((5003, net.n_parameters)))
+    # a state made at other weights is not used
+    other = net.layer_state(theta + 0.1, x)
+    np.testing.assert_array_equal(net.jacobian(theta, x, None, other)[1], jac)
+
 def test_nguyen_widrow_magnitudes():
     net = Network(10, (8, 8))
     theta = nguyen_widrow(net, np.random.default_rng(0))

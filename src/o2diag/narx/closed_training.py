@@ -6,6 +6,8 @@ their measured initial windows; the validation blocks' simulation error stops tr
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -58,6 +60,7 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
     k = model.max_lag_  # type: ignore[attr-defined]
     theta = model.theta_.copy()  # type: ignore[attr-defined]
     hist = TrainingHistory()
+    start = time.perf_counter()
     mu, mu_max = 1e-3, 1e10
     sims = _simulate_all(model, theta, train, k)
     perf = _error(sims, train, k)
@@ -85,6 +88,7 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
         if accepted is not None:
             sims = accepted
         hist.train.append(perf)
+        hist.time.append(time.perf_counter() - start)
         hist.mu_or_lr.append(mu)
         if mu > mu_max:
             hist.stop = "μ reached its maximum"

@@ -220,7 +220,7 @@ class NARX(ParamsMixin):
                         for (u, t), s in zip(scaled, splits, strict=True) if s[0].stop > 0]
         for _ in range(self.restarts):
             theta0 = nguyen_widrow(net, rng)
-            theta, hist = train(self.trainer, theta0, net.forward, net.jacobian, x_tr, t_tr,
+            theta, hist = train(self.trainer, theta0, net, x_tr, t_tr,
                                 x_v if t_v.size else None, t_v if t_v.size else None,
                                 self.epochs, self.max_fail, self.learning_rate)
             self.theta_, self.network_ = theta, net

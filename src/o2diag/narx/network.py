@@ -9,13 +9,16 @@ The Jacobian of the outputs with respect to θ is analytic and vectorized over s
 from __future__ import annotations
 
 import itertools
+import threading
+from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ParameterError
 
-__all__ = ["ACTIVATIONS", "Network", "nguyen_widrow"]
+__all__ = ["ACTIVATIONS", "LayerState", "Network", "blas_threads", "nguyen_widrow"]
 
 FloatArray = NDArray[np.float64]
 ACTIVATIONS = ("tanh", "sigmoid", "relu", "linear")
@@ -32,6 +35,52 @@ def _act(name: str, z: FloatArray) -> tuple[FloatArray, FloatArray]:
     if name == "relu":
         return np.maximum(z, 0.0), (z > 0).astype(np.float64)
     return z, np.ones_like(z)
+
+
+@njit(cache=True, boundscheck=False, nogil=True)
+def _outer_columns(jac, pos, inp, delta, r0, r1):  # type: ignore[no-untyped-def]
+    """One layer's columns of the Jacobian on rows r0..r1−1, column by column (Fortran
+    order): jac[:, pos + j·n_in + k] = delta[:, j] · inp[:, k] (weights), then
+    jac[:, pos + n_out·n_in + j] = delta[:, j] (biases). Releases the GIL, so that row blocks
+    fill in parallel threads."""
+    n_in = inp.shape[1]
+    n_out = delta.shape[1]
+    for j in range(n_out):
+        for k in range(n_in):
+            c = pos + j * n_in + k
+            for r in range(r0, r1):
+                jac[r, c] = delta[r, j] * inp[r, k]
+        c = pos + n_out * n_in + j
+        for r in range(r0, r1):
+            jac[r, c] = delta[r, j]
+
+
+def blas_threads() -> int:
+    """How many threads NumPy's BLAS uses now (1 inside a task pinned by
+    :func:`o2diag._parallel.map_tasks`): the trainers fill the Jacobian with as many."""
+    from threadpoolctl import threadpool_info
+
+    counts = [int(lib["num_threads"]) for lib in threadpool_info()
+              if lib.get("user_api") == "blas"]
+    return max(1, min(counts)) if counts else 1
+
+
+@dataclass(frozen=True)
+class LayerState:
+    """A forward pass kept for the Jacobian at the same weights: each layer's input in
+    Fortran order (the last entry is the output layer's value) and the activations'
+    derivatives."""
+
+    theta: FloatArray
+    layers: list[tuple[FloatArray, FloatArray]]
+    acts: list[FloatArray]
+    ders: list[FloatArray]
+
+    @property
+    def output(self) -> FloatArray:
+        """The network's outputs, shape (n_samples,)."""
+        out: FloatArray = self.acts[-1][:, 0]
+        return out
 
 
 class Network:
@@ -98,7 +147,9 @@ class Network:
             a = z if i == len(layers) - 1 else _act(self.activation, z)[0]
         return a[:, 0]
 
-    def jacobian(self, theta: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def jacobian(self, theta: FloatArray, x: FloatArray, out: FloatArray | None = None,
+                 state: LayerState | None = None, threads: int = 1
+                 ) -> tuple[FloatArray, FloatArray]:
         """Outputs and their Jacobian d output / d θ, shape (n_samples, n_parameters).
 
         Parameters
@@ -107,11 +158,42 @@ class Network:
             The flat weights.
         x : array, shape (n_samples, n_inputs)
             Regressors.
+        out : array, shape (n_samples, n_parameters), Fortran order, optional
+            Where to write the Jacobian. A trainer passes the same buffer every epoch: a
+            fresh 50,000 × 329 array costs more in first-touch page faults than filling it.
+        state : LayerState, optional
+            The forward pass at these weights, if one was made already (LM evaluates every
+            trial step; the accepted one's pass serves the next epoch's Jacobian).
+        threads : int
+            Threads filling the Jacobian, row blocks each (see :func:`blas_threads`).
         """
-        y, jac, _ = self.jacobians(theta, x)
+        y, jac, _ = self._jacobians(theta, x, out, state, threads, with_inputs=False)
         return y, jac
 
-    def jacobians(self, theta: FloatArray, x: FloatArray
+    def layer_state(self, theta: FloatArray, x: FloatArray) -> LayerState:
+        """The forward pass with what the Jacobian needs of it.
+
+        Parameters
+        ----------
+        theta : array, shape (n_parameters,)
+            The flat weights.
+        x : array, shape (n_samples, n_inputs)
+            Regressors (Fortran order saves a copy).
+        """
+        layers = self.unpack(theta)
+        a = np.asfortranarray(x)
+        acts, ders = [a], []
+        for i, (w, b) in enumerate(layers):
+            z = a @ w.T + b
+            if i == len(layers) - 1:
+                a = z
+            else:
+                a, d = _act(self.activation, z)
+                ders.append(d)
+            acts.append(np.asfortranarray(a))
+        return LayerState(theta, layers, acts, ders)
+
+    def jacobians(self, theta: FloatArray, x: FloatArray, out: FloatArray | None = None
                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Outputs, d output / d θ and d output / d x (the regressors), the latter for the
         dynamic derivatives of closed-loop training.
@@ -122,38 +204,80 @@ class Network:
             The flat weights.
         x : array, shape (n_samples, n_inputs)
             Regressors.
+        out : array, shape (n_samples, n_parameters), Fortran order, optional
+            Where to write d output / d θ (see :meth:`jacobian`).
         """
-        layers = self.unpack(theta)
-        acts, ders = [x], []
-        a = x
-        for i, (w, b) in enumerate(layers):
-            z = a @ w.T + b
-            if i == len(layers) - 1:
-                a = z
-            else:
-                a, d = _act(self.activation, z)
-                ders.append(d)
-            acts.append(a)
+        y, jac, dx = self._jacobians(theta, x, out, None, 1, with_inputs=True)
+        assert dx is not None
+        return y, jac, dx
+
+    def _jacobians(self, theta: FloatArray, x: FloatArray, out: FloatArray | None,
+                   state: LayerState | None, threads: int, with_inputs: bool
+                   ) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        if state is None or state.theta is not theta or state.acts[0].shape != x.shape:
+            state = self.layer_state(theta, x)
+        layers, acts, ders = state.layers, state.acts, state.ders
         n = x.shape[0]
-        # column-major: each parameter's column is contiguous, written in place, and
-        # BLAS forms JᵀJ from it without a copy
-        jac = np.empty((n, self.n_parameters), order="F")
+        # column-major: each parameter's column is contiguous, written in place from the
+        # column-major layer inputs, and BLAS forms JᵀJ from it without a copy
+        shape = (n, self.n_parameters)
+        if out is None:
+            jac = np.empty(shape, order="F")
+        elif out.shape != shape or not out.flags.f_contiguous:
+            raise ParameterError(f"Jacobian buffer has shape {out.shape}, expected {shape} "
+                                 "in Fortran order")
+        else:
+            jac = out
         ends = np.cumsum([(a + 1) * b for a, b in zip(self.sizes[:-1], self.sizes[1:],
                                                       strict=True)])
-        delta = np.ones((n, 1))  # d output / d z of the output layer
+        deltas = [np.ones((n, 1), order="F")]  # d output / d z, from the output layer down
+        for i in range(len(layers) - 1, 0, -1):
+            deltas.append(np.asfortranarray((deltas[-1] @ layers[i][0]) * ders[i - 1]))
+        deltas.reverse()
+        starts = [int(ends[i]) - (w.shape[1] + 1) * w.shape[0]
+                  for i, (w, _) in enumerate(layers)]
+
+        def fill(r0: int, r1: int) -> None:
+            # d output / d W[j, k] = delta_j · inp_k ; d output / d b_j = delta_j
+            for i in range(len(layers)):
+                _outer_columns(jac, starts[i], acts[i], deltas[i], r0, r1)
+
+        bounds = np.linspace(0, n, max(1, min(threads, n // 1000 + 1)) + 1).astype(int)
+        workers = [threading.Thread(target=fill, args=(int(a), int(b)))
+                   for a, b in itertools.pairwise(bounds[1:])]
+        for w in workers:
+            w.start()
+        fill(int(bounds[0]), int(bounds[1]))
+        for w in workers:
+            w.join()
+        dx = deltas[0] @ layers[0][0] if with_inputs else None
+        return state.output, jac, dx
+
+    def gradient(self, theta: FloatArray, x: FloatArray, t: FloatArray
+                 ) -> tuple[FloatArray, FloatArray]:
+        """Outputs and Jᵀe with e = t − output, by back-propagation of e (no Jacobian is
+        formed: what gradient trainers need, at the cost of a few matrix products).
+
+        Parameters
+        ----------
+        theta : array, shape (n_parameters,)
+            The flat weights.
+        x : array, shape (n_samples, n_inputs)
+            Regressors.
+        t : array, shape (n_samples,)
+            Targets.
+        """
+        state = self.layer_state(theta, x)
+        layers, acts, ders = state.layers, state.acts, state.ders
+        y = state.output
+        delta = (t - y)[:, None]  # e · d output / d z, per layer
+        parts: list[FloatArray] = []
         for i in range(len(layers) - 1, -1, -1):
             w, _ = layers[i]
-            inp = acts[i]
-            n_out, n_in = w.shape
-            pos = int(ends[i]) - (n_in + 1) * n_out
-            # d output / d W[j, k] = delta_j · inp_k ; d output / d b_j = delta_j
-            for j in range(n_out):
-                np.multiply(inp, delta[:, j:j + 1], out=jac[:, pos + j * n_in: pos + (j + 1)
-                                                            * n_in])
-            jac[:, pos + n_out * n_in: pos + n_out * (n_in + 1)] = delta
+            parts[:0] = [(delta.T @ acts[i]).ravel(), delta.sum(axis=0)]
             if i > 0:
                 delta = (delta @ w) * ders[i - 1]
-        return acts[-1][:, 0], jac, delta @ layers[0][0]
+        return y, np.concatenate(parts)
 
 
 def nguyen_widrow(network: Network, rng: np.random.Generator) -> FloatArray:

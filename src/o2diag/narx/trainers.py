@@ -15,6 +15,7 @@ Performance is the mean squared error on the scaled output (MATLAB's ``mse``).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,13 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ParameterError
+from o2diag.narx.network import LayerState, Network, blas_threads
 
 __all__ = ["TRAINERS", "TrainingHistory", "train"]
 
 FloatArray = NDArray[np.float64]
 TRAINERS = ("lm", "br", "scg", "gdx")
 Model = Callable[[FloatArray, FloatArray], FloatArray]
-ModelJac = Callable[[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
 
 
 @dataclass
@@ -41,6 +42,7 @@ class TrainingHistory:
     train, validation : performance (MSE, scaled) per epoch
     mu_or_lr : μ (lm, br), λ (scg) or the learning rate (gdx) per epoch
     gradient : gradient norm per epoch
+    time : seconds from the start of training to the end of each epoch (MATLAB's tr.time)
     stop : why training stopped
     best_epoch : the epoch whose weights were kept
     gamma : effective number of parameters (br)
@@ -50,6 +52,7 @@ class TrainingHistory:
     validation: list[float] = field(default_factory=list)
     mu_or_lr: list[float] = field(default_factory=list)
     gradient: list[float] = field(default_factory=list)
+    time: list[float] = field(default_factory=list)
     stop: str = ""
     best_epoch: int = 0
     gamma: float = float("nan")
@@ -71,13 +74,16 @@ def lm_step(jj: FloatArray, je: FloatArray, theta: FloatArray, perf: float, mu: 
     Returns (θ, performance, μ, what ``evaluate`` returned for the accepted θ, or None); μ
     above ``mu_max`` means no step was found.
     """
-    from scipy.linalg import LinAlgError, cho_factor, cho_solve
-
     eye = np.eye(theta.size)
     while mu <= mu_max:
-        try:  # JᵀJ + μI is symmetric positive definite: Cholesky
-            trial = theta + cho_solve(cho_factor(jj + mu * eye), je)
-        except (np.linalg.LinAlgError, LinAlgError):
+        damped = jj + mu * eye
+        try:
+            # JᵀJ + μI is symmetric positive definite: Cholesky tells, then the solve. NumPy's
+            # LAPACK on purpose: SciPy's OpenBLAS is a second thread pool, which competes for
+            # the cores with NumPy's, still spinning after JᵀJ (10 × slower solves, measured).
+            np.linalg.cholesky(damped)
+            trial = theta + np.linalg.solve(damped, je)
+        except np.linalg.LinAlgError:
             mu *= mu_inc
             continue
         trial_perf, extra = evaluate(trial)
@@ -91,11 +97,11 @@ def _mse(e: FloatArray) -> float:
     return float(e @ e / max(e.size, 1))
 
 
-def train(trainer: str, theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray,
+def train(trainer: str, theta: FloatArray, model: Network, x: FloatArray,
           t: FloatArray, xv: FloatArray | None, tv: FloatArray | None, epochs: int = 1000,
           max_fail: int = 6, learning_rate: float = 0.01) -> tuple[FloatArray,
                                                                     TrainingHistory]:
-    """Train θ of a model ``f(θ, x)`` (Jacobian ``fj``) on targets ``t``.
+    """Train θ of a model y = f(θ, x) on targets ``t``.
 
     Parameters
     ----------
@@ -103,8 +109,9 @@ def train(trainer: str, theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray
         One of :data:`TRAINERS`.
     theta : array
         Initial weights.
-    f, fj : callables
-        The model's outputs, and outputs with the Jacobian.
+    model : Network
+        Its outputs (``forward``), Jacobian (``jacobian``, into a buffer kept for the whole
+        run) and back-propagated gradient (``gradient``, for ``scg`` and ``gdx``).
     x, t : arrays
         Training regressors and targets.
     xv, tv : arrays or None
@@ -118,10 +125,12 @@ def train(trainer: str, theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray
     """
     if trainer not in TRAINERS:
         raise ParameterError(f"trainer {trainer!r} must be one of {', '.join(TRAINERS)}")
+    # column-major once: every epoch's Jacobian reads the regressors column by column
+    x = np.asfortranarray(x)
     if trainer == "br":
-        return _br(theta, fj, x, t, epochs)
+        return _br(theta, model, x, t, epochs)
     runner = {"lm": _lm, "scg": _scg, "gdx": _gdx}[trainer]
-    return runner(theta, f, fj, x, t, xv, tv, epochs, max_fail, learning_rate)
+    return runner(theta, model, x, t, xv, tv, epochs, max_fail, learning_rate)
 
 
 class _Validation:
@@ -159,15 +168,30 @@ class _Validation:
         return False
 
 
-def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
+def _jacobian_buffer(model: Network, x: FloatArray) -> FloatArray:
+    return np.empty((x.shape[0], model.n_parameters), order="F")
+
+
+def _lm(theta: FloatArray, model: Network, x: FloatArray, t: FloatArray,
         xv: FloatArray | None, tv: FloatArray | None, epochs: int, max_fail: int,
         _lr: float) -> tuple[FloatArray, TrainingHistory]:
     mu, mu_max, min_grad = 1e-3, 1e10, 1e-7
+    f = model.forward
     hist = TrainingHistory()
+    start = time.perf_counter()
     val = _Validation(f, xv, tv, max_fail, theta, hist)
     perf = _mse(t - f(theta, x))
+    buffer = _jacobian_buffer(model, x)
+    threads = blas_threads()
+    state: LayerState | None = None  # the accepted trial's forward pass
+
+    def evaluate(trial: FloatArray) -> tuple[float, LayerState]:
+        trial_state = model.layer_state(trial, x)
+        return _mse(t - trial_state.output), trial_state
+
     for epoch in range(1, epochs + 1):
-        y, jac = fj(theta, x)  # once per epoch, for the weights the epoch starts from
+        # once per epoch, for the weights the epoch starts from
+        y, jac = model.jacobian(theta, x, buffer, state, threads)
         e = t - y
         jj, je = gram(jac), jac.T @ e
         grad = float(np.linalg.norm(2 * je / t.size))
@@ -175,9 +199,10 @@ def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
         if grad < min_grad:
             hist.stop = "minimum gradient reached"
             break
-        theta, perf, mu, _ = lm_step(jj, je, theta, perf, mu,
-                                     lambda trial: (_mse(t - f(trial, x)), None))
+        theta, perf, mu, accepted = lm_step(jj, je, theta, perf, mu, evaluate)
+        state = accepted if accepted is not None else state
         hist.train.append(perf)
+        hist.time.append(time.perf_counter() - start)
         hist.mu_or_lr.append(mu)
         if mu > mu_max:
             hist.stop = "μ reached its maximum"
@@ -189,20 +214,28 @@ def _lm(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
     return val.best, hist
 
 
-def _br(theta: FloatArray, fj: ModelJac, x: FloatArray, t: FloatArray,
+def _br(theta: FloatArray, model: Network, x: FloatArray, t: FloatArray,
         epochs: int) -> tuple[FloatArray, TrainingHistory]:
     mu, mu_dec, mu_inc, mu_max, min_grad = 5e-3, 0.1, 10.0, 1e10, 1e-7
     hist = TrainingHistory()
+    start = time.perf_counter()
     n, p = t.size, theta.size
     eye = np.eye(p)
-    y, jac = fj(theta, x)
-    e = t - y
+    buffer = _jacobian_buffer(model, x)
+    threads = blas_threads()
+
+    def linearize(th: FloatArray, state: LayerState | None = None
+                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        y, jac = model.jacobian(th, x, buffer, state, threads)
+        e = t - y
+        return e, gram(jac), jac.T @ e
+
+    e, jj, je = linearize(theta)
     ed, ew = float(e @ e), float(theta @ theta)
     gamma = float(p)
     beta = 1.0
     alpha = 0.0
     for _epoch in range(1, epochs + 1):
-        jj, je = gram(jac), jac.T @ e
         grad = float(np.linalg.norm(2 * (beta * je - alpha * theta)))
         hist.gradient.append(grad)
         if grad < min_grad:
@@ -216,19 +249,22 @@ def _br(theta: FloatArray, fj: ModelJac, x: FloatArray, t: FloatArray,
                 mu *= mu_inc
                 continue
             trial = theta + step
-            y_trial, jac_trial = fj(trial, x)
-            e_trial = t - y_trial
+            trial_state = model.layer_state(trial, x)
+            e_trial = t - trial_state.output
             ed_t, ew_t = float(e_trial @ e_trial), float(trial @ trial)
             if beta * ed_t + alpha * ew_t < objective:
-                theta, y, jac, e, ed, ew = trial, y_trial, jac_trial, e_trial, ed_t, ew_t
+                theta = trial
                 mu *= mu_dec
                 break
             mu *= mu_inc
         if mu > mu_max:
             hist.stop = "μ reached its maximum"
             break
+        # the accepted weights' Jacobian serves the evidence update and the next epoch's step
+        e, jj, je = linearize(theta, trial_state)
+        ed, ew = float(e @ e), float(theta @ theta)
         # MacKay's evidence update (Foresee and Hagan, 1997)
-        hessian = 2 * beta * gram(jac) + 2 * alpha * eye
+        hessian = 2 * beta * jj + 2 * alpha * eye
         try:
             trace = float(np.trace(np.linalg.inv(hessian)))
         except np.linalg.LinAlgError:
@@ -237,6 +273,7 @@ def _br(theta: FloatArray, fj: ModelJac, x: FloatArray, t: FloatArray,
         alpha = gamma / (2 * max(ew, 1e-12))
         beta = (n - gamma) / (2 * max(ed, 1e-12))
         hist.train.append(ed / n)
+        hist.time.append(time.perf_counter() - start)
         hist.validation.append(float("nan"))
         hist.mu_or_lr.append(mu)
         hist.best_epoch = _epoch
@@ -246,20 +283,21 @@ def _br(theta: FloatArray, fj: ModelJac, x: FloatArray, t: FloatArray,
     return theta, hist
 
 
-def _gradient(fj: ModelJac, theta: FloatArray, x: FloatArray, t: FloatArray
+def _gradient(model: Network, theta: FloatArray, x: FloatArray, t: FloatArray
               ) -> tuple[float, FloatArray]:
-    y, jac = fj(theta, x)
-    e = t - y
-    return _mse(e), -2.0 * (jac.T @ e) / t.size
+    """MSE and its gradient −2 Jᵀe / N, back-propagated."""
+    y, je = model.gradient(theta, x, t)
+    return _mse(t - y), -2.0 * je / t.size
 
 
-def _scg(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
+def _scg(theta: FloatArray, model: Network, x: FloatArray, t: FloatArray,
          xv: FloatArray | None, tv: FloatArray | None, epochs: int, max_fail: int,
          _lr: float) -> tuple[FloatArray, TrainingHistory]:
     sigma0, lam, lam_bar, min_grad = 5e-5, 5e-7, 0.0, 1e-6
     hist = TrainingHistory()
-    val = _Validation(f, xv, tv, max_fail, theta, hist)
-    perf, g = _gradient(fj, theta, x, t)
+    start = time.perf_counter()
+    val = _Validation(model.forward, xv, tv, max_fail, theta, hist)
+    perf, g = _gradient(model, theta, x, t)
     r = -g
     p = r.copy()
     success = True
@@ -272,7 +310,7 @@ def _scg(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray
         p2 = float(p @ p)
         if success:
             sigma = sigma0 / np.sqrt(p2)
-            _, g_s = _gradient(fj, theta + sigma * p, x, t)
+            _, g_s = _gradient(model, theta + sigma * p, x, t)
             s = (g_s - g) / sigma
             delta = float(p @ s)
         delta += (lam - lam_bar) * p2
@@ -283,7 +321,7 @@ def _scg(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray
         mu = float(p @ r)
         alpha = mu / delta
         trial = theta + alpha * p
-        p_trial, g_trial = _gradient(fj, trial, x, t)
+        p_trial, g_trial = _gradient(model, trial, x, t)
         big_delta = 2 * delta * (perf - p_trial) / (mu * mu)
         if big_delta >= 0:
             theta, perf = trial, p_trial
@@ -305,6 +343,7 @@ def _scg(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray
             lam += delta * (1 - big_delta) / p2
         lam = float(np.clip(lam, 1e-15, 1e100))
         hist.train.append(perf)
+        hist.time.append(time.perf_counter() - start)
         hist.gradient.append(float(np.linalg.norm(g)))
         hist.mu_or_lr.append(lam)
         if val.step(theta, epoch):
@@ -314,13 +353,14 @@ def _scg(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray
     return val.best, hist
 
 
-def _gdx(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray,
+def _gdx(theta: FloatArray, model: Network, x: FloatArray, t: FloatArray,
          xv: FloatArray | None, tv: FloatArray | None, epochs: int, max_fail: int,
          lr: float) -> tuple[FloatArray, TrainingHistory]:
     momentum, lr_inc, lr_dec, max_perf_inc, min_grad = 0.9, 1.05, 0.7, 1.04, 1e-5
     hist = TrainingHistory()
-    val = _Validation(f, xv, tv, max_fail, theta, hist)
-    perf, g = _gradient(fj, theta, x, t)
+    start = time.perf_counter()
+    val = _Validation(model.forward, xv, tv, max_fail, theta, hist)
+    perf, g = _gradient(model, theta, x, t)
     dx = -lr * g
     for epoch in range(1, epochs + 1):
         if float(np.linalg.norm(g)) < min_grad:
@@ -328,7 +368,7 @@ def _gdx(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray
             break
         dx = momentum * dx - lr * (1 - momentum) * g
         trial = theta + dx
-        p_trial, g_trial = _gradient(fj, trial, x, t)
+        p_trial, g_trial = _gradient(model, trial, x, t)
         if p_trial > perf * max_perf_inc:
             lr *= lr_dec
             dx = np.zeros_like(dx)
@@ -337,6 +377,7 @@ def _gdx(theta: FloatArray, f: Model, fj: ModelJac, x: FloatArray, t: FloatArray
                 lr *= lr_inc
             theta, perf, g = trial, p_trial, g_trial
         hist.train.append(perf)
+        hist.time.append(time.perf_counter() - start)
         hist.gradient.append(float(np.linalg.norm(g)))
         hist.mu_or_lr.append(lr)
         if val.step(theta, epoch):
