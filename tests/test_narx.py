@@ -10,7 +10,7 @@ import pytest
 
 from o2diag.exceptions import FileFormatError, NotFittedError, ParameterError
 from o2diag.ident import fit_percent
-from o2diag.narx import NARX, Network, load, nguyen_widrow, save
+from o2diag.narx import NARX, NARXCommittee, Network, load, nguyen_widrow, save
 
 
 def _system(n=3000, seed=0, noise=0.0):
@@ -245,3 +245,26 @@ def test_closed_loop_training_helps_under_output_noise():
         fits[mode] = fit_percent(y_true, m.simulate(u, y[:2]))
     assert fits["closed"] > fits["open"] + 1.0
     assert m.closed_loop_history_.train[-1] <= m.closed_loop_history_.train[0]
+
+
+def test_committee_members_folds_and_median():
+    u, y = _system(1600, seed=3, noise=0.01)
+    proto = NARX(2, 2, (4,), epochs=40, training="closed", closed_loop_epochs=10)
+    committee = NARXCommittee([proto],
+                              folds=3, seeds=2).fit(u[:1200], y[:1200])
+    assert len(committee.members_) == 6
+    assert [m["fold"] for m in committee.members_info_] == [0, 0, 1, 1, 2, 2]
+    assert [m["random_state"] for m in committee.members_info_] == [0, 1] * 3
+    assert np.all(np.isfinite(committee.fold_rms_)) and np.all(committee.fold_rms_ > 0)
+    k = committee.max_lag_
+    sim = committee.simulate(u[1200:], y[1200:1200 + k])
+    members = committee.member_simulations(u[1200:], y[1200:1200 + k])
+    np.testing.assert_array_equal(sim, np.median(members, axis=0))
+    np.testing.assert_array_equal(sim[:k], y[1200:1200 + k])
+    assert fit_percent(y[1200:], sim) > 80  # the known system, simulated freely
+    again = NARXCommittee([proto], folds=3, seeds=2).fit(u[:1200], y[:1200])
+    np.testing.assert_array_equal(again.simulate(u[1200:], y[1200:1200 + k]), sim)
+    with pytest.raises(ParameterError, match="folds"):
+        NARXCommittee([proto], folds=1).fit(u, y)
+    with pytest.raises(NotFittedError):
+        _ = NARXCommittee().max_lag_

@@ -1,0 +1,142 @@
+"""Closed-loop quality of the NARX of the healthy sensor on an unseen WLTC (issue 5, Quality).
+
+Run: ``python3 benchmarks/narx_wltc_quality.py [--inputs a,b,...] [--epochs N]``.
+Training data: the simulator's steady-state map and sweep (healthy sensor, the demo's
+seeds); test: a healthy WLTC with another seed, which no model sees before its score. Every
+model simulates each valid stretch of the WLTC (no fuel cut-off, sensor ready) freely.
+
+Scored on the samples a residual is evaluated on: inside the training ranges (inputs, λ,
+|dλ/dt|), off the lean clamp, after each stretch's initial window. The models:
+
+- persistence: the last λ of the stretch's initial window held;
+- the linear classes of the thesis (impulse response, ARX with structure selection on the
+  training data's last 30 %, N4SID), fitted on all training data, initial state estimated
+  (MATLAB compare's default: generous to them);
+- the NARX (Model 28 by default, trained open loop then fine-tuned closed loop), started from
+  the first ``output_delays`` measured samples of each stretch.
+
+Printed: fit % (MATLAB compare) and RMS in λ of each, and the NARX's margins over the best
+of the others (target ≥ 15 points over persistence and over the best linear model).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from o2diag.ident import ARX, N4SID, ImpulseResponse, fit_percent, rms_error
+from o2diag.ident.structure import arx_structure_search
+from o2diag.io import load_measurement, write_recording
+from o2diag.narx import NARX, NARXCommittee
+from o2diag.pipeline import MODEL28_INPUTS, training_data
+from o2diag.prep import ZScoreScaler
+from o2diag.sim import simulate
+
+
+def _scored(u: np.ndarray, y: np.ndarray, inputs: list[str], ranges: dict[str, list[float]],
+            k: int, margin: float = 0.05) -> np.ndarray:
+    """The samples a residual is evaluated on (as :func:`o2diag.monitor.residuals.
+    generate_residuals`): inside the training ranges of inputs, λ and |dλ/dt| (widened by
+    5 % of each span), off the reading's lean clamp, after each stretch's first k samples."""
+    inside = np.ones(y.size, dtype=bool)
+    inside[:k] = False
+    slope = np.abs(np.gradient(y)) / 0.1
+    for values, key in [(u[:, j], c) for j, c in enumerate(inputs)] + [
+            (y, "lambda_sensor"), (slope, "|dlambda_sensor/dt|")]:
+        lo, hi = ranges[key]
+        pad = margin * (hi - lo)
+        inside &= (values >= lo - pad) & (values <= hi + pad)
+    return inside
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--inputs", default=",".join(MODEL28_INPUTS))
+    parser.add_argument("--epochs", type=int, default=200)
+    parser.add_argument("--input-delays", type=int, default=5)
+    parser.add_argument("--output-delays", type=int, default=5)
+    parser.add_argument("--hidden", default="8,8")
+    parser.add_argument("--test-seed", type=int, default=11)
+    parser.add_argument("--committee", type=int, default=0,
+                        help="also a NARXCommittee of this many seeds × 4 folds")
+    parser.add_argument("--workers", type=int, default=None)
+    args = parser.parse_args()
+    inputs = args.inputs.split(",")
+    hidden = tuple(int(h) for h in args.hidden.split(","))
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        files = []
+        for seed, cycle in enumerate(("steady_map", "sweep")):  # the demo's training trips
+            path = folder / f"train_{cycle}.mf4"
+            write_recording(simulate(cycle, raster=0.01, random_state=seed), path)
+            files.append(path)
+        test_path = folder / "wltc_test.mf4"
+        write_recording(simulate("wltc", raster=0.01, random_state=args.test_seed), test_path)
+        train_recs = [load_measurement(f, raster=0.1) for f in files]
+        test_rec = load_measurement(test_path, raster=0.1)
+        u_tr, y_tr, ranges = training_data(train_recs, inputs, "lambda_sensor", 3.0)
+        u_te, y_te, _ = training_data([test_rec], inputs, "lambda_sensor", 3.0)
+    # as `o2diag train --closed-loop` trains it
+    model = NARX(args.input_delays, args.output_delays, hidden, epochs=args.epochs,
+                 training="closed").fit(u_tr, y_tr)
+    k = model.max_lag_
+    mask = np.concatenate([_scored(u, y, inputs, ranges, k)
+                           for u, y in zip(u_te, y_te, strict=True)])
+    y_all = np.concatenate(y_te)[mask]
+    scores: dict[str, np.ndarray] = {}
+    scores["persistence (initial λ held)"] = np.concatenate([np.full(y.size, y[k - 1])
+                                                              for y in y_te])
+    sx = ZScoreScaler().fit(np.vstack(u_tr))
+    sy = ZScoreScaler().fit(np.concatenate(y_tr)[:, None])
+    ue = [sx.transform(u) for u in u_tr]
+    ye = [sy.transform(y[:, None])[:, 0] for y in y_tr]
+    ut = [sx.transform(u) for u in u_te]
+    yt = [sy.transform(y[:, None])[:, 0] for y in y_te]
+    cut = [int(0.7 * y.size) for y in ye]
+    search = arx_structure_search([u[:c] for u, c in zip(ue, cut, strict=True)],
+                                  [y[:c] for y, c in zip(ye, cut, strict=True)],
+                                  [u[c:] for u, c in zip(ue, cut, strict=True)],
+                                  [y[c:] for y, c in zip(ye, cut, strict=True)],
+                                  na=range(1, 6), nb=range(1, 6), nk=range(0, 6))
+    na, nb, nk = search.best_fit
+    linear = {f"ARX({na}, {nb}, {nk[0]})": ARX(na, nb, list(nk)),
+              "N4SID": N4SID("auto", max_order=8, method="ssarx"),
+              "impulse(20)": ImpulseResponse(length=20)}
+    for name, lin in linear.items():
+        lin.fit(ue, ye)
+        sims = lin.simulate(ut, yt, initial="estimate")
+        scores[name] = np.concatenate([sy.inverse_transform(s[:, None])[:, 0] for s in sims])
+    narx_name = f"NARX {args.input_delays}/{args.output_delays} {args.hidden} closed-loop"
+    scores[narx_name] = np.concatenate(model.simulate(u_te, [y[:k] for y in y_te]))
+    if args.committee:
+        proto = NARX(args.input_delays, args.output_delays, hidden, epochs=args.epochs,
+                     training="closed")
+        committee = NARXCommittee([proto], folds=4, seeds=args.committee,
+                                  workers=args.workers).fit(u_tr, y_tr)
+        kc = committee.max_lag_
+        scores[f"committee of {4 * args.committee}"] = np.concatenate(
+            committee.simulate(u_te, [y[:kc] for y in y_te]))
+    scores = {name: s[mask] for name, s in scores.items()}
+    fits = {name: fit_percent(y_all, s) for name, s in scores.items()}
+    print("command: python3 benchmarks/narx_wltc_quality.py " + " ".join(
+        f"--{a.replace('_', '-')} {v}" for a, v in vars(args).items()))
+    print(f"training: steady map + sweep, {sum(y.size for y in y_tr)} samples at 0.1 s; "
+          f"test: WLTC seed {args.test_seed}, {y_all.size} of {mask.size} samples scored in "
+          f"{len(y_te)} stretches; "
+          f"inputs {inputs}; NARX training stop: {model.history_.stop}")
+    for name, s in scores.items():
+        print(f"  {name:34s} fit {fits[name]:7.1f} %   RMS {rms_error(y_all, s):.4f} λ")
+    persist = fits["persistence (initial λ held)"]
+    best_linear = max(v for n, v in fits.items() if n in linear or n.startswith("ARX"))
+    print(f"NARX margin over persistence: {fits[narx_name] - persist:+.1f}"
+          f" points; over the best linear model: {fits[narx_name] - best_linear:+.1f} points "
+          f"(target ≥ +15 each); {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
