@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 from o2diag._estimator import ParamsMixin
 from o2diag.exceptions import NotFittedError, ParameterError
 from o2diag.ident._data import FloatArray, as_segments
-from o2diag.narx.model import NARX
+from o2diag.narx.model import NARX, paired_windows
 
 __all__ = ["NARXCommittee"]
 
@@ -147,11 +147,7 @@ class NARXCommittee(ParamsMixin):
             The first measured outputs of each segment; the result's first ``max_lag_``
             samples equal them.
         """
-        multi = isinstance(U, list | tuple)
-        us: list[Any] = list(U) if multi else [U]  # type: ignore[arg-type]
-        inits: list[Any] = list(y_init) if isinstance(y_init, list | tuple) else [y_init]
-        if len(us) != len(inits):
-            raise ParameterError(f"{len(us)} input segment(s) but {len(inits)} initial windows")
+        multi, us, inits = paired_windows(U, y_init)
         outs = [np.median(self.member_simulations(u, yi), axis=0)
                 for u, yi in zip(us, inits, strict=True)]
         return outs if multi else outs[0]

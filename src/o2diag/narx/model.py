@@ -21,7 +21,19 @@ from o2diag.narx.network import Network, nguyen_widrow
 from o2diag.narx.trainers import TRAINERS, TrainingHistory, train
 from o2diag.prep.segments import block_split_indices
 
-__all__ = ["NARX"]
+__all__ = ["NARX", "paired_windows"]
+
+
+def paired_windows(U: ArrayLike | Sequence[ArrayLike], y_init: ArrayLike | Sequence[ArrayLike]
+                   ) -> tuple[bool, list[Any], list[Any]]:
+    """Whether ``U`` is a list of segments, the segments, and one initial window for each
+    (what a closed-loop ``simulate`` receives)."""
+    multi = isinstance(U, list | tuple)
+    us: list[Any] = list(U) if multi else [U]  # type: ignore[arg-type]
+    inits: list[Any] = list(y_init) if isinstance(y_init, list | tuple) else [y_init]
+    if len(us) != len(inits):
+        raise ParameterError(f"{len(us)} input segment(s) but {len(inits)} initial windows")
+    return multi, us, inits
 
 
 def _lags(value: int | Sequence[int], what: str) -> list[int]:
@@ -332,11 +344,7 @@ class NARX(ParamsMixin):
             ``max_lag_``); the result's first ``max_lag_`` samples equal them.
         """
         self._check_fitted()
-        multi = isinstance(U, list | tuple)
-        us = list(U) if multi else [U]  # type: ignore[arg-type]
-        inits = list(y_init) if isinstance(y_init, list | tuple) else [y_init]
-        if len(us) != len(inits):
-            raise ParameterError(f"{len(us)} input segment(s) but {len(inits)} initial windows")
+        multi, us, inits = paired_windows(U, y_init)
         outs = []
         k = self.max_lag_
         for u, yi in zip(us, inits, strict=True):
