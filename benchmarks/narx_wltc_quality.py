@@ -60,6 +60,9 @@ def main() -> None:
     parser.add_argument("--input-delays", type=int, default=5)
     parser.add_argument("--output-delays", type=int, default=5)
     parser.add_argument("--hidden", default="8,8")
+    parser.add_argument("--trainer", default="lm")
+    parser.add_argument("--closed-loop-epochs", type=int, default=50)
+    parser.add_argument("--activation", default="tanh")
     parser.add_argument("--test-seed", type=int, default=11)
     parser.add_argument("--committee", type=int, default=0,
                         help="also a NARXCommittee of this many seeds × 4 folds")
@@ -83,7 +86,8 @@ def main() -> None:
         u_te, y_te, _ = training_data([test_rec], inputs, "lambda_sensor", 3.0)
     # as `o2diag train --closed-loop` trains it
     model = NARX(args.input_delays, args.output_delays, hidden, epochs=args.epochs,
-                 training="closed").fit(u_tr, y_tr)
+                 trainer=args.trainer, activation=args.activation, training="closed",
+                 closed_loop_epochs=args.closed_loop_epochs).fit(u_tr, y_tr)
     k = model.max_lag_
     mask = np.concatenate([_scored(u, y, inputs, ranges, k)
                            for u, y in zip(u_te, y_te, strict=True)])

@@ -27,7 +27,15 @@ __all__ = ["NARX", "paired_windows"]
 def paired_windows(U: ArrayLike | Sequence[ArrayLike], y_init: ArrayLike | Sequence[ArrayLike]
                    ) -> tuple[bool, list[Any], list[Any]]:
     """Whether ``U`` is a list of segments, the segments, and one initial window for each
-    (what a closed-loop ``simulate`` receives)."""
+    (what a closed-loop ``simulate`` receives).
+
+    Parameters
+    ----------
+    U : array (n_samples, n_inputs) or a list of segments
+        Inputs.
+    y_init : array or a list of them
+        One initial window of measured outputs per segment.
+    """
     multi = isinstance(U, list | tuple)
     us: list[Any] = list(U) if multi else [U]  # type: ignore[arg-type]
     inits: list[Any] = list(y_init) if isinstance(y_init, list | tuple) else [y_init]
