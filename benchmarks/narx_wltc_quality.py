@@ -31,6 +31,7 @@ import numpy as np
 from o2diag.ident import ARX, N4SID, ImpulseResponse, fit_percent, rms_error
 from o2diag.ident.structure import arx_structure_search
 from o2diag.io import load_measurement, write_recording
+from o2diag.monitor.residuals import _at_clamp
 from o2diag.narx import NARX, NARXCommittee
 from o2diag.pipeline import MODEL28_INPUTS, training_data
 from o2diag.prep import ZScoreScaler
@@ -42,7 +43,7 @@ def _scored(u: np.ndarray, y: np.ndarray, inputs: list[str], ranges: dict[str, l
     """The samples a residual is evaluated on (as :func:`o2diag.monitor.residuals.
     generate_residuals`): inside the training ranges of inputs, λ and |dλ/dt| (widened by
     5 % of each span), off the reading's lean clamp, after each stretch's first k samples."""
-    inside = np.ones(y.size, dtype=bool)
+    inside = ~_at_clamp(y)
     inside[:k] = False
     slope = np.abs(np.gradient(y)) / 0.1
     for values, key in [(u[:, j], c) for j, c in enumerate(inputs)] + [
@@ -127,8 +128,9 @@ def main() -> None:
             committee.simulate(u_te, [y[:kc] for y in y_te]))
     scores = {name: s[mask] for name, s in scores.items()}
     fits = {name: fit_percent(y_all, s) for name, s in scores.items()}
-    print("command: python3 benchmarks/narx_wltc_quality.py " + " ".join(
-        f"--{a.replace('_', '-')} {v}" for a, v in vars(args).items()))
+    changed = {a: v for a, v in vars(args).items() if v != parser.get_default(a)}
+    print("command: python3 benchmarks/narx_wltc_quality.py" + "".join(
+        f" --{a.replace('_', '-')} {v}" for a, v in changed.items()))
     print(f"training: steady map + sweep, {sum(y.size for y in y_tr)} samples at 0.1 s; "
           f"test: WLTC seed {args.test_seed}, {y_all.size} of {mask.size} samples scored in "
           f"{len(y_te)} stretches; "
