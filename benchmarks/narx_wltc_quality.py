@@ -31,7 +31,7 @@ import numpy as np
 from o2diag.ident import ARX, N4SID, ImpulseResponse, fit_percent, rms_error
 from o2diag.ident.structure import arx_structure_search
 from o2diag.io import load_measurement, write_recording
-from o2diag.monitor.residuals import _at_clamp
+from o2diag.monitor.residuals import in_training_ranges
 from o2diag.narx import NARX, NARXCommittee
 from o2diag.pipeline import MODEL28_INPUTS, training_data
 from o2diag.prep import ZScoreScaler
@@ -39,18 +39,12 @@ from o2diag.sim import simulate
 
 
 def _scored(u: np.ndarray, y: np.ndarray, inputs: list[str], ranges: dict[str, list[float]],
-            k: int, margin: float = 0.05) -> np.ndarray:
-    """The samples a residual is evaluated on (as :func:`o2diag.monitor.residuals.
-    generate_residuals`): inside the training ranges of inputs, λ and |dλ/dt| (widened by
-    5 % of each span), off the reading's lean clamp, after each stretch's first k samples."""
-    inside = ~_at_clamp(y)
+            k: int) -> np.ndarray:
+    """The samples a residual is evaluated on (the monitor's own test,
+    :func:`o2diag.monitor.residuals.in_training_ranges`), after each stretch's first k."""
+    data = {c: u[:, j] for j, c in enumerate(inputs)} | {"lambda_sensor": y}
+    inside = in_training_ranges(data, "lambda_sensor", 0.1 * np.arange(y.size), ranges)
     inside[:k] = False
-    slope = np.abs(np.gradient(y)) / 0.1
-    for values, key in [(u[:, j], c) for j, c in enumerate(inputs)] + [
-            (y, "lambda_sensor"), (slope, "|dlambda_sensor/dt|")]:
-        lo, hi = ranges[key]
-        pad = margin * (hi - lo)
-        inside &= (values >= lo - pad) & (values <= hi + pad)
     return inside
 
 

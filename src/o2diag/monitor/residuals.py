@@ -20,7 +20,7 @@ from o2diag.exceptions import ChannelError
 from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording
 
-__all__ = ["ResidualTrace", "generate_residuals"]
+__all__ = ["ResidualTrace", "generate_residuals", "in_training_ranges"]
 
 
 @dataclass
@@ -59,6 +59,44 @@ def _at_clamp(y: NDArray[np.float64]) -> NDArray[np.bool_]:
     top = float(finite.max())
     at = np.isfinite(y) & (y >= top - 1e-9)
     return at if (top > 1.2 and at.sum() >= 3) else np.zeros(y.size, dtype=bool)
+
+
+def in_training_ranges(data: Mapping[str, NDArray[np.float64]], output: str,
+                       time: NDArray[np.float64],
+                       training_ranges: Mapping[str, Sequence[float]] | None,
+                       range_margin: float = 0.05) -> NDArray[np.bool_]:
+    """Samples a residual may be judged on: every channel of ``training_ranges`` that
+    ``data`` has inside its range widened by ``range_margin`` of the span, the output's rate of
+    change (the ``|d…/dt|`` entry) below its largest training value, and the output off its
+    clamp.
+
+    Parameters
+    ----------
+    data : mapping of str to array
+        Channels of one segment (the output among them).
+    output : str
+        Modelled channel.
+    time : array
+        Time stamps of the samples. [s]
+    training_ranges : mapping, optional
+        [min, max] per channel, as the model file records them.
+    range_margin : float
+        Relative widening of the ranges. [-]
+    """
+    y = data[output]
+    inside = np.ones(y.size, dtype=bool)
+    for c, (lo, hi) in (training_ranges or {}).items():
+        pad = range_margin * (hi - lo)
+        if c.startswith("|d"):  # |dλ/dt|, the rate of change the training data saw
+            rate = np.abs(np.gradient(y, time)) if y.size > 1 else np.zeros(y.size)
+            inside &= rate <= hi + pad
+            continue
+        if c not in data:
+            continue
+        x = data[c]
+        inside &= (x >= lo - pad) & (x <= hi + pad)
+    inside &= ~_at_clamp(y)
+    return inside
 
 
 def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
@@ -106,18 +144,7 @@ def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
             sims = model.simulate([u[a:b] for a, b in runs], [y[a:a + k] for a, b in runs])
             for (a, b), s in zip(runs, sims, strict=True):
                 yhat[a + k:b] = s[k:]
-        inside = np.ones(y.size, dtype=bool)
-        for c, (lo, hi) in (training_ranges or {}).items():
-            pad = range_margin * (hi - lo)
-            if c.startswith("|d"):  # |dλ/dt|, the rate of change the training data saw
-                rate = np.abs(np.gradient(y, seg.time)) if y.size > 1 else np.zeros(y.size)
-                inside &= rate <= hi + pad
-                continue
-            if c not in seg.data:
-                continue
-            x = seg.data[c]
-            inside &= (x >= lo - pad) & (x <= hi + pad)
-        inside &= ~_at_clamp(y)
+        inside = in_training_ranges(seg.data, output, seg.time, training_ranges, range_margin)
         parts["time"].append(seg.time)
         parts["y"].append(y)
         parts["yhat"].append(yhat)
