@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from o2diag.exceptions import ParameterError
 from o2diag.io import load_measurement, read_raw
 from o2diag.pipeline import inspect_file
 
@@ -88,9 +89,16 @@ def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
     assert trained["inputs"] == ["air_mass", "lambda_controller"]  # what the log has
     cal = calibrate_model(tmp_path / "m.o2m", files[:2], output=tmp_path / "c.o2m")
     assert cal["thresholds"]["transitions"]["values"] is None
-    default = diagnose_files(tmp_path / "c.o2m", files[2:])
-    assert default[0]["verdict"] == "not_evaluated"
-    assert "no evaluable fuel cut-off" in default[0]["reason"]
+    # no cut-off answer in the healthy trips: the default falls back to residual_events
+    assert cal["rule"] == "residual_events"
+    assert any(n.startswith("default rule residual_events") for n in cal["notes"])
+    (default,) = diagnose_files(tmp_path / "c.o2m", files[2:], rule="transitions")
+    assert default["verdict"] == "not_evaluated"
+    assert "no evaluable fuel cut-off" in default["reason"]
+    with pytest.raises(ParameterError, match="rule transitions cannot be calibrated"):
+        calibrate_model(tmp_path / "m.o2m", files[:2], output=tmp_path / "d.o2m",
+                        rule="transitions")
+    assert not (tmp_path / "d.o2m").exists()  # nothing written by a failed calibration
     for rule in ("thesis", "residual_events"):
         (d,) = diagnose_files(tmp_path / "c.o2m", files[2:], rule=rule)
         assert d["verdict"] == "ok", (rule, d["reason"])

@@ -24,6 +24,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts keep their units in brackets ("[s]", "[hPa]")
 )
 
 # typer ≥ 0.20 vendors its own click; find the usage-error base class either way
@@ -244,7 +245,8 @@ def inspect(
     if workdir is not None:
         from o2diag._files import write_json
 
-        write_json(workdir / "inspect.json", results, allow_nan=False)
+        write_json(workdir / "inspect.json", {"kind": "inspection", "version": 1,
+                                              "files": results}, allow_nan=False)
     if json_out:
         _emit_json(results)
         return
@@ -409,6 +411,12 @@ SchedulerOpt = Annotated[str | None, typer.Option(help="Address of a dask schedu
 ChannelsOpt = Annotated[Path | None, typer.Option("--channels", help="TOML channel map of "
                                                                      "the trips.")]
 WorkdirOpt = Annotated[Path | None, typer.Option(help="Also write the result as JSON here.")]
+TripPauseOpt = Annotated[float | None, typer.Option(
+    help="A trip ends where the engine is off or the log pauses longer than this, in s "
+         "(default: the channel map's, else 60).")]
+TripLengthOpt = Annotated[float | None, typer.Option(
+    help="Cut longer trips into pieces of at most this length, in s (one long drive for "
+         "calibration; pieces are no OBD driving cycles).")]
 
 
 @app.command()
@@ -419,19 +427,26 @@ def calibrate(
         "--faulty", help="A trip with a known sensor fault (repeatable).")] = None,
     false_alarm: Annotated[float, typer.Option(help="Per-trip false-alarm probability.")]
     = 1e-3,
-    rule: Annotated[str, typer.Option(help="Default decision rule: transitions, thesis or "
-                                           "residual_events.")] = "transitions",
+    rule: Annotated[str | None, typer.Option(
+        help="Default decision rule: transitions, thesis or residual_events (default: "
+             "transitions, or residual_events where no healthy trip has a fuel cut-off "
+             "answer).")] = None,
     window: Annotated[str, typer.Option(help="Residual window N: samples of T_s (50) or "
                                              "seconds (5s).")] = "50",
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Calibrated model; "
                                                 "default: replace MODEL atomically.")] = None,
     channels: ChannelsOpt = None,
+    trip_pause: TripPauseOpt = None,
+    trip_length: TripLengthOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     workdir: WorkdirOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Calibrate the monitor's thresholds from data for a stated false-alarm probability."""
+    """Calibrate the monitor's thresholds from data for a stated false-alarm probability.
+
+    Every trip of every log counts; the channel map stored in the model is used unless
+    --channels is given."""
     from o2diag._files import write_json
     from o2diag.monitor import MonitorConfig
     from o2diag.monitoring import calibrate_model
@@ -440,23 +455,37 @@ def calibrate(
     if output is not None and output.suffix != ".o2m":
         raise ParameterError(f"{output}: a model file ends in .o2m")
     _make_folders(workdir)
-    config = MonitorConfig(rule=rule, false_alarm=false_alarm)
+    config = MonitorConfig(false_alarm=false_alarm)
     result = calibrate_model(model, healthy, faulty or [], output, channels, config,
-                             workers, scheduler, _bar("analysing trips", json_out), window)
+                             workers, scheduler, _bar("analysing logs", json_out), window,
+                             trip_pause, trip_length, rule)
     if workdir is not None:
         write_json(workdir / "calibration.json", result)
     if json_out:
         _emit_json(result)
         return
-    th = result["thresholds"]["transitions"]["values"]
+    trips = result["trips"]
     typer.echo(f"wrote {result['model']} (rule {result['rule']}, false alarm "
-               f"{false_alarm:g} per trip)")
-    for d, v in th.items():
-        typer.echo(f"  {d.replace('_', '-')}: fault when extra dead time ≥ "
-                   f"{v['extra_delay_s']:.3f} s or time-constant factor ≥ {v['tau_factor']:.2f}")
+               f"{false_alarm:g} per trip; {trips['healthy']} healthy and {trips['faulty']} "
+               f"faulty trips from {trips['files']} file(s))")
+    th = result["thresholds"]["transitions"]["values"]
+    if th is None:
+        typer.echo("  transitions: not calibrated ("
+                   + "; ".join(result["thresholds"]["transitions"].get("notes", [])) + ")")
+    else:
+        for d, v in th.items():
+            typer.echo(f"  {d.replace('_', '-')}: fault when extra dead time ≥ "
+                       f"{v['extra_delay_s']:.3f} s or time-constant factor ≥ "
+                       f"{v['tau_factor']:.2f}")
     for rule_name in ("thesis", "residual_events"):
         v = result["thresholds"][rule_name]["values"]
-        typer.echo(f"  {rule_name}: J_mu {v['J_mu']:.4f}, J_sigma {v['J_sigma']:.4f}")
+        if v["J_mu"] is None:
+            typer.echo(f"  {rule_name}: not calibrated ("
+                       + "; ".join(result["thresholds"][rule_name].get("notes", [])) + ")")
+        else:
+            typer.echo(f"  {rule_name}: J_mu {v['J_mu']:.4f}, J_sigma {v['J_sigma']:.4f}")
+    for note in result["notes"]:
+        typer.echo(f"note: {note}")
     for rule_name, ho in result["held_out"].items():
         r = ho["false_alarm_trips"]
         typer.echo(f"  held-out healthy trips, rule {rule_name}: {r['count']} false alarms in "
@@ -470,6 +499,8 @@ def diagnose(
     rule: Annotated[str | None, typer.Option(help="Decision rule (default: the "
                                                   "calibration's).")] = None,
     channels: ChannelsOpt = None,
+    trip_pause: TripPauseOpt = None,
+    trip_length: TripLengthOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     workdir: WorkdirOpt = None,
@@ -478,14 +509,17 @@ def diagnose(
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object per trip "
                                                           "(NDJSON) on stdout.")] = False,
 ) -> None:
-    """One verdict per trip: ok, fault (with the pattern), implausible or not_evaluated."""
+    """One verdict per trip: ok, fault (with the pattern), implausible or not_evaluated.
+
+    A log that holds several drives gives one verdict per drive; the channel map stored in
+    the model is used unless --channels is given."""
     from o2diag._files import write_text
     from o2diag.monitoring import diagnose_files
 
     _parallel(workers, scheduler)
     _make_folders(workdir, plots)
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
-                             _bar("diagnosing", json_out), plots)
+                             _bar("diagnosing", json_out), plots, trip_pause, trip_length)
     lines = [json.dumps(r, sort_keys=True, allow_nan=False) for r in results]
     if workdir is not None:
         write_text(workdir / "diagnosis.ndjson", "\n".join(lines) + "\n")
@@ -493,12 +527,18 @@ def diagnose(
         sys.stdout.write("\n".join(lines) + "\n")
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
+    console = Console()
+    if console.width < 120:  # piped output, CI logs: a block per trip instead of a table
+        for r in results:
+            _print_diagnosis_block(r)
+        return
     table = Table(title="Diagnosis")
-    for col in ("trip", "verdict", "pattern", "conf.", "R→L ΔT [s] / k", "L→R ΔT [s] / k",
-                "DTC", "reason"):
-        table.add_column(col)
+    for col in ("trip", "start [s]", "verdict", "pattern", "conf.", "R→L ΔT [s] / k",
+                "L→R ΔT [s] / k", "DTC", "reason"):
+        table.add_column(escape(col))
     for r in results:
         cells = []
         for d in ("rich_to_lean", "lean_to_rich"):
@@ -508,9 +548,29 @@ def diagnose(
         conf = "-" if r["confidence"] is None else f"{r['confidence']:.2f}"
         dtc = ",".join(r["dtc"]["codes"]) + (f" ({r['dtc']['status']})" if r["dtc"]["status"]
                                               else "")
-        table.add_row(r["file"], r["verdict"], r["pattern"] or "-", conf, *cells, dtc or "-",
-                      r["reason"])
-    Console().print(table)
+        start = "-" if r["trip_start_s"] is None else f"{r['trip_start_s']:.0f}"
+        table.add_row(*(escape(c) for c in (r["name"], start, r["verdict"],
+                                             r["pattern"] or "-", conf, *cells, dtc or "-",
+                                             r["reason"])))
+    console.print(table)
+
+
+def _print_diagnosis_block(r: dict[str, Any]) -> None:
+    """One diagnosis as a few plain lines (narrow terminals)."""
+    start = "" if r["trip_start_s"] is None else f" (from {r['trip_start_s']:.0f} s)"
+    pattern = f" {r['pattern']}" if r["pattern"] else ""
+    conf = "" if r["confidence"] is None else f", confidence {r['confidence']:.2f}"
+    typer.echo(f"{r['name']}{start}: {r['verdict']}{pattern}{conf}")
+    for d in ("rich_to_lean", "lean_to_rich"):
+        e = r["directions"][d]
+        if e["extra_delay_s"] is not None:
+            typer.echo(f"  {d.replace('_', '-')}: extra dead time {e['extra_delay_s']:+.3f} s, "
+                       f"time-constant factor {e['tau_factor']:.2f} ({e['n']} answers)")
+    if r["dtc"]["codes"]:
+        typer.echo(f"  trouble codes: {', '.join(r['dtc']['codes'])} ({r['dtc']['status']})")
+    typer.echo(f"  reason: {r['reason']}")
+    for note in r["notes"]:
+        typer.echo(f"  note: {note}")
 
 
 @app.command()
@@ -651,9 +711,27 @@ def _print_inspection(r: dict[str, Any]) -> None:
     from rich.table import Table
 
     console = Console()
-    console.print(f"[bold]{r['file']}[/bold]: {r['segments']} segment(s), "
-                  f"{r['duration']:.1f} s at {r['raster']:g} s, {len(r['gaps'])} gap(s), "
-                  f"{r['markers']} marker(s)")
+    rate = (f"logged at {r['source_rate_hz']:.1f} Hz (median), " if r["source_rate_hz"]
+            else "")
+    console.print(f"[bold]{r['file']}[/bold]: {rate}{r['segments']} segment(s), "
+                  f"{r['duration']:.1f} s on a {r['raster']:g} s raster, {len(r['gaps'])} "
+                  f"gap(s), {r['markers']} marker(s)", markup=True, highlight=False)
+    if r["logger"]:
+        console.print(f"  logger: {r['logger']}", markup=False)
+    for t in r["trips"]:
+        console.print(f"  trip {t['index']}: {t['start']:.1f} → {t['stop']:.1f} s "
+                      f"({t['duration']:.0f} s)", markup=False)
+    cut = r["fuel_cut"]
+    if cut["source"] is not None:
+        console.print(f"  fuel cut-offs: {cut['events']} found from {cut['source']}, "
+                      f"{cut['at_least_1s']} of ≥ 1 s ({cut['complete_at_least_1s']} of them "
+                      "with both edges inside the log)", markup=False)
+    if r["coolant"] is not None:
+        c = r["coolant"]
+        console.print(f"  coolant: {c['start']:.0f} → {c['end']:.0f} °C (range {c['min']:.0f} "
+                      f"… {c['max']:.0f} °C)", markup=False)
+    for w in r["warnings"]:
+        console.print(f"  warning: {w}", markup=False)
     for g in r["gaps"][:10]:
         console.print(f"  gap {g['start']:.2f} → {g['end']:.2f} s ({g['length']:.2f} s)")
     if len(r["gaps"]) > 10:

@@ -20,16 +20,23 @@ import numpy as np
 from o2diag._parallel import map_tasks
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.exceptions import FileFormatError, ParameterError
+from o2diag.io.channelmap import (
+    ChannelMap,
+    as_channel_map,
+    store_channel_map,
+    stored_channel_map,
+)
 from o2diag.monitor.analysis import TripAnalysis, analyse_file, analyse_recording
 from o2diag.monitor.calibration import Calibration, calibrate
 from o2diag.monitor.config import RULES, MonitorConfig, window_samples
 from o2diag.monitor.decision import trouble_codes
 from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses
+from o2diag.prep.trips import TripRule
 
 __all__ = ["TRIP_MIX", "calibrate_fleet", "calibrate_model", "diagnose_files", "evaluate_fleet",
            "evaluate_labels", "evaluate_simulated", "load_calibrated", "read_labels",
-           "simulate_spec", "simulated_specs"]
+           "resolve_channel_map", "simulate_spec", "simulated_specs"]
 
 Progress = Callable[[Iterable[Any]], Iterable[Any]]
 
@@ -40,20 +47,75 @@ TRIP_MIX = ("wltc", "urban", "mixed", "highway", "idle_heavy", "nedc", "mixed")
 
 
 def _analyse_file_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
-                       channel_map: Any) -> TripAnalysis:
-    analysis = analyse_file(path, model, meta, config, channel_map)
-    _log.info("%s: %d fuel cut-off edges (%d evaluable), %d steady and %d event windows",
-              analysis.name, len(analysis.transitions),
-              sum(t.evaluable for t in analysis.transitions), len(analysis.steady),
-              len(analysis.events))
-    return analysis
+                       channel_map: Any, trips: TripRule | None) -> list[TripAnalysis]:
+    analyses = analyse_file(path, model, meta, config, channel_map, trips=trips)
+    for a in analyses:
+        _log.info("%s: %d fuel cut-off edges (%d evaluable), %d steady and %d event windows",
+                  a.name, len(a.transitions), sum(t.evaluable for t in a.transitions),
+                  len(a.steady), len(a.events))
+    return analyses
 
 
 def _analyse_files(files: Sequence[str | Path], model: Any, meta: dict[str, Any],
                    config: MonitorConfig, channel_map: Any, workers: int | None,
-                   scheduler: str | None, progress: Progress | None) -> list[TripAnalysis]:
-    return map_tasks(_analyse_file_task, [str(f) for f in files],
-                     (model, meta, config, channel_map), workers, scheduler, progress)
+                   scheduler: str | None, progress: Progress | None,
+                   trips: TripRule | None = None) -> list[list[TripAnalysis]]:
+    """The trips of each file, in the files' order (absolute paths: dask workers may run in
+    another folder)."""
+    return map_tasks(_analyse_file_task, [str(Path(f).resolve()) for f in files],
+                     (model, meta, config, channel_map, trips), workers, scheduler, progress)
+
+
+def resolve_channel_map(meta: dict[str, Any], channel_map: Any, model_path: str | Path
+                        ) -> tuple[ChannelMap | None, str]:
+    """The channel map a command uses: ``--channels`` where given (it overrides the model's,
+    and says so), else the one stored in the model file, else none.
+
+    Parameters
+    ----------
+    meta : dict
+        The model file's metadata.
+    channel_map : ChannelMap, path-like or None
+        What the user gave.
+    model_path : path-like
+        The model file, for messages.
+
+    Returns
+    -------
+    ChannelMap or None
+        The map.
+    str
+        Where it came from, one line for results and logs.
+    """
+    stored = stored_channel_map(meta.get("channel_map"), Path(model_path).name)
+    given = as_channel_map(channel_map)
+    if given is not None:
+        if stored is not None:
+            note = (f"--channels {given.name} overrides the channel map stored in "
+                    f"{Path(model_path).name} ({stored.name.split(' (')[0]})")
+            _log.warning(note)
+            return given, note
+        return given, f"--channels {given.name}"
+    if stored is not None:
+        return stored, f"the channel map stored in {Path(model_path).name}"
+    return None, "no channel map (files with o2diag's channel names)"
+
+
+def _trip_rule(cmap: ChannelMap | None, pause: float | None, length: float | None
+               ) -> TripRule:
+    return TripRule.from_map(cmap, pause, length)
+
+
+def _flatten(per_file: list[list[TripAnalysis]]) -> list[TripAnalysis]:
+    return [a for trips in per_file for a in trips]
+
+
+def _cut_off_notes(analyses: Sequence[TripAnalysis]) -> list[str]:
+    """One line per file whose log shows no fuel cut-off at all."""
+    files = sorted({a.file or a.name for a in analyses if a.fuel_cut_source is None})
+    return [f"{f}: no fuel cut-off can be read (no cut-off flag, injection time, fuel mass "
+            "or flow, or λ target is mapped): the transitions rule cannot time this log's "
+            "answers" for f in files]
 
 
 def load_calibrated(model_path: str | Path) -> tuple[Any, dict[str, Any], Calibration]:
@@ -81,57 +143,103 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
                     faulty: Sequence[str | Path] = (), output: str | Path | None = None,
                     channel_map: Any = None, config: MonitorConfig | None = None,
                     workers: int | None = None, scheduler: str | None = None,
-                    progress: Progress | None = None, window: str | int | None = None
-                    ) -> dict[str, Any]:
+                    progress: Progress | None = None, window: str | int | None = None,
+                    trip_pause: float | None = None, trip_length: float | None = None,
+                    rule: str | None = None) -> dict[str, Any]:
     """Calibrate the monitor on trips and write the thresholds into a model file.
+
+    Every trip of every file counts (:mod:`o2diag.prep.trips`). Nothing is written unless the
+    calibration succeeds.
 
     Parameters
     ----------
     model_path : path-like
         The trained model (``o2diag train``).
     healthy : sequence of path-like
-        Trips with a sensor within specification.
+        Logs with a sensor within specification.
     faulty : sequence of path-like, optional
-        Trips with a known sensor fault (they split the false-alarm budget).
+        Logs with a known sensor fault (they split the false-alarm budget).
     output : path-like, optional
         The calibrated model; default: replace ``model_path`` atomically.
     channel_map : ChannelMap or path-like, optional
-        The trips' channel map.
+        The logs' channel map; default the one stored in the model.
     config : MonitorConfig, optional
         Enable conditions, maturation, specification, false-alarm target.
     workers, scheduler : optional
         Parallel analysis (see :func:`o2diag._parallel.map_tasks`).
     progress : callable, optional
-        Wraps the iteration over analysed trips.
+        Wraps the iteration over analysed files.
     window : str or int, optional
         Residual window: samples (``50``) or seconds (``"5s"``); overrides ``config``'s.
+    trip_pause, trip_length : float, optional
+        How logs split into trips [s]; default the channel map's.
+    rule : str, optional
+        The default decision rule; overrides ``config``'s. None: ``config``'s rule, or
+        ``residual_events`` when no healthy trip shows a fuel cut-off answer (said in the
+        notes).
     """
     from o2diag.narx import load, save
 
     model, meta = load(model_path)
     config = config or MonitorConfig()
+    if rule is not None:
+        config = replace(config, rule=rule)
     if window is not None:
         config = replace(config, window=window_samples(window, float(meta.get("raster", 0.1))))
-    analyses = _analyse_files([*healthy, *faulty], model, meta, config, channel_map, workers,
-                              scheduler, progress)
-    cal = calibrate(analyses[:len(healthy)], config, analyses[len(healthy):])
+    cmap, map_note = resolve_channel_map(meta, channel_map, model_path)
+    trips = _trip_rule(cmap, trip_pause, trip_length)
+    per_file = _analyse_files([*healthy, *faulty], model, meta, config, cmap, workers,
+                              scheduler, progress, trips)
+    good = _flatten(per_file[:len(healthy)])
+    bad = _flatten(per_file[len(healthy):])
+    if len(good) < 2:
+        raise ParameterError(
+            f"calibration needs at least 2 healthy trips, got {len(good)} from "
+            f"{len(healthy)} file(s) (a trip ends where the engine is off or the log pauses "
+            f"for more than {trips.pause:g} s); give more logs, or cut a long drive into "
+            "pieces with --trip-length SECONDS")
+    notes = [f"channel map: {map_note}", *_cut_off_notes(good)]
+    if trips.length is not None:
+        notes.append(f"drives cut into pieces of at most {trips.length:g} s "
+                     "(--trip-length): pieces are not OBD driving cycles")
+    cal = calibrate(good, config, bad)
+    if cal.thresholds[config.rule]["values"] is None or (
+            config.rule != "transitions"
+            and cal.thresholds[config.rule]["values"]["J_mu"] is None):
+        why = "; ".join(cal.thresholds[config.rule].get("notes", []))
+        if rule is None and config.rule == "transitions" and \
+                cal.thresholds["residual_events"]["values"]["J_mu"] is not None:
+            config = replace(config, rule="residual_events")
+            cal = replace(cal, config=config)
+            notes.append(f"default rule residual_events: {why}")
+        else:
+            raise ParameterError(f"rule {config.rule} cannot be calibrated on these "
+                                 f"{len(good)} healthy trips: {why}")
     meta = dict(meta)
     meta["monitor"] = cal.to_dict()
-    meta["enable"] = {"rule": config.rule, "config": config.to_dict()}
+    meta["enable"] = {"rule": config.rule, "config": config.to_dict(),
+                      "trips": trips.to_dict()}
     meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
+    if cmap is not None:
+        meta["channel_map"] = store_channel_map(cmap)
     target = Path(output) if output else Path(model_path)
     save(model, target, meta)
-    _log.info("calibrated on %d healthy and %d faulty trips; wrote %s", len(healthy),
-              len(faulty), target)
-    return {"model": str(target), "rule": config.rule, "thresholds": cal.thresholds,
+    _log.info("calibrated on %d healthy and %d faulty trips; wrote %s", len(good), len(bad),
+              target)
+    return {"kind": "calibration", "version": 1, "model": str(target),
+            "rule": config.rule, "thresholds": cal.thresholds,
             "reference": cal.to_dict()["reference"], "held_out": cal.held_out,
-            "data": cal.data}
+            "data": cal.data, "trips": {"healthy": len(good), "faulty": len(bad),
+                                        "files": len(healthy) + len(faulty),
+                                        "rule": trips.to_dict()},
+            "notes": notes}
 
 
 def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                    channel_map: Any = None, rule: str | None = None,
                    workers: int | None = None, scheduler: str | None = None,
-                   progress: Progress | None = None, plots: Path | None = None
+                   progress: Progress | None = None, plots: Path | None = None,
+                   trip_pause: float | None = None, trip_length: float | None = None
                    ) -> list[dict[str, Any]]:
     """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
     order given (taken as consecutive driving cycles of one car).
@@ -141,37 +249,47 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     model_path : path-like
         A calibrated model.
     files : sequence of path-like
-        The trips.
+        The logs; each may hold several trips.
     channel_map : ChannelMap or path-like, optional
-        The trips' channel map.
+        The logs' channel map; default the one stored in the model.
     rule : str, optional
         Decision rule (default the calibration's).
     workers, scheduler : optional
         Parallel analysis.
     progress : callable, optional
-        Wraps the iteration over analysed trips.
+        Wraps the iteration over analysed files.
     plots : Path, optional
         Folder for a timeline per trip and the plane of the fuel cut-off answers.
+    trip_pause, trip_length : float, optional
+        How logs split into trips [s]; default the calibration's, else the channel map's.
     """
     model, meta, cal = load_calibrated(model_path)
     if rule is not None and rule not in RULES:
         raise ParameterError(f"rule {rule!r}; expected one of {', '.join(RULES)}")
-    analyses = _analyse_files(files, model, meta, cal.config, channel_map, workers, scheduler,
-                              progress)
+    cmap, map_note = resolve_channel_map(meta, channel_map, model_path)
+    stored = (meta.get("enable") or {}).get("trips") or {}
+    trips = _trip_rule(cmap, trip_pause if trip_pause is not None else stored.get("pause_s"),
+                       trip_length if trip_length is not None else stored.get("length_s"))
+    analyses = _flatten(_analyse_files(files, model, meta, cal.config, cmap, workers,
+                                       scheduler, progress, trips))
     out = [diagnose(a, cal, rule) for a in analyses]
     codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
                           [d["verdict"] for d in out])
     for d, code in zip(out, codes, strict=True):
         d["dtc"] = code
+        d["channel_map"] = map_note
     if plots is not None:
         from o2diag.report.monitor_figures import plot_transition_plane, plot_trip_timeline
 
         values = cal.thresholds["transitions"]["values"]
         for a, d in zip(analyses, out, strict=True):
+            stem = Path(a.file or a.name).stem + ("" if a.name == a.file else
+                                                  f"_trip{a.trip}")
             plot_trip_timeline(a, d, cal.transition_windows(a), values,
-                               plots / f"{Path(a.name).stem}_timeline.png")
-        plot_transition_plane({a.name: cal.transition_windows(a) for a in analyses[:9]},
-                              values, plots / "fuel_cut_off_answers.png")
+                               plots / f"{stem}_timeline.png")
+        if values is not None:
+            plot_transition_plane({a.name: cal.transition_windows(a) for a in analyses[:9]},
+                                  values, plots / "fuel_cut_off_answers.png")
     return out
 
 
@@ -242,9 +360,14 @@ def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map
     """
     model, meta, cal = load_calibrated(model_path)
     pairs = read_labels(labels_path)
-    analyses = _analyse_files([p for p, _ in pairs], model, meta, cal.config, channel_map,
-                              workers, scheduler, progress)
-    labels = [lab for _, lab in pairs]
+    cmap, _ = resolve_channel_map(meta, channel_map, model_path)
+    stored = (meta.get("enable") or {}).get("trips") or {}
+    trips = _trip_rule(cmap, stored.get("pause_s"), stored.get("length_s"))
+    per_file = _analyse_files([p for p, _ in pairs], model, meta, cal.config, cmap,
+                              workers, scheduler, progress, trips)
+    analyses = _flatten(per_file)  # every trip of a file carries the file's label
+    labels = [lab for (_, lab), trips_ in zip(pairs, per_file, strict=True)
+              for _ in trips_]
     by_rule = {rule: [diagnose(a, cal, rule) for a in analyses] for rule in RULES}
     result = _evaluate(by_rule, labels, cal)
     result["diagnoses"] = by_rule[cal.config.rule]

@@ -138,7 +138,8 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
     for step in progress(steps, "later stages"):
         if step == "inspect":
             report = inspect_file(workdir / "wltc_healthy.mf4", raster=0.1, plots=figures)
-            write_json(workdir / "inspect.json", report)
+            write_json(workdir / "inspect.json", {"kind": "inspection", "version": 1,
+                                                  "files": [report]})
             out["inspect"] = {"lines": report["lines"], "pca_table": report["pca"]["table"]
                               if report["pca"] else None}
         elif step == "linear":
@@ -228,15 +229,6 @@ def _demo_evaluation(workdir: Path, seed: int) -> dict[str, Any]:
     return result
 
 
-def _name_of(source: Any) -> str | None:
-    """A file's name for result files (no absolute paths inside them); a parsed channel map
-    by the name of the file it came from."""
-    if source is None:
-        return None
-    origin = getattr(source, "origin", source)
-    return Path(str(origin)).name if origin else None
-
-
 def _write_labels(path: Path, trips: list[dict[str, Any]]) -> None:
     """labels.csv of DESIGN.md §4 for the test trips (the training files are left out)."""
     lines = ["file,fault,severity,aged,onset_s"]
@@ -286,39 +278,81 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
         CSV only: column separator and decimal mark (detected by default).
     """
     from o2diag.io import load_measurement
-    from o2diag.io.channelmap import ChannelMap, load_channel_map
+    from o2diag.io.channelmap import as_channel_map
+    from o2diag.io.fallbacks import fuel_cut_source
     from o2diag.prep import derive_from_map, recording_spectrum, track_lines
+    from o2diag.prep.trips import ENGINE_OFF_SPEED, TripRule, fuel_cut_events, split_trips
     from o2diag.select import principal_components, rank_inputs
 
-    cmap = channel_map
-    if cmap is not None and not isinstance(cmap, ChannelMap):
-        cmap = load_channel_map(cmap)
+    cmap = as_channel_map(channel_map)
     rec = derive_from_map(load_measurement(path, cmap, raster, delimiter=delimiter,
                                            decimal=decimal), cmap)
     checks = rec.metadata.get("time_checks", {})
+    running = np.ones(rec.n_samples, bool)
+    if "engine_speed" in rec.channels:
+        running = np.nan_to_num(rec["engine_speed"]) >= ENGINE_OFF_SPEED
     channels = []
     for c in rec.channels:
         x = rec[c]
-        finite = np.isfinite(x)
+        finite = np.isfinite(x) & (running if running.any() else True)
         channels.append({
             "name": c, "unit": rec.units[c],
             "min": float(np.min(x[finite])) if finite.any() else None,
             "max": float(np.max(x[finite])) if finite.any() else None,
             "mean": float(np.mean(x[finite])) if finite.any() else None,
-            "nan_share": float(1 - finite.mean()),
+            "nan_share": float(1 - np.isfinite(x).mean()),
             "source_rate_hz": (1.0 / checks["channels"][c]["median_step"]
                                if c in checks.get("channels", {}) else 1.0 / rec.raster),
         })
     gaps = checks.get("gaps") or [[a.stop, b.start] for a, b in
                                   zip(rec.segments[:-1], rec.segments[1:], strict=True)]
+    trips = split_trips(rec, TripRule.from_map(cmap))
+    events = fuel_cut_events(rec)
+    source = fuel_cut_source(rec)
+    warnings = []
+    if running.mean() < 0.995:
+        warnings.append(f"{100 * (1 - running.mean()):.0f} % of the samples have the engine "
+                        f"off (engine_speed < {ENGINE_OFF_SPEED:g} rpm): left out of the "
+                        "channel statistics")
+    if source is None:
+        warnings.append("no fuel cut-off can be read: map a cut-off flag, an injection time "
+                        "(injector_pulse_width), a fuel mass or flow, or the λ target "
+                        "(lambda_setpoint)")
+    elif not events:
+        warnings.append(f"no fuel cut-off found (from {source})")
+    made = set(rec.metadata.get("fallbacks", {})) | set(rec.metadata.get("derived", {}))
+    for c in channels:
+        if c["min"] is not None and c["min"] == c["max"] and c["name"] not in made:
+            warnings.append(f"{c['name']} is constant ({c['min']:.4g}) while the engine runs")
+    rates = [1.0 / r["median_step"] for r in checks.get("channels", {}).values()
+             if r.get("median_step")]
+    coolant = None
+    if "coolant_temperature" in rec.channels:
+        x = rec["coolant_temperature"][running] if running.any() else rec["coolant_temperature"]
+        x = x[np.isfinite(x)]
+        if x.size:
+            coolant = {"start": float(x[0]), "end": float(x[-1]), "min": float(x.min()),
+                       "max": float(x.max())}
     result: dict[str, Any] = {
+        "kind": "inspection", "version": 1,
         "file": Path(path).name, "raster": rec.raster, "segments": len(rec.segments),
         "duration": rec.duration, "samples": rec.n_samples,
+        "source_rate_hz": float(np.median(rates)) if rates else None,
+        "logger": rec.metadata.get("logger"),
         "gaps": [{"start": g[0], "end": g[1], "length": g[1] - g[0]} for g in gaps],
         "channels": channels, "notes": rec.metadata.get("notes", []),
         "derived": rec.metadata.get("derived", {}),
         "fallbacks": rec.metadata.get("fallbacks", {}),
         "markers": len(rec.metadata.get("markers", [])),
+        "trips": [{"index": t.index, "start": t.start, "stop": t.stop,
+                   "duration": t.duration} for t in trips],
+        "fuel_cut": {"source": source, "events": len(events),
+                     "at_least_1s": sum(e["duration"] >= 1.0 for e in events),
+                     "complete_at_least_1s": sum(e["duration"] >= 1.0 and e["complete"]
+                                                 for e in events),
+                     "list": events},
+        "coolant": coolant, "engine_off_share": float(1 - running.mean()),
+        "warnings": warnings,
         "lines": [], "pca": None, "ranking": [],
     }
     stem = Path(path).stem
@@ -486,12 +520,13 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         Folder for Figs 4.18–4.20.
     """
     from o2diag.ident import fit_percent
-    from o2diag.io import load_measurement
+    from o2diag.io.channelmap import as_channel_map, store_channel_map
     from o2diag.narx import NARX, save
-    from o2diag.prep import derive_from_map
+    from o2diag.prep.trips import load_trips
 
-    recs = [derive_from_map(load_measurement(f, channel_map, raster), channel_map)
-            for f in files]
+    cmap = as_channel_map(channel_map)
+    # the trips of every file: engine-off stretches between drives are no training data
+    recs = [recs_[0] for f in files for _, recs_ in load_trips(f, cmap, (raster,))]
     notes = []
     wanted = list(inputs) if inputs else list(MODEL28_INPUTS)
     present = [c for c in wanted if all(c in r.channels for r in recs)]
@@ -530,7 +565,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                  "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
     metadata = {
         "raster": raster, "resampling": "zero-phase anti-aliased, linear interpolation",
-        "channel_map": _name_of(channel_map),
+        "channel_map": store_channel_map(cmap),
         "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
         "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
         "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
@@ -538,7 +573,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         "enable": None, "thresholds": None, "notes": notes,
     }
     save(model, output_path, metadata)
-    return {"model": str(output_path), "inputs": present, "output": output,
+    return {"kind": "training", "version": 1,
+            "model": str(output_path), "inputs": present, "output": output,
+            "channel_map": cmap.name if cmap is not None else None,
+            "trips": len(recs),
             "delays": delays, "hidden": list(hidden), "trainer": trainer,
             "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "stop": model.history_.stop, "epochs": len(model.history_.train),

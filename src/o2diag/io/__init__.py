@@ -96,7 +96,8 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
 
 
 def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,
-             decimal: str | None = None, time: str | None = None) -> Any:
+             decimal: str | None = None, time: str | None = None,
+             time_unit: str | None = None) -> Any:
     """Every numeric channel of a file on its own time base (a :class:`~o2diag.io.raw.RawLog`).
 
     Parameters
@@ -107,6 +108,8 @@ def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,
         CSV only: column separator and decimal mark (detected by default).
     time : str, optional
         CSV and Parquet: the time column.
+    time_unit : str, optional
+        CSV: the time column's unit where the file gives none (default s).
     """
     fmt = format_of(path)
     if not Path(path).is_file():
@@ -120,7 +123,8 @@ def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,
     if fmt == "csv":
         from o2diag.io.foreign import read_raw_csv
 
-        return read_raw_csv(path, delimiter=delimiter, decimal=decimal, time=time)
+        return read_raw_csv(path, delimiter=delimiter, decimal=decimal, time=time,
+                            time_unit=time_unit)
     if fmt == "parquet":
         from o2diag.io.foreign import read_raw_parquet
 
@@ -211,5 +215,6 @@ def load_measurements(
         own = read_recording(path)  # its segments and units as written
         return [own if r is None else resample_recording(own, r) for r in rasters]
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
-                   time=cmap.time if cmap is not None else None)
+                   time=cmap.time if cmap is not None else None,
+                   time_unit=cmap.time_unit if cmap is not None else None)
     return [build_recording(raw, cmap, r) for r in rasters]

@@ -1,52 +1,127 @@
 """Fallbacks for the optional canonical channels, computed in one place (DESIGN.md §3).
 
+- ``fuel_cut`` (overrun fuel cut-off), from the first source the log has:
+
+  1. a mapped flag (a DFCO bit, or a status channel through the map's ``on`` / ``bit``);
+  2. a fuel quantity — ``injector_pulse_width`` (Denso, Speeduino ``PW``), ``fuel_mass`` or
+     ``fuel_flow`` (MED17 ``dmkrhdev_w``), in that order — below :data:`CUT_SHARE` of its
+     light-load level while the engine turns (``engine_speed`` above :data:`RUNNING_SPEED`).
+     The level is the running :data:`LEVEL_QUANTILE` quantile of the positive values over
+     :data:`LEVEL_WINDOW`: a median would sit at full-load values during pulls, where a
+     tip-out's small but real injection would read as a cut-off;
+  3. a logged λ target (``lambda_setpoint``) above a lean limit (default 1.5, the map's
+     ``cut_off_lambda_target``): no combustion target is that lean, an overrun target is
+     (MHD logs 235 AFR);
+  4. none: the recording gets no ``fuel_cut`` channel, its metadata says so, and every
+     command that needs the cut-offs says so in one line.
+
 - ``lambda_setpoint``: 1 (stoichiometric operation) when the log lacks it;
-- ``fuel_cut``: from a mapped DFCO flag when there is one (the channel map maps it to
-  ``fuel_cut``), else where ``fuel_mass`` is below 2 % of its median while the engine turns
-  (> 800 rpm);
 - ``sensor_ready``: where the λ reading is finite and inside the sensor's range (0.6 … 20).
 
-Each fallback used is listed in the metadata under ``"fallbacks"``.
+Each fallback used is listed in the metadata under ``"fallbacks"``, and the cut-off's source
+under ``"fuel_cut_source"`` (``"flag"``, the channel's name, or None).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
 
 from o2diag.recording import Recording, Segment
 
-__all__ = ["add_fallbacks"]
+__all__ = ["CUT_SHARE", "FUEL_QUANTITIES", "LEVEL_QUANTILE", "LEVEL_WINDOW", "RUNNING_SPEED",
+           "add_fallbacks", "fuel_cut_source"]
+
+#: Fuel-quantity channels a cut-off is read from, in order of preference.
+FUEL_QUANTITIES = ("injector_pulse_width", "fuel_mass", "fuel_flow")
+#: A fuel quantity below this share of its light-load level is no injection [-].
+CUT_SHARE = 0.05
+#: Length of the running window of the light-load level [s].
+LEVEL_WINDOW = 60.0
+#: Quantile of the positive fuel quantities in the window that is the light-load level [-].
+LEVEL_QUANTILE = 0.1
+#: Above this engine speed the engine turns under its own power: a fuel quantity of zero is
+#: a cut-off, not a stopped engine [rpm].
+RUNNING_SPEED = 500.0
 
 
-def add_fallbacks(recording: Recording) -> Recording:
+def fuel_cut_source(recording: Recording) -> str | None:
+    """Where a recording's ``fuel_cut`` came from (None: no cut-off can be seen).
+
+    Parameters
+    ----------
+    recording : Recording
+        A recording that went through :func:`add_fallbacks`.
+    """
+    source = recording.metadata.get("fuel_cut_source")
+    if source is None and "fuel_cut" in recording.channels \
+            and "fuel_cut" not in recording.metadata.get("fallbacks", {}):
+        return "flag"
+    return str(source) if source is not None else None
+
+
+def _running_level(x: NDArray[np.float64], valid: NDArray[np.bool_],
+                   samples: int) -> NDArray[np.float64]:
+    series = pd.Series(np.where(valid, x, np.nan))
+    level = series.rolling(samples, center=True, min_periods=1).quantile(LEVEL_QUANTILE)
+    return np.asarray(level.to_numpy(), dtype=np.float64)
+
+
+def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> Recording:
     """Add the fallbacks a recording needs; recordings that have the channels pass unchanged.
 
     Parameters
     ----------
     recording : Recording
         A mapped recording.
+    cut_off_lambda_target : float
+        A logged λ target above this marks a fuel cut-off. [-]
     """
     have = set(recording.channels)
     rules: dict[str, str] = {}
+    source: str | None = "flag" if "fuel_cut" in have else None
+    if "fuel_cut" not in have:
+        quantity = next((c for c in FUEL_QUANTITIES if c in have), None)
+        running = ("engine_speed" in have)
+        if quantity is not None:
+            source = quantity
+            rules["fuel_cut"] = (f"{quantity} below {100 * CUT_SHARE:g} % of its light-load "
+                                 f"level (running {100 * LEVEL_QUANTILE:g} % quantile of "
+                                 f"{LEVEL_WINDOW:g} s)"
+                                 + (f" while engine_speed > {RUNNING_SPEED:g} rpm" if running
+                                    else " (no engine_speed: every sample counts)"))
+        elif "lambda_setpoint" in have:
+            source = "lambda_setpoint"
+            rules["fuel_cut"] = f"lambda_setpoint above {cut_off_lambda_target:g}"
+        else:
+            recording.metadata["fuel_cut_source"] = None
+            recording.metadata.setdefault("fallbacks", {})["fuel_cut"] = (
+                "none: the log has no fuel cut-off flag, injection time, fuel mass or flow, "
+                "or λ target")
     if "lambda_sensor" in have and "lambda_setpoint" not in have:
         rules["lambda_setpoint"] = "constant 1"
-    if "fuel_cut" not in have and {"fuel_mass", "engine_speed"} <= have:
-        rules["fuel_cut"] = "fuel_mass < 2 % of its median while engine_speed > 800 rpm"
     if "sensor_ready" not in have and "lambda_sensor" in have:
         rules["sensor_ready"] = "lambda_sensor finite and within 0.6 … 20"
     if not rules:
         return recording
-    median_fuel = (float(np.nanmedian(recording["fuel_mass"])) if "fuel_cut" in rules
-                   else 0.0)
     segments = []
     for seg in recording.segments:
         data = dict(seg.data)
+        turning = (data["engine_speed"] > RUNNING_SPEED if "engine_speed" in data
+                   else np.ones(seg.n_samples, bool))
+        if source in FUEL_QUANTITIES and "fuel_cut" in rules:
+            x = data[str(source)]
+            window = max(3, round(LEVEL_WINDOW / recording.raster))
+            level = np.nan_to_num(_running_level(x, turning & np.isfinite(x) & (x > 0),
+                                                 window))
+            cut = turning & (x < CUT_SHARE * level) & (level > 0)
+            data["fuel_cut"] = cut.astype(np.float64)
+        elif source == "lambda_setpoint" and "fuel_cut" in rules:
+            data["fuel_cut"] = (turning & (data["lambda_setpoint"] > cut_off_lambda_target)
+                                ).astype(np.float64)
         if "lambda_setpoint" in rules:
             data["lambda_setpoint"] = np.ones(seg.n_samples)
-        if "fuel_cut" in rules:  # a fuel mass without a positive median has no cut-off to see
-            cut = ((data["fuel_mass"] < 0.02 * median_fuel) & (data["engine_speed"] > 800)
-                   & (median_fuel > 0))
-            data["fuel_cut"] = cut.astype(np.float64)
         if "sensor_ready" in rules:
             lam = data["lambda_sensor"]
             data["sensor_ready"] = (np.isfinite(lam) & (lam > 0.6) & (lam < 20)).astype(float)
@@ -54,5 +129,6 @@ def add_fallbacks(recording: Recording) -> Recording:
     units = dict(recording.units)
     units.update(dict.fromkeys(rules, "-"))
     metadata = dict(recording.metadata)
-    metadata["fallbacks"] = rules
+    metadata["fallbacks"] = {**metadata.get("fallbacks", {}), **rules}
+    metadata["fuel_cut_source"] = source
     return Recording(segments, units, metadata, recording.raster, recording.origin)

@@ -11,17 +11,20 @@ import io
 import os
 import re
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from o2diag.exceptions import FileFormatError
-from o2diag.io.raw import RawChannel, RawLog
+from o2diag.exceptions import ChannelError, FileFormatError
+from o2diag.io.raw import RawChannel, RawLog, header_parts, match_channel
 
 __all__ = ["read_raw_csv", "read_raw_mdf", "read_raw_parquet"]
 
 _TIME_NAMES = ("time", "t", "timestamp", "zeit", "time_s", "sec", "seconds")
 _DELIMITERS = (",", ";", "\t", "|")
+#: A column with values in fewer rows than this share is a slow channel between blanks.
+SPARSE_SHARE = 0.75
 
 
 def _unique(name: str, taken: Mapping[str, object], notes: list[str]) -> str:
@@ -106,9 +109,75 @@ def _number(cell: str, decimal: str) -> float | None:
         return None
 
 
+@dataclass
+class _Layout:
+    """Where a text log's rows are: its header, unit and alias rows, and its data."""
+
+    header: int
+    units: int | None = None
+    aliases: int | None = None
+    logger: str | None = None
+    preamble: list[str] = field(default_factory=list)
+
+
+def _cells(line: str, delimiter: str) -> list[str]:
+    return next(csv.reader([line], delimiter=delimiter), [])
+
+
+def _layout(lines: list[str], delimiter: str) -> _Layout:
+    """Find the header among a log's first lines (logger formats detected by content).
+
+    - ME7Logger (VAG ME7): info lines, then a ``TimeStamp`` row of ECU variables, a unit
+      row and an alias row;
+    - DS1 / ScorpionEFI (VAG MED17) and loggers alike: metadata lines before the header,
+      told by their far smaller number of cells;
+    - ``#`` and ``;`` comment lines before the header.
+    """
+    for i, ln in enumerate(lines[:200]):
+        if _cells(ln, delimiter)[:1] and _cells(ln, delimiter)[0].strip() == "TimeStamp":
+            info = [c.strip(" ,;") for c in lines[:i]]
+            info = [c for c in info if c.strip("#=- ")]
+            logger = next((c for c in info if "me7" in c.lower() and "logger" in c.lower()),
+                          "ME7Logger")
+            return _Layout(i, i + 1, i + 2, logger, info)
+    content = [i for i, ln in enumerate(lines) if ln.strip()
+               and not ln.lstrip().startswith(("#", ";"))]
+    if not content:
+        return _Layout(0)
+    cells = [_cells(lines[i], delimiter) for i in content[:60]]
+    widths = [len(c) for c in cells]
+    common = max(set(widths[1:] or widths), key=(widths[1:] or widths).count)
+
+    def names(row: list[str]) -> bool:  # a header: mostly text
+        return sum(_number(c, ".") is None for c in row) > len(row) / 2
+    first = next((k for k, (w, row) in enumerate(zip(widths, cells, strict=True))
+                  if w >= 0.8 * common and names(row)), 0)
+    header = content[first]
+    preamble = [lines[i].strip() for i in range(header) if lines[i].strip()]
+    logger = None
+    if preamble and preamble[-1].upper().startswith(("DS1", "SCORPION")):
+        logger = preamble[-1].split(",")[0].strip()
+    return _Layout(header, None, None, logger, preamble)
+
+
+def _decode(raw_bytes: bytes) -> str:
+    try:
+        return raw_bytes.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return raw_bytes.decode("latin-1")
+
+
 def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
-                 decimal: str | None = None, time: str | None = None) -> RawLog:
+                 decimal: str | None = None, time: str | None = None,
+                 time_unit: str | None = None) -> RawLog:
     """A CSV export: header row, optional unit row, delimiter and decimal mark detected.
+
+    Logger layouts are recognised by their content: MHD (a byte-order mark, the logger's
+    version in the last header cell), DS1 / ScorpionEFI (a metadata line before the header;
+    slow channels with blank cells between their refreshes), ME7Logger (info lines, then
+    ``TimeStamp`` variable, unit and alias rows, space-padded cells). A header that carries
+    its unit (``MAF (g/s)``, ``Eng spd(nmot_w)(1/min)``) gives it where no unit row does, and
+    the label and variable become aliases a channel map may use.
 
     Parameters
     ----------
@@ -119,36 +188,61 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     decimal : str, optional
         Decimal mark, ``"."`` or ``","``; detected from the data.
     time : str, optional
-        Name of the time column [s]; default a column called time, t, timestamp, ... or the
-        first one.
+        Name of the time column [s] (a name, label or alias); default a column called time,
+        t, timestamp, ... or the first one.
+    time_unit : str, optional
+        Unit of the time column where the file gives none (default s).
     """
-    raw_bytes = Path(path).read_bytes()
-    try:
-        text = raw_bytes.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        text = raw_bytes.decode("latin-1")
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    text = _decode(Path(path).read_bytes())
+    lines = text.splitlines()
+    if not any(ln.strip() for ln in lines):
         raise FileFormatError(f"{path}: empty file, expected a header row")
-    delimiter, decimal = _sniff(lines[0], lines[1:50], delimiter, decimal)
-    rows = list(csv.reader(io.StringIO("\n".join(lines)), delimiter=delimiter))
-    header = [h.strip() for h in rows[0]]
-    body = rows[1:]
-    units = [""] * len(header)
-    if body and sum(_number(c, decimal) is None and c.strip() != "" for c in body[0]) \
-            > len(header) / 2:
-        units = [u.strip() for u in body[0]] + [""] * (len(header) - len(body[0]))
-        body = body[1:]
-    if not body:
-        raise FileFormatError(f"{path}: no data rows")
-    log = RawLog(str(path), "csv")
+    probe = [ln for ln in lines[:200] if ln.strip() and not ln.lstrip().startswith("#")]
+    first = next((ln for ln in probe if any(d in ln for d in _DELIMITERS)), probe[0])
+    delimiter, decimal = _sniff(first, probe[1:50], delimiter, decimal)
+    layout = _layout(lines, delimiter)
+    extra = [i for i in (layout.units, layout.aliases) if i is not None]
+    body_lines = [ln for ln in lines[layout.header + 1 + len(extra):]
+                  if ln.strip() and not ln.lstrip().startswith("#")]
+    rows = list(csv.reader(io.StringIO("\n".join(body_lines)), delimiter=delimiter))
+    header = [h.strip() for h in _cells(lines[layout.header], delimiter)]
+    log = RawLog(str(path), "csv", logger=layout.logger, header=layout.preamble)
+    if header and re.match(r"^MHD\b", header[-1]):  # MHD writes its version as a column
+        log.logger = header[-1]
+        header = header[:-1]
+        rows = [r[:len(header)] for r in rows]
+    while header and not header[-1] and all(len(r) < len(header) or not r[len(header) - 1]
+                                            .strip() for r in rows[:50]):
+        header = header[:-1]  # trailing delimiter padding
     width = len(header)
-    short = sum(len(r) < width for r in body)
+    units = [""] * width
+    aliases: list[tuple[str, ...]] = [()] * width
+    if layout.units is not None:
+        units = ([u.strip() for u in _cells(lines[layout.units], delimiter)]
+                 + [""] * width)[:width]
+    if layout.aliases is not None:
+        names = ([a.strip() for a in _cells(lines[layout.aliases], delimiter)]
+                 + [""] * width)[:width]
+        aliases = [(a,) if a else () for a in names]
+    elif rows and sum(_number(c, decimal) is None and c.strip() != "" for c in rows[0]) \
+            > width / 2:
+        units = [u.strip() for u in rows[0]] + [""] * (width - len(rows[0]))
+        rows = rows[1:]
+    if not rows:
+        raise FileFormatError(f"{path}: no data rows")
+    if layout.logger:
+        log.notes.append(f"logger: {log.logger}")
+    for j, name in enumerate(header):
+        parts, unit = header_parts(name)
+        aliases[j] = aliases[j] + parts
+        if not units[j] and unit:
+            units[j] = unit
+    short = sum(len(r) < width for r in rows)
     if short:
         log.notes.append(f"{short} row(s) with fewer than {width} cells (missing values)")
-    matrix = np.full((len(body), width), np.nan)
+    matrix = np.full((len(rows), width), np.nan)
     text_cells = np.zeros(width, int)
-    for i, row in enumerate(body):
+    for i, row in enumerate(rows):
         for j, cell in enumerate(row[:width]):
             value = _number(cell, decimal)
             if value is None:
@@ -156,33 +250,48 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
                     text_cells[j] += 1
             else:
                 matrix[i, j] = value
-    lower = [h.lower() for h in header]
     if time is not None:
-        if time not in header:
-            raise FileFormatError(f"{path}: no time column {time!r} (columns: {header[:6]})")
-        ti = header.index(time)
+        try:
+            ti = header.index(match_channel(time, dict(zip(header, aliases, strict=True)),
+                                            f"{path}: time"))
+        except ChannelError:
+            raise FileFormatError(f"{path}: no time column {time!r} (columns: "
+                                  f"{header[:6]})") from None
     else:
-        ti = next((lower.index(n) for n in _TIME_NAMES if n in lower), 0)
+        lower = [h.lower() for h in header]
+        ti = next((lower.index(n) for n in _TIME_NAMES if n in lower),
+                  next((j for j, a in enumerate(aliases)
+                        if any(x.lower() in _TIME_NAMES for x in a)), 0))
     t = matrix[:, ti]
     good = np.isfinite(t)
     if not good.any():
         raise FileFormatError(f"{path}: time column {header[ti]!r} holds no numbers")
     if (~good).sum():
         log.notes.append(f"{int((~good).sum())} row(s) without a time stamp dropped")
-    time_unit = units[ti] or "s"
     from o2diag.io.units import convert
 
-    t = convert(t[good], time_unit, "s", where=f"{path}: {header[ti]}")
+    t = convert(t[good], units[ti] or time_unit or "s", "s", where=f"{path}: {header[ti]}")
     for j, name in enumerate(header):
         if j == ti:
             continue
         values = matrix[good, j]
-        if text_cells[j] > 0.5 * len(body):
+        if text_cells[j] > 0.5 * len(rows):
             log.notes.append(f"column {name!r} is not numeric; skipped")
             log.non_numeric.add(name)
             continue
+        present = np.isfinite(values)
         key = _unique(name, log.channels, log.notes)
-        log.channels[key] = RawChannel(key, t, values, units[j])
+        if present.sum() >= 2 and present.mean() < SPARSE_SHARE:
+            # refreshed slower than the frame, blank between refreshes: its own time base
+            log.channels[key] = RawChannel(key, t[present], values[present], units[j],
+                                           aliases[j], held=True)
+        else:
+            log.channels[key] = RawChannel(key, t, values, units[j], aliases[j])
+    held = [c for c in log.channels.values() if c.held]
+    if held:
+        log.notes.append(f"{len(held)} channel(s) refreshed slower than the log's frame "
+                         "(blank cells between): each on its own time base, held between "
+                         "refreshes")
     return log
 
 

@@ -165,8 +165,11 @@ DECODE_TIMEOUT = 600.0
 
 
 def _decode_child(func: Any, path: str, conn: Any) -> None:
+    import faulthandler
+
     from o2diag.exceptions import O2DiagError
 
+    faulthandler.disable()  # a crash here is the parent's typed error, not a dump on stderr
     try:
         try:
             result: tuple[str, Any] = ("ok", func(path))

@@ -9,6 +9,7 @@ raster, split into segments at the logging gaps (never interpolated across).
 from __future__ import annotations
 
 import difflib
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,7 +23,8 @@ from o2diag.io.resample import resample_continuous, resample_hold
 from o2diag.io.units import convert, normalize_unit
 from o2diag.recording import Recording, Segment
 
-__all__ = ["RawChannel", "RawLog", "TimeReport", "build_recording", "check_time"]
+__all__ = ["RawChannel", "RawLog", "TimeReport", "build_recording", "check_time", "header_parts",
+           "match_channel"]
 
 FloatArray = NDArray[np.float64]
 
@@ -32,12 +34,27 @@ GAP_STEPS = 5.0
 
 @dataclass
 class RawChannel:
-    """One channel as stored: its own time stamps [s], values and unit string."""
+    """One channel as stored.
+
+    Attributes
+    ----------
+    name : the name in the file (the full header cell)
+    time : its own time stamps [s]
+    values : its samples
+    unit : the unit the file gives (a unit row, the MDF metadata, or the header's last
+        parentheses), empty when none
+    aliases : other names a channel map may use for it: a header's label without the unit
+        (``RPM`` for ``RPM (rpm)``), an ECU variable (``lamsoni_w``), a logger's alias row
+    held : the logger refreshes it slower than its frame and leaves blank cells between: its
+        value holds until the next refresh (resampled by holding, never zero-filled)
+    """
 
     name: str
     time: FloatArray
     values: FloatArray
     unit: str = ""
+    aliases: tuple[str, ...] = ()
+    held: bool = False
 
 
 @dataclass
@@ -52,6 +69,8 @@ class RawLog:
     markers : (time [s], text) of logger marks
     notes : what the reader noticed (renamed duplicates, non-numeric columns, ...)
     non_numeric : names of columns the reader skipped because they hold text
+    logger : the logger and its version, where the file says (``"MHD 1.7 …"``)
+    header : the file's own preamble lines (ECU, software, logger settings)
     """
 
     path: str
@@ -60,6 +79,87 @@ class RawLog:
     markers: list[tuple[float, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     non_numeric: set[str] = field(default_factory=set)
+    logger: str | None = None
+    header: list[str] = field(default_factory=list)
+
+    def find(self, name: str, what: str = "") -> str:
+        """The key of the channel a map calls ``name`` (see :func:`match_channel`).
+
+        Parameters
+        ----------
+        name : str
+            As the channel map writes it.
+        what : str
+            The target, for messages.
+        """
+        return match_channel(name, {k: c.aliases for k, c in self.channels.items()},
+                             f"{self.path}: {what or name}")
+
+
+_DS1 = re.compile(r"^(?P<label>.*?)\((?P<alias>[^()]*)\)\s*\((?P<unit>[^()]*)\)\s*$")
+_UNIT = re.compile(r"^(?P<label>.*?)\s*\((?P<unit>[^()]*)\)\s*$")
+
+
+def header_parts(name: str) -> tuple[tuple[str, ...], str | None]:
+    """The other names and the unit a header cell carries.
+
+    ``Eng spd(nmot_w)(1/min)`` (DS1): label ``Eng spd``, ECU variable ``nmot_w``, unit
+    ``1/min``; ``MAF (g/s)`` (MHD and most loggers): label ``MAF``, unit ``g/s``. Text in
+    parentheses that is not a unit (``Lambda (bank 2)``) is part of the name.
+
+    Parameters
+    ----------
+    name : str
+        The header cell.
+
+    Returns
+    -------
+    aliases : tuple of str
+        Label (and variable), without the unit.
+    unit : str or None
+        The unit, None where the header gives none.
+    """
+    from o2diag.io.units import is_unit
+
+    text = name.strip()
+    m = _DS1.match(text)
+    if m and (is_unit(m["unit"]) or not m["unit"].strip()):
+        aliases = tuple(a for a in (m["label"].strip(), m["alias"].strip()) if a)
+        return aliases, m["unit"].strip()
+    m = _UNIT.match(text)
+    if m and m["label"].strip() and is_unit(m["unit"]):
+        return (m["label"].strip(),), m["unit"].strip()
+    return (), None
+
+
+def match_channel(name: str, channels: dict[str, tuple[str, ...]], where: str) -> str:
+    """Which channel a map's source name means: the exact name, else the one channel whose
+    alias is ``name``, else the same ignoring case.
+
+    Parameters
+    ----------
+    name : str
+        As the channel map writes it.
+    channels : dict
+        Channel name → its aliases.
+    where : str
+        ``"file: target"`` for messages.
+    """
+    if name in channels:
+        return name
+    for fold in (False, True):
+        def same(a: str) -> bool:
+            return a.casefold() == name.casefold() if fold else a == name
+        hits = [k for k, aliases in channels.items()
+                if any(same(a) for a in aliases) or (fold and same(k))]
+        if len(hits) == 1:
+            return hits[0]
+        if len(hits) > 1:
+            raise ChannelError(f"{where}: {name!r} matches {len(hits)} channels "
+                               f"({', '.join(repr(h) for h in hits[:5])}); name one of them "
+                               "in full")
+    names = list(channels) + [a for aliases in channels.values() for a in aliases]
+    raise ChannelError(f"{where}: no channel {name!r}; closest: {_closest(name, names)}")
 
 
 @dataclass(frozen=True)
@@ -144,21 +244,25 @@ def _closest(name: str, options: list[str]) -> str:
     return ", ".join(repr(c) for c in close) if close else "none"
 
 
-def _sources(raw: RawLog, channel_map: ChannelMap | None) -> list[ChannelSource]:
+def _sources(raw: RawLog, channel_map: ChannelMap | None) -> list[tuple[ChannelSource, str]]:
+    """Each source with the key of its channel in ``raw``."""
     if channel_map is not None:
+        out = []
         for src in channel_map.sources:
             if src.name in raw.non_numeric:
                 raise ChannelError(f"{raw.path}: channel {src.name!r} for {src.target} is "
                                    "not numeric (text in its values)")
-            if src.name not in raw.channels:
-                raise ChannelError(
-                    f"{raw.path}: no channel {src.name!r} for {src.target} "
-                    f"(from {channel_map.origin}); closest: "
-                    f"{_closest(src.name, list(raw.channels))}")
-        return list(channel_map.sources)
+            try:
+                key = raw.find(src.name, src.target)
+            except ChannelError as exc:
+                raise ChannelError(f"{exc} (for {src.target}, from {channel_map.origin})"
+                                   ) from None
+            out.append((src, key))
+        return out
     canonical = {c.name: c.unit for c in CANONICAL_CHANNELS}
-    return [ChannelSource(name, name, None, canonical.get(name),
-                          kind="flag" if is_flag(name) or _is_step(ch.values) else "continuous")
+    return [(ChannelSource(name, name, None, canonical.get(name),
+                           kind="flag" if is_flag(name) or _is_step(ch.values)
+                           else "continuous"), name)
             for name, ch in raw.channels.items()]
 
 
@@ -187,13 +291,13 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
     if not sources:
         raise FileFormatError(f"{raw.path}: no numeric channel")
     stoich = channel_map.stoichiometric_afr if channel_map else 14.7
-    prepared: dict[str, tuple[FloatArray, FloatArray, ChannelSource]] = {}
+    prepared: dict[str, tuple[FloatArray, FloatArray, ChannelSource, bool]] = {}
     units: dict[str, str] = {}
     reports: dict[str, Any] = {}
     coverage: list[tuple[float, float]] | None = None
-    for src in sources:
-        ch = raw.channels[src.name]
-        where = f"{raw.path}: {src.name}"
+    for src, key in sources:
+        ch = raw.channels[key]
+        where = f"{raw.path}: {key}"
         keep, report = check_time(ch.time, where, raster)
         file_unit = ch.unit.strip()
         if src.unit and file_unit and normalize_unit(src.unit) != normalize_unit(file_unit):
@@ -205,11 +309,23 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
             unit = target_unit  # neither file nor map says: the target unit is assumed
             raw.notes.append(f"{src.name}: no unit in the file or the map; "
                              f"{target_unit!r} assumed for {src.target}")
-        values = convert(ch.values[keep], unit, target_unit, where=where,
-                         stoichiometric_afr=stoich, convention=src.convention)
-        prepared[src.target] = (ch.time[keep], values, src)
+        values = ch.values[keep]
+        if src.scale != 1.0 or src.offset != 0.0:
+            values = values * src.scale + src.offset
+        if src.on is not None:
+            values = np.where(np.isfinite(values), np.isin(values, src.on), np.nan)
+        elif src.bit is not None:
+            ok = np.isfinite(values)
+            word = np.where(ok, values, 0).astype(np.int64)
+            values = np.where(ok, (word >> src.bit) & 1, np.nan).astype(np.float64)
+        if src.on is not None or src.bit is not None:
+            unit, target_unit = "", "-"
+        else:
+            values = convert(values, unit, target_unit, where=where,
+                             stoichiometric_afr=stoich, convention=src.convention)
+        prepared[src.target] = (ch.time[keep], values, src, ch.held)
         units[src.target] = target_unit if normalize_unit(target_unit) else "-"
-        reports[src.target] = {"source": src.name, "median_step": report.median_step,
+        reports[src.target] = {"source": key, "median_step": report.median_step,
                                "duplicates": report.duplicates,
                                "gaps": [list(g) for g in report.gaps]}
         spans = _covered(ch.time[keep], report.gaps)
@@ -230,9 +346,9 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
                                   "damaged)")
         grid = np.arange(first, last + 1) * raster + 0.0  # no -0.0
         data = {}
-        for target, (t, v, src) in prepared.items():
+        for target, (t, v, src, held) in prepared.items():
             inside = (t >= start - 2 * raster) & (t <= end + 2 * raster)
-            if src.kind == "flag":
+            if src.kind == "flag" or (held and raster < reports[target]["median_step"]):
                 data[target] = resample_hold(t[inside], v[inside], grid)
             else:
                 data[target] = resample_continuous(t[inside], v[inside], grid, raster)
@@ -243,10 +359,12 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
     all_gaps = sorted({tuple(g) for r in reports.values() for g in r["gaps"]})
     metadata = {
         "source": raw.path, "format": raw.format, "raster": raster,
-        "channel_map": channel_map.origin if channel_map else None,
+        "channel_map": channel_map.name if channel_map else None,
+        "logger": raw.logger, "header": list(raw.header),
         "time_checks": {"gaps": [list(g) for g in all_gaps], "channels": reports},
         "markers": [[t, m] for t, m in raw.markers], "notes": list(raw.notes),
     }
     from o2diag.io.fallbacks import add_fallbacks
 
-    return add_fallbacks(Recording(segments, units, metadata, raster, origin=raw.path))
+    return add_fallbacks(Recording(segments, units, metadata, raster, origin=raw.path),
+                         channel_map.cut_off_lambda_target if channel_map else 1.5)

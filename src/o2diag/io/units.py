@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from o2diag.conventions import STOICHIOMETRIC_AFR
 from o2diag.exceptions import UnitError
 
-__all__ = ["CONTROLLER_CONVENTIONS", "convert", "normalize_unit"]
+__all__ = ["CONTROLLER_CONVENTIONS", "convert", "is_unit", "normalize_unit"]
 
 #: λ controller conventions: how a logged value becomes a factor (1 = no correction).
 CONTROLLER_CONVENTIONS = ("factor", "percent_neutral_100", "fuel_trim_percent")
@@ -42,6 +42,13 @@ _SPELLINGS = {
     "nm": "N*m", "n*m": "N*m", "n·m": "N*m", "n m": "N*m", "lbft": "lbf*ft", "lb*ft": "lbf*ft",
     "ft*lbf": "lbf*ft", "v": "V", "mv": "mV", "deg": "degree", "°": "degree",
     "afr": "afr", "o2": "afr", ":1": "afr", "a/f": "afr",
+    # as loggers write them in headers: MHD "(*C)", "(*)" for degrees, DS1 "(Grad KW)",
+    # "(% PED)", "(%DK)", "(raw)", ME7Logger "sec.ms" and "°KW"
+    "*c": "degC", "*f": "degF", "*": "degree", "grad": "degree", "grad kw": "degree",
+    "°kw": "degree", "deg kw": "degree", "°crk": "degree", "grad c": "degC",
+    "% ped": "percent", "%ped": "percent", "%dk": "percent", "% dk": "percent",
+    "raw": "", "dez": "", "bit": "", "sec.ms": "s", "secs": "s", "upm": "rpm",
+    "/min": "rpm", "l/h": "l/hour", "g/min": "g/minute", "kg/min": "kg/minute",
 }
 
 
@@ -67,6 +74,27 @@ def normalize_unit(unit: str | None) -> str:
     """
     text = (unit or "").strip()
     return _SPELLINGS.get(text.lower(), text)
+
+
+def is_unit(text: str) -> bool:
+    """True when ``text`` reads as a unit (a known spelling, or one pint parses): how a
+    header such as ``MAF (g/s)`` is told from ``Lambda (bank 2)``.
+
+    Parameters
+    ----------
+    text : str
+        The text in a header's last parentheses.
+    """
+    unit = text.strip()
+    if unit.lower() in _SPELLINGS:
+        return True
+    if not unit or len(unit) > 16 or " " in unit.strip():
+        return False
+    try:
+        _registry().Unit(unit)
+    except Exception:  # pint raises several kinds for text that is not a unit
+        return False
+    return True
 
 
 def convert(

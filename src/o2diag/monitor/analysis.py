@@ -14,11 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from o2diag.io.fallbacks import fuel_cut_source
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
 from o2diag.monitor.residuals import ResidualTrace, generate_residuals
 from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions
 from o2diag.monitor.windows import ResidualWindow, event_windows, lambda_steps, steady_windows
+from o2diag.prep.trips import TripRule
 from o2diag.recording import Recording
 
 __all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip"]
@@ -39,6 +41,11 @@ class TripAnalysis:
     implausible : why the reading is not a working sensor's, or None
     mixture_bias : median residual in steady closed loop (a mixture fault, not the sensor) [-]
     iumpr : the denominator's conditions (:func:`~o2diag.monitor.iumpr.iumpr_denominator`)
+    file : the file the trip came from
+    trip : the trip's 1-based index in its file
+    trip_start, trip_stop : the trip's span in the file's time [s]
+    fuel_cut_source : where the cut-off flag came from (``"flag"``, a fuel channel,
+        ``"lambda_setpoint"``), None where the log shows no cut-off
     """
 
     name: str
@@ -50,6 +57,11 @@ class TripAnalysis:
     implausible: str | None
     mixture_bias: float | None
     iumpr: dict[str, Any] = field(default_factory=dict)
+    file: str = ""
+    trip: int = 1
+    trip_start: float | None = None
+    trip_stop: float | None = None
+    fuel_cut_source: str | None = "flag"
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -134,11 +146,15 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
     events += lambda_steps(trace, recording.raster)
     ev_windows = event_windows(trace, events, config.window)
     bias = float(np.median([w.mean for w in steady])) if steady else None
+    trip = dict(recording.metadata.get("trip") or {})
     return TripAnalysis(
         name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
         steady=steady, events=ev_windows,
         implausible=_implausible(recording, transitions, config, output),
-        mixture_bias=bias, iumpr=iumpr_denominator(recording, iumpr))
+        mixture_bias=bias, iumpr=iumpr_denominator(recording, iumpr),
+        file=str(recording.metadata.get("file") or name), trip=int(trip.get("index", 1)),
+        trip_start=trip.get("start"), trip_stop=trip.get("stop"),
+        fuel_cut_source=fuel_cut_source(fine))
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,
@@ -170,14 +186,15 @@ def analyse_recording(name: str, recording: Recording, model: Any,
 
 
 def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: MonitorConfig,
-                 channel_map: Any = None, iumpr: IumprDefinition | None = None
-                 ) -> TripAnalysis:
-    """Analyse a measurement file, read once onto the model raster and the event raster.
+                 channel_map: Any = None, iumpr: IumprDefinition | None = None,
+                 trips: TripRule | None = None) -> list[TripAnalysis]:
+    """Analyse each trip of a measurement file, read once onto the model raster and the event
+    raster (:func:`o2diag.prep.trips.load_trips`).
 
     Parameters
     ----------
     path : path-like
-        The trip (any format :func:`o2diag.io.load_measurement` reads).
+        The log (any format :func:`o2diag.io.load_measurement` reads).
     model : NARX
         The healthy-sensor model.
     metadata : mapping
@@ -185,17 +202,27 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
     config : MonitorConfig
         Enable conditions and windows.
     channel_map : ChannelMap or path-like, optional
-        The trip's channel map (its ``[engine]`` data derive the air charge when needed).
+        The log's channel map (its ``[engine]`` data derive the air charge when needed).
     iumpr : IumprDefinition, optional
         The denominator's conditions.
+    trips : TripRule, optional
+        How the log splits into trips; default the map's.
+
+    Returns
+    -------
+    list of TripAnalysis
+        One per trip, named by :func:`~o2diag.prep.trips.trip_name`.
     """
     from pathlib import Path
 
-    from o2diag.io import load_measurements
+    from o2diag.prep.trips import load_trips, trip_name
 
     raster = float(metadata.get("raster", 0.1))
-    from o2diag.prep import derive_from_map
-
-    coarse, fine = load_measurements(path, (raster, config.event_raster), channel_map)
-    coarse = derive_from_map(coarse, channel_map)
-    return analyse_trip(Path(path).name, coarse, fine, model, metadata, config, iumpr)
+    file = Path(path).name
+    parts = load_trips(path, channel_map, (raster, config.event_raster), trips)
+    out = []
+    for trip, (coarse, fine) in parts:
+        coarse.metadata["file"] = file
+        out.append(analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
+                                metadata, config, iumpr))
+    return out

@@ -84,6 +84,10 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
             reason = ("the calibration trips had no evaluable fuel cut-off answers, so the "
                       "transitions rule cannot decide; diagnose with --rule thesis or "
                       "residual_events")
+        elif rule == "transitions" and analysis.fuel_cut_source is None:
+            reason = ("the log shows no fuel cut-off (no cut-off flag, injection time, fuel "
+                      "mass or flow, or λ target is mapped): the sensor's answer cannot be "
+                      "timed")
         elif rule == "transitions" and not analysis.transitions:
             reason = "no fuel cut-off in the trip: the sensor's answer cannot be timed"
         else:
@@ -106,7 +110,9 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                      "data's ranges (inputs, λ or |dλ/dt|): no residual there")
     numerator = verdict in ("ok", "fault")
     return {
-        "file": analysis.name, "verdict": verdict, "pattern": pattern,
+        "file": analysis.file or analysis.name, "trip": analysis.trip, "name": analysis.name,
+        "trip_start_s": analysis.trip_start, "trip_end_s": analysis.trip_stop,
+        "verdict": verdict, "pattern": pattern,
         "confidence": confidence, "reason": reason, "rule": rule,
         "windows_evaluated": int(evaluated), "windows_failed": int(failed),
         "directions": directions,
@@ -116,5 +122,6 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         "outside_training_range": outside,
         "iumpr": {"numerator": bool(numerator), "denominator": analysis.iumpr["denominator"],
                   "conditions": analysis.iumpr},
-        "transitions": {"found": len(analysis.transitions), "evaluated": len(windows)},
+        "transitions": {"found": len(analysis.transitions), "evaluated": len(windows),
+                        "fuel_cut_source": analysis.fuel_cut_source},
     }

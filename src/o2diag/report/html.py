@@ -252,6 +252,7 @@ def _trip_files(workdir: Path) -> list[tuple[Path, str]]:
 
 def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
                       tmp: Path, channel_map: Any) -> str:
+    from o2diag.io.channelmap import stored_channel_map
     from o2diag.monitor.analysis import analyse_file
     from o2diag.monitor.diagnose import diagnose
     from o2diag.report.monitor_figures import (
@@ -264,10 +265,14 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
     trips = _trip_files(workdir)[:_MAX_TRIPS]
     if not trips:
         return _missing("trips to show", "o2diag diagnose MODEL TRIP... --workdir WORKDIR")
-    analyses = [analyse_file(p, model, meta, cal.config, channel_map) for p, _ in trips]
+    if channel_map is None:
+        channel_map = stored_channel_map(meta.get("channel_map"))
+    labelled = [(a, lab) for p, lab in trips
+                for a in analyse_file(p, model, meta, cal.config, channel_map)]
+    analyses = [a for a, _ in labelled]
     diagnoses = [diagnose(a, cal) for a in analyses]
     cls = ["healthy" if lab in ("healthy", "aged", "unlabelled") else "faulty"
-           for _, lab in trips]
+           for _, lab in labelled]
     out = _h2("Residuals and decisions")
     res = {c: np.concatenate([a.trace.residual[a.trace.evaluable] for a, k in
                               zip(analyses, cls, strict=True) if k == c] or [np.zeros(0)])
@@ -291,9 +296,9 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
                    "The default rule: every evaluated fuel cut-off answer of the trips shown")
     out += _h2("Trips")
     rows = []
-    for (path, lab), d in zip(trips, diagnoses, strict=True):
+    for (a, lab), d in zip(labelled, diagnoses, strict=True):
         est = d["directions"]
-        rows.append((path.name, lab, d["verdict"], d["pattern"], d["reason"],
+        rows.append((a.name, lab, d["verdict"], d["pattern"], d["reason"],
                      d["confidence"],
                      est["rich_to_lean"]["extra_delay_s"], est["rich_to_lean"]["tau_factor"],
                      est["lean_to_rich"]["extra_delay_s"], est["lean_to_rich"]["tau_factor"]))
@@ -367,6 +372,10 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         insp = workdir / "inspect.json"
         if insp.is_file():
             report = _read_json(insp)
+            if isinstance(report, dict) and isinstance(report.get("files"), list):
+                report = report["files"][0] if report["files"] else {}
+            elif isinstance(report, list):  # inspect.json of o2diag 0.1: a list of files
+                report = report[0] if report else {}
             lines = report.get("lines") or []
             parts.append(_table(["line [Hz]", "amplitude", "moves with operating point"],
                                 [(ln.get("frequency"), ln.get("amplitude"),
