@@ -321,9 +321,9 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
     elif not events:
         warnings.append(f"no fuel cut-off found (from {source})")
     made = set(rec.metadata.get("fallbacks", {})) | set(rec.metadata.get("derived", {}))
-    for c in channels:
-        if c["min"] is not None and c["min"] == c["max"] and c["name"] not in made:
-            warnings.append(f"{c['name']} is constant ({c['min']:.4g}) while the engine runs")
+    for ch in channels:
+        if ch["min"] is not None and ch["min"] == ch["max"] and ch["name"] not in made:
+            warnings.append(f"{ch['name']} is constant ({ch['min']:.4g}) while the engine runs")
     rates = [1.0 / r["median_step"] for r in checks.get("channels", {}).values()
              if r.get("median_step")]
     coolant = None

@@ -41,6 +41,7 @@ channels is an error that lists them.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
@@ -194,6 +195,13 @@ def _source(origin: str, target: str, spec: Any) -> ChannelSource:
     if not _NAME.fullmatch(target):
         raise ParameterError(f"{where}: a channel name must be an identifier")
     canonical = {c.name: c for c in CANONICAL_CHANNELS}
+    base = target[:-3] if target.endswith("_b2") else target
+    if base not in canonical:
+        close = difflib.get_close_matches(base, list(canonical), n=1, cutoff=0.85)
+        if close:
+            raise ParameterError(f"{where}: {target!r} is not a canonical channel; did you "
+                                 f"mean {close[0]!r}? (a channel of one's own naming must "
+                                 "not look like a misspelled canonical one)")
     if isinstance(spec, str):
         spec = {"name": spec}
     if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):

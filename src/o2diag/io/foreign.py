@@ -23,6 +23,8 @@ __all__ = ["read_raw_csv", "read_raw_mdf", "read_raw_parquet"]
 
 _TIME_NAMES = ("time", "t", "timestamp", "zeit", "time_s", "sec", "seconds")
 _DELIMITERS = (",", ";", "\t", "|")
+#: Metadata lines that loggers write before the header (DS1 / ScorpionEFI).
+_PREAMBLES = ("DS1 ", "DS1,", "SCORPION")
 #: A column with values in fewer rows than this share is a slow channel between blanks.
 SPARSE_SHARE = 0.75
 
@@ -137,9 +139,9 @@ def _layout(lines: list[str], delimiter: str) -> _Layout:
         if _cells(ln, delimiter)[:1] and _cells(ln, delimiter)[0].strip() == "TimeStamp":
             info = [c.strip(" ,;") for c in lines[:i]]
             info = [c for c in info if c.strip("#=- ")]
-            logger = next((c for c in info if "me7" in c.lower() and "logger" in c.lower()),
-                          "ME7Logger")
-            return _Layout(i, i + 1, i + 2, logger, info)
+            me7 = next((c for c in info if "me7" in c.lower() and "logger" in c.lower()),
+                       "ME7Logger")
+            return _Layout(i, i + 1, i + 2, me7, info)
     content = [i for i, ln in enumerate(lines) if ln.strip()
                and not ln.lstrip().startswith(("#", ";"))]
     if not content:
@@ -151,13 +153,21 @@ def _layout(lines: list[str], delimiter: str) -> _Layout:
     def names(row: list[str]) -> bool:  # a header: mostly text
         return sum(_number(c, ".") is None for c in row) > len(row) / 2
     first = next((k for k, (w, row) in enumerate(zip(widths, cells, strict=True))
-                  if w >= 0.8 * common and names(row)), 0)
+                  if w >= 0.8 * common and names(row)
+                  and not lines[content[k]].lstrip().upper().startswith(_PREAMBLES)), 0)
     header = content[first]
     preamble = [lines[i].strip() for i in range(header) if lines[i].strip()]
     logger = None
-    if preamble and preamble[-1].upper().startswith(("DS1", "SCORPION")):
+    if preamble and preamble[-1].upper().startswith(_PREAMBLES):
         logger = preamble[-1].split(",")[0].strip()
     return _Layout(header, None, None, logger, preamble)
+
+
+def _is_unit_row(row: list[str], decimal: str) -> bool:
+    """The row under the header holds units: most of its filled cells are text (cells left
+    empty for dimensionless channels do not count)."""
+    filled = [c for c in row if c.strip()]
+    return bool(filled) and sum(_number(c, decimal) is None for c in filled) > len(filled) / 2
 
 
 def _decode(raw_bytes: bytes) -> str:
@@ -197,7 +207,7 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     lines = text.splitlines()
     if not any(ln.strip() for ln in lines):
         raise FileFormatError(f"{path}: empty file, expected a header row")
-    probe = [ln for ln in lines[:200] if ln.strip() and not ln.lstrip().startswith("#")]
+    probe = [ln for ln in lines[:200] if ln.strip() and not ln.lstrip().startswith(("#", ";"))]
     first = next((ln for ln in probe if any(d in ln for d in _DELIMITERS)), probe[0])
     delimiter, decimal = _sniff(first, probe[1:50], delimiter, decimal)
     layout = _layout(lines, delimiter)
@@ -224,8 +234,7 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
         names = ([a.strip() for a in _cells(lines[layout.aliases], delimiter)]
                  + [""] * width)[:width]
         aliases = [(a,) if a else () for a in names]
-    elif rows and sum(_number(c, decimal) is None and c.strip() != "" for c in rows[0]) \
-            > width / 2:
+    elif rows and _is_unit_row(rows[0], decimal):
         units = [u.strip() for u in rows[0]] + [""] * (width - len(rows[0]))
         rows = rows[1:]
     if not rows:

@@ -148,10 +148,10 @@ def match_channel(name: str, channels: dict[str, tuple[str, ...]], where: str) -
     if name in channels:
         return name
     for fold in (False, True):
-        def same(a: str) -> bool:
-            return a.casefold() == name.casefold() if fold else a == name
+        want = name.casefold() if fold else name
         hits = [k for k, aliases in channels.items()
-                if any(same(a) for a in aliases) or (fold and same(k))]
+                if any((a.casefold() if fold else a) == want for a in aliases)
+                or (fold and k.casefold() == want)]
         if len(hits) == 1:
             return hits[0]
         if len(hits) > 1:

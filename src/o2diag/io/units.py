@@ -45,7 +45,7 @@ _SPELLINGS = {
     # as loggers write them in headers: MHD "(*C)", "(*)" for degrees, DS1 "(Grad KW)",
     # "(% PED)", "(%DK)", "(raw)", ME7Logger "sec.ms" and "°KW"
     "*c": "degC", "*f": "degF", "*": "degree", "grad": "degree", "grad kw": "degree",
-    "°kw": "degree", "deg kw": "degree", "°crk": "degree", "grad c": "degC",
+    "°kw": "degree", "deg kw": "degree", "°crk": "degree",
     "% ped": "percent", "%ped": "percent", "%dk": "percent", "% dk": "percent",
     "raw": "", "dez": "", "bit": "", "sec.ms": "s", "secs": "s", "upm": "rpm",
     "/min": "rpm", "l/h": "l/hour", "g/min": "g/minute", "kg/min": "kg/minute",

@@ -90,6 +90,12 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                       "timed")
         elif rule == "transitions" and not analysis.transitions:
             reason = "no fuel cut-off in the trip: the sensor's answer cannot be timed"
+        elif rule == "transitions" and not any(np.isfinite(t.engine_speed)
+                                               and t.engine_speed > 0
+                                               for t in analysis.transitions):
+            reason = (f"{len(analysis.transitions)} fuel cut-off edges, but no engine_speed "
+                      "in the log: the answers cannot be compared with the healthy reference, "
+                      "which depends on engine speed")
         else:
             reason = ("too few windows to mature: " + ", ".join(
                 f"{w[2].evaluated} {'' if d == 'all' else _label(d) + ' '}of {need}"
