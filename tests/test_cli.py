@@ -56,13 +56,27 @@ def test_bad_options_one_line_exit_2_no_file(tmp_path, capsys, args, message):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("target", ["missing/dir/t.mf4", "t.xlsx", "."])
+@pytest.mark.parametrize("target", ["t.xlsx", "."])
 def test_unwritable_output(tmp_path, capsys, monkeypatch, target):
     monkeypatch.chdir(tmp_path)
     code = main(["simulate", "-o", target])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_output_folders_are_created_and_files_are_no_folders(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "m.o2m").mkdir()
+    for args in (["simulate", "-o", "afile/t.mf4"], ["train", "x.mf4", "-o", "afile/m.o2m"],
+                 ["inspect", "x.mf4", "--workdir", "afile"], ["train", "x.mf4", "-o", "m.o2m"]):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and ("afile" in err or "is a folder" in err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "m.o2m"]
+    assert main(["simulate", "--cycle", "nedc", "-o", "new/dir/t.csv"]) == 0
+    assert (tmp_path / "new" / "dir" / "t.csv").is_file()
 
 
 def test_help_exits_zero(capsys):

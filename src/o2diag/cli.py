@@ -40,25 +40,43 @@ def _emit_json(payload: Any) -> None:
     sys.stdout.write(json.dumps(payload, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
-def _check_output(path: Path) -> None:
-    """Fail before any work when ``path`` cannot be written."""
-    from o2diag.io import format_of
+def _check_output(path: Path, suffixes: tuple[str, ...] | None = None,
+                  what: str = "output") -> None:
+    """Fail before any work when ``path`` cannot be written; create its folder.
 
-    format_of(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ParameterError(f"{path}: cannot write, folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise ParameterError(f"{path}: cannot write, folder {parent} is not writable")
+    ``suffixes``: the endings the file may have (default: a recording's formats)."""
+    if suffixes is None:
+        from o2diag.io import format_of
+
+        format_of(path)
+    elif path.suffix.lower() not in suffixes:
+        raise ParameterError(f"{path}: {what} ends in {' or '.join(suffixes)}")
     if path.is_dir():
         raise ParameterError(f"{path}: is a folder, expected a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise ParameterError(f"{path}: cannot write, {parent} is a file, not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot create folder {parent} ({exc.strerror})"
+                             ) from None
+    if not os.access(parent, os.W_OK):
+        raise ParameterError(f"{path}: cannot write, folder {parent} is not writable")
 
 
 def _make_folders(*folders: Path | None) -> None:
     """Create the output folders that were given."""
     for folder in folders:
-        if folder is not None:
+        if folder is None:
+            continue
+        if folder.exists() and not folder.is_dir():
+            raise ParameterError(f"{folder}: is a file, expected a folder")
+        try:
             folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ParameterError(f"{folder}: cannot create the folder ({exc.strerror})"
+                                 ) from None
 
 
 _STATE = {"quiet": False}
@@ -312,11 +330,7 @@ def train(
     """Train the NARX model of the healthy sensor (default: the thesis's Model 28)."""
     from o2diag.pipeline import train_model
 
-    if output_model.suffix != ".o2m":
-        raise ParameterError(f"{output_model}: a model file ends in .o2m")
-    parent = output_model.parent if str(output_model.parent) else Path(".")
-    if not parent.is_dir():
-        raise ParameterError(f"{output_model}: cannot write, folder {parent} does not exist")
+    _check_output(output_model, (".o2m",), "a model file")
     try:
         layers = tuple(int(v) for v in hidden.split(",") if v.strip())
     except ValueError:
@@ -452,8 +466,8 @@ def calibrate(
     from o2diag.monitoring import calibrate_model
 
     _parallel(workers, scheduler)
-    if output is not None and output.suffix != ".o2m":
-        raise ParameterError(f"{output}: a model file ends in .o2m")
+    if output is not None:
+        _check_output(output, (".o2m",), "a model file")
     _make_folders(workdir)
     config = MonitorConfig(false_alarm=false_alarm)
     result = calibrate_model(model, healthy, faulty or [], output, channels, config,
@@ -624,11 +638,7 @@ def report(
     results, model card, calibration, residuals, decision planes, trips, evaluation."""
     from o2diag.report.html import build_report
 
-    if output.suffix.lower() not in (".html", ".htm"):
-        raise ParameterError(f"{output}: the report is an .html file")
-    parent = output.parent if str(output.parent) else Path(".")
-    if not parent.is_dir():
-        raise ParameterError(f"{output}: cannot write, folder {parent} does not exist")
+    _check_output(output, (".html", ".htm"), "the report")
     with _status("building the report (re-analysing the trips shown)", json_out):
         path = build_report(workdir, output, model, channels)
     if json_out:
