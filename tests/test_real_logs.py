@@ -318,11 +318,21 @@ def test_bmw_log_train_calibrate_diagnose(shared_dir, tmp_path):
                            "--json"])
     assert code == 0, err
     assert json.loads(out)["trips"]["healthy"] == 5
-    code, out, err = _run(["diagnose", cal, log, "--json"])  # the trip rule is remembered
-    assert code == 0, err
+    work = tmp_path / "work"
+    code, out, err = _run(["diagnose", cal, log, "--json", "--workdir", str(work)])
+    assert code == 0, err  # the trip rule is remembered
     verdicts = [json.loads(line) for line in out.splitlines()]
     assert len(verdicts) == 5 and all(v["transitions"]["fuel_cut_source"] == "lambda_setpoint"
                                       for v in verdicts)
+    # the report shows what diagnose decided, per trip, with the log found where it lies
+    code, _, err = _run(["report", str(work), "-o", str(work / "r.html"), "--model", cal])
+    assert code == 0, err
+    page = (work / "r.html").read_text(encoding="utf-8")
+    summary = page[page.index("Summary: diagnosed trips"):page.index("<h2 id='data'>")]
+    assert "5 trip(s) from 1 file(s)" in summary
+    for v in verdicts:
+        assert f"{v['name']}</td>" in summary and v["verdict"] in summary
+    assert page.count("trip 5: λ, λ̂") == 2  # its timeline (alt text and caption)
 
 
 # --- one line, exit 2, in text and JSON mode ------------------------------------------------

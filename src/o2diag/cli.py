@@ -535,8 +535,11 @@ def diagnose(
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
                              _bar("diagnosing", json_out), plots, trip_pause, trip_length)
     lines = [json.dumps(r, sort_keys=True, allow_nan=False) for r in results]
-    if workdir is not None:
-        write_text(workdir / "diagnosis.ndjson", "\n".join(lines) + "\n")
+    if workdir is not None:  # the logs' paths relative to the workdir, for the report
+        rel = [{**r, "path": os.path.relpath(Path(r["path"]).resolve(), workdir.resolve())}
+               for r in results]
+        write_text(workdir / "diagnosis.ndjson",
+                   "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rel))
     if json_out:
         sys.stdout.write("\n".join(lines) + "\n")
         return

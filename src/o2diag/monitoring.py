@@ -270,9 +270,12 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     stored = (meta.get("enable") or {}).get("trips") or {}
     trips = _trip_rule(cmap, trip_pause if trip_pause is not None else stored.get("pause_s"),
                        trip_length if trip_length is not None else stored.get("length_s"))
-    analyses = _flatten(_analyse_files(files, model, meta, cal.config, cmap, workers,
-                                       scheduler, progress, trips))
-    out = [diagnose(a, cal, rule) for a in analyses]
+    per_file = _analyse_files(files, model, meta, cal.config, cmap, workers, scheduler,
+                              progress, trips)
+    analyses = _flatten(per_file)
+    paths = [str(f) for f, trips_ in zip(files, per_file, strict=True) for _ in trips_]
+    out = [{**diagnose(a, cal, rule), "path": p}
+           for a, p in zip(analyses, paths, strict=True)]
     codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
                           [d["verdict"] for d in out])
     for d, code in zip(out, codes, strict=True):

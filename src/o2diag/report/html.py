@@ -238,22 +238,53 @@ def _trip_files(workdir: Path) -> list[tuple[Path, str]]:
 
         return [(p, lab.fault or ("aged" if lab.aged else "healthy"))
                 for p, lab in read_labels(labels) if p.is_file()]
+    out: list[tuple[Path, str]] = []
+    for d in _diagnoses(workdir):
+        path = workdir / str(d.get("path") or d["file"])  # relative to the workdir
+        if path.is_file() and all(path != p for p, _ in out):
+            out.append((path, "unlabelled"))
+    return out
+
+
+def _diagnoses(workdir: Path) -> list[dict[str, Any]]:
+    """What ``o2diag diagnose --workdir`` decided, one entry per trip."""
     diag = workdir / "diagnosis.ndjson"
-    if diag.is_file():
-        out = []
-        for line in diag.read_text(encoding="utf-8").splitlines():
-            if line.strip():
-                name = json.loads(line)["file"]
-                if (workdir / name).is_file():
-                    out.append((workdir / name, "unlabelled"))
-        return out
-    return []
+    if not diag.is_file():
+        return []
+    try:
+        return [json.loads(line) for line in diag.read_text(encoding="utf-8").splitlines()
+                if line.strip()]
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(f"{diag}: not a readable result file ({exc})") from None
+
+
+def _summary(workdir: Path) -> str:
+    """The verdicts as ``diagnose`` gave them (never recomputed), first in the report."""
+    diagnoses = _diagnoses(workdir)
+    out = _h2("Summary: diagnosed trips")
+    if not diagnoses:
+        return out + _missing("diagnosis.ndjson", "o2diag diagnose MODEL TRIP... --workdir "
+                                                  "WORKDIR")
+    counts: dict[str, int] = {}
+    for d in diagnoses:
+        counts[d["verdict"]] = counts.get(d["verdict"], 0) + 1
+    out += ("<p>" + f"{len(diagnoses)} trip(s) from "
+            f"{len({d['file'] for d in diagnoses})} file(s): "
+            + ", ".join(f"{n} {v}" for v, n in sorted(counts.items())) + ".</p>")
+    rows = []
+    for d in diagnoses:
+        codes = ",".join(d.get("dtc", {}).get("codes", []))
+        rows.append((d.get("name", d["file"]), d.get("trip_start_s"), d["verdict"],
+                     d.get("pattern"), d.get("rule"), codes or None, d["reason"]))
+    return out + _table(["trip", "start [s]", "verdict", "pattern", "rule", "DTC", "reason"],
+                        rows, left=7)
 
 
 def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
                       tmp: Path, channel_map: Any) -> str:
-    from o2diag.io.channelmap import stored_channel_map
+    from o2diag.io.channelmap import as_channel_map, stored_channel_map
     from o2diag.monitor.analysis import analyse_file
+    from o2diag.prep.trips import TripRule
     from o2diag.monitor.diagnose import diagnose
     from o2diag.report.monitor_figures import (
         plot_decision_plane,
@@ -267,8 +298,11 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
         return _missing("trips to show", "o2diag diagnose MODEL TRIP... --workdir WORKDIR")
     if channel_map is None:
         channel_map = stored_channel_map(meta.get("channel_map"))
+    stored = (meta.get("enable") or {}).get("trips") or {}
+    rule = TripRule.from_map(as_channel_map(channel_map), stored.get("pause_s"),
+                             stored.get("length_s"))
     labelled = [(a, lab) for p, lab in trips
-                for a in analyse_file(p, model, meta, cal.config, channel_map)]
+                for a in analyse_file(p, model, meta, cal.config, channel_map, trips=rule)]
     analyses = [a for a, _ in labelled]
     diagnoses = [diagnose(a, cal) for a in analyses]
     cls = ["healthy" if lab in ("healthy", "aged", "unlabelled") else "faulty"
@@ -341,7 +375,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
     model_file = Path(model_path) if model_path else workdir / "model.o2m"
     parts = [f"<h1>o2diag report: {_esc(workdir.name)}</h1>",
              f"<p class='note'>o2diag {__version__}; results of the workdir "
-             f"{_esc(workdir.name)}.</p>"]
+             f"{_esc(workdir.name)}.</p>", _summary(workdir)]
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         model = meta = doc = cal = None

@@ -232,7 +232,11 @@ def plot_trip_timeline(analysis: TripAnalysis, diagnosis: Mapping[str, Any],
                     edgecolors=["C3" if f else "0.4" for f in fail])
     ax3.set_ylabel("k̂ (filled), 1 + ΔT̂/0.1 s (open)", fontsize=8)
     ax3.set_xlabel("time [s]")
-    ax3.legend(fontsize=7, loc="upper right")
+    if windows:
+        ax3.legend(fontsize=7, loc="upper right")
+    else:
+        ax3.text(0.5, 0.5, "no evaluated fuel cut-off answer", transform=ax3.transAxes,
+                 ha="center", va="center", fontsize=8, color="0.4")
     verdict = diagnosis["verdict"] + (f", {diagnosis['pattern']}" if diagnosis.get("pattern")
                                       else "")
     ax1.set_title(f"{analysis.name}: {verdict} (red: failing answers)", fontsize=10)
