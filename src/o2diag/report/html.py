@@ -284,8 +284,8 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
                       tmp: Path, channel_map: Any) -> str:
     from o2diag.io.channelmap import as_channel_map, stored_channel_map
     from o2diag.monitor.analysis import analyse_file
-    from o2diag.prep.trips import TripRule
     from o2diag.monitor.diagnose import diagnose
+    from o2diag.prep.trips import TripRule
     from o2diag.report.monitor_figures import (
         plot_decision_plane,
         plot_residual_distributions,
@@ -299,10 +299,10 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
     if channel_map is None:
         channel_map = stored_channel_map(meta.get("channel_map"))
     stored = (meta.get("enable") or {}).get("trips") or {}
-    rule = TripRule.from_map(as_channel_map(channel_map), stored.get("pause_s"),
-                             stored.get("length_s"))
+    split = TripRule.from_map(as_channel_map(channel_map), stored.get("pause_s"),
+                              stored.get("length_s"))
     labelled = [(a, lab) for p, lab in trips
-                for a in analyse_file(p, model, meta, cal.config, channel_map, trips=rule)]
+                for a in analyse_file(p, model, meta, cal.config, channel_map, trips=split)]
     analyses = [a for a, _ in labelled]
     diagnoses = [diagnose(a, cal) for a in analyses]
     cls = ["healthy" if lab in ("healthy", "aged", "unlabelled") else "faulty"
