@@ -22,6 +22,10 @@ def _pinned(fn: Callable[..., Any], item: Any, *shared: Any) -> Any:
         return fn(item, *shared)
 
 
+#: How long a client waits for a dask scheduler before giving up [s].
+SCHEDULER_TIMEOUT = 10.0
+
+
 def map_tasks(fn: Callable[..., Any], items: Sequence[Any], shared: tuple[Any, ...] = (),
               workers: int | None = None, scheduler: str | None = None,
               progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None) -> list[Any]:
@@ -53,7 +57,15 @@ def map_tasks(fn: Callable[..., Any], items: Sequence[Any], shared: tuple[Any, .
             raise ParameterError(f"workers = {workers} must be ≥ 1")
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=":0")  # any free port, no clash
-    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        client = Client(cluster if cluster is not None else scheduler,
+                        timeout=SCHEDULER_TIMEOUT)
+    except (OSError, TimeoutError, ValueError) as exc:  # unreachable or malformed address
+        if cluster is not None:
+            cluster.close()
+        raise ParameterError(f"cannot reach the dask scheduler {scheduler or 'started here'} "
+                             f"within {SCHEDULER_TIMEOUT:g} s ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:200]})") from None
     try:
         data = [client.scatter(s, broadcast=True) for s in shared]
         futures = [client.submit(_pinned, fn, item, *data, pure=False) for item in items]

@@ -82,15 +82,29 @@ def _make_folders(*folders: Path | None) -> None:
 _STATE = {"quiet": False}
 
 
+def _version(value: bool) -> None:
+    if value:
+        from o2diag import __version__
+
+        typer.echo(f"o2diag {__version__}")
+        raise typer.Exit(0)
+
+
 @app.callback()
 def _options(
     verbose: Annotated[int, typer.Option("-v", "--verbose", count=True,
                                          help="Log the stages' steps (-vv: debug).")] = 0,
     quiet: Annotated[bool, typer.Option("-q", "--quiet", help="Errors only: no progress "
                                                               "bars, no notes.")] = False,
+    version: Annotated[bool, typer.Option("--version", is_eager=True, callback=_version,
+                                          help="Print the version and exit.")] = False,
+    allow_truncated: Annotated[bool, typer.Option(
+        "--allow-truncated", help="Read text logs cut off mid-row up to their last whole row "
+                                  "(refused otherwise).")] = False,
 ) -> None:
     """Model-based diagnosis of wideband exhaust oxygen sensors (UEGO) for OBD."""
     import logging
+
 
     level = (logging.ERROR if quiet else logging.DEBUG if verbose >= 2
              else logging.INFO if verbose == 1 else logging.WARNING)
@@ -103,6 +117,10 @@ def _options(
     os.environ.setdefault("DASK_LOGGING__DISTRIBUTED",
                           "debug" if verbose >= 2 else "error" if quiet else "warning")
     _STATE["quiet"] = quiet
+    if allow_truncated:  # the readers (and dask workers started later) see it
+        from o2diag.io.raw import ALLOW_TRUNCATED_ENV
+
+        os.environ[ALLOW_TRUNCATED_ENV] = "1"
 
 
 def _progress(items: Sequence[T], label: str, quiet: bool) -> Iterable[T]:
@@ -171,6 +189,8 @@ def simulate(
     disturbance: Annotated[float, typer.Option(
         help="Amplitude of a narrow-band disturbance on λ [-] (0 = off).")] = 0.0,
     disturbance_frequency: Annotated[float, typer.Option(help="[Hz]")] = 2.45,
+    workdir: Annotated[Path | None, typer.Option(help="Also write simulation.json (the trip's "
+                                                      "summary) here.")] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Simulate one trip of the car with a healthy or faulty sensor and write it."""
@@ -182,6 +202,7 @@ def simulate(
     from o2diag.sim.summary import summarize_trip
 
     _check_output(output)
+    _make_folders(workdir)
     flt = parse_fault(fault) if fault else None
     if flt is not None and fault_onset:
         flt = Fault(flt.pattern, flt.severity, fault_onset)
@@ -204,6 +225,11 @@ def simulate(
               "fault": recording.metadata["fault"], "raster": raster,
               "samples": recording.n_samples, "channels": len(recording.channels),
               "summary": summary}
+    if workdir is not None:
+        from o2diag._files import write_json
+
+        write_json(workdir / "simulation.json", {"kind": "simulation", "version": 1,
+                                                 **result, "file": output.name})
     if json_out:
         _emit_json(result)
     else:
@@ -318,13 +344,17 @@ def train(
     hidden: Annotated[str, typer.Option(help="Neurons per hidden layer, e.g. 8,8.")] = "8,8",
     trainer: Annotated[str, typer.Option(help="lm, br, scg or gdx.")] = "lm",
     restarts: Annotated[int, typer.Option(help="Initialisations tried.")] = 1,
-    epochs: Annotated[int, typer.Option(help="Largest number of epochs.")] = 1000,
+    epochs: Annotated[int, typer.Option(help="Largest number of epochs (1000: MATLAB "
+                                             "trainlm's default; validation stops most "
+                                             "runs far earlier).")] = 1000,
     raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
     seed: Annotated[int, typer.Option(help="Seed of the initial weights.")] = 0,
     closed_loop: Annotated[bool, typer.Option(help="Fine-tune on the closed-loop simulation "
                                                    "error after the open-loop training.")]
     = False,
     plots: Annotated[Path | None, typer.Option(help="Folder for Figs 4.18–4.20.")] = None,
+    workdir: Annotated[Path | None, typer.Option(help="Also write training.json here.")]
+    = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Train the NARX model of the healthy sensor (default: the thesis's Model 28)."""
@@ -336,12 +366,16 @@ def train(
     except ValueError:
         raise ParameterError(f"--hidden {hidden!r} must read like 8,8") from None
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
-    _make_folders(plots)
+    _make_folders(plots, workdir)
     with _status(f"training the NARX ({trainer}, up to {epochs} epochs)", json_out):
         result = train_model(files, output_model, channels, raster, names, delays=delays,
                              hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
                              random_state=seed, training="closed" if closed_loop else "open",
                              plots=plots)
+    if workdir is not None:
+        from o2diag._files import write_json
+
+        write_json(workdir / "training.json", result)
     if json_out:
         _emit_json(result)
         return
@@ -354,6 +388,8 @@ def train(
                f"{result['stop']} after {result['epochs']} epochs")
     for note in result["notes"]:
         typer.echo(f"note: {note}")
+    for warning in result["warnings"]:
+        typer.echo(f"warning: {warning}")
 
 
 @app.command()
@@ -365,7 +401,9 @@ def sweep(
     channels: Annotated[Path | None, typer.Option("--channels",
                                                   help="TOML channel map.")] = None,
     inputs: Annotated[str | None, typer.Option(help="Comma-separated inputs.")] = None,
-    epochs: Annotated[int, typer.Option(help="Epoch cap for every trainer.")] = 200,
+    epochs: Annotated[int, typer.Option(help="Epoch cap for every trainer (200 keeps the "
+                                             "29-row search within minutes; BR, which never "
+                                             "stops early, would run 1000).")] = 200,
     workers: Annotated[int | None, typer.Option(help="Start a local dask cluster.")] = None,
     scheduler: Annotated[str | None, typer.Option(help="Address of a dask scheduler.")]
     = None,
@@ -500,6 +538,8 @@ def calibrate(
             typer.echo(f"  {rule_name}: J_mu {v['J_mu']:.4f}, J_sigma {v['J_sigma']:.4f}")
     for note in result["notes"]:
         typer.echo(f"note: {note}")
+    for warning in result["warnings"]:
+        typer.echo(f"warning: {warning}")
     for rule_name, ho in result["held_out"].items():
         r = ho["false_alarm_trips"]
         typer.echo(f"  held-out healthy trips, rule {rule_name}: {r['count']} false alarms in "
@@ -570,6 +610,9 @@ def diagnose(
                                              r["pattern"] or "-", conf, *cells, dtc or "-",
                                              r["reason"])))
     console.print(table)
+    for r in results:
+        for warning in r.get("warnings", []):
+            typer.echo(f"warning: {r['name']}: {warning}")
 
 
 def _print_diagnosis_block(r: dict[str, Any]) -> None:
@@ -588,6 +631,8 @@ def _print_diagnosis_block(r: dict[str, Any]) -> None:
     typer.echo(f"  reason: {r['reason']}")
     for note in r["notes"]:
         typer.echo(f"  note: {note}")
+    for warning in r.get("warnings", []):
+        typer.echo(f"  warning: {warning}")
 
 
 @app.command()
@@ -834,11 +879,28 @@ def _one_line(what: object) -> str:
     return " ".join(str(what).split()) or type(what).__name__
 
 
+_GLOBAL_FLAGS = ("-q", "--quiet", "-v", "-vv", "-vvv", "--verbose", "--allow-truncated")
+
+
+def _hoist_global_flags(args: list[str]) -> list[str]:
+    """``-v`` / ``-q`` anywhere on the line, as if given before the command."""
+    flags = [a for a in args if a in _GLOBAL_FLAGS]
+    rest = [a for a in args if a not in _GLOBAL_FLAGS]
+    return flags + rest
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``o2diag`` console script; returns the exit code."""
     command: Any = typer.main.get_command(app)
+    args = list(argv) if argv is not None else sys.argv[1:]
+    if not args:  # bare o2diag: the help, not an error
+        import click
+
+        with click.Context(command, info_name="o2diag") as ctx:
+            sys.stdout.write(_ANSI.sub("", command.get_help(ctx)) + "\n")
+        return 0
     try:
-        command.main(args=list(argv) if argv is not None else None, prog_name="o2diag",
+        command.main(args=_hoist_global_flags(args), prog_name="o2diag",
                      standalone_mode=False)
     except typer.Exit as exc:
         return int(exc.exit_code)

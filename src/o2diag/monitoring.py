@@ -34,9 +34,22 @@ from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses
 from o2diag.prep.trips import TripRule
 
-__all__ = ["TRIP_MIX", "calibrate_fleet", "calibrate_model", "diagnose_files", "evaluate_fleet",
-           "evaluate_labels", "evaluate_simulated", "load_calibrated", "read_labels",
-           "resolve_channel_map", "simulate_spec", "simulated_specs"]
+__all__ = [
+    "TRIP_MIX",
+    "calibrate_fleet",
+    "calibrate_model",
+    "calibration_warnings",
+    "diagnose_files",
+    "evaluate_fleet",
+    "evaluate_labels",
+    "evaluate_simulated",
+    "load_calibrated",
+    "read_labels",
+    "resolve_channel_map",
+    "simulate_spec",
+    "simulated_specs",
+    "trip_warnings",
+]
 
 Progress = Callable[[Iterable[Any]], Iterable[Any]]
 
@@ -215,8 +228,10 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
         else:
             raise ParameterError(f"rule {config.rule} cannot be calibrated on these "
                                  f"{len(good)} healthy trips: {why}")
+    warnings = calibration_warnings(cal, len(good))
     meta = dict(meta)
     meta["monitor"] = cal.to_dict()
+    meta["calibration_warnings"] = warnings
     meta["enable"] = {"rule": config.rule, "config": config.to_dict(),
                       "trips": trips.to_dict()}
     meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
@@ -232,7 +247,76 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
             "data": cal.data, "trips": {"healthy": len(good), "faulty": len(bad),
                                         "files": len(healthy) + len(faulty),
                                         "rule": trips.to_dict()},
-            "notes": notes}
+            "notes": notes, "warnings": warnings}
+
+
+#: A residual threshold wider than this lets most faults pass (λ is held within a few
+#: per cent of its set point; a must-detect fault moves it by about as much) [-].
+WIDE_RESIDUAL_THRESHOLD = 0.05
+#: Fewer healthy trips than this bound the per-trip false-alarm rate only loosely.
+FEW_TRIPS = 10
+
+
+def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
+    """What is weak in a calibration: thresholds that cannot find a must-detect fault or
+    that hardly any fault crosses, and too few trips to show the false-alarm rate.
+
+    Parameters
+    ----------
+    cal : Calibration
+        The calibration.
+    n_healthy : int
+        Healthy trips it was made on.
+    """
+    out = []
+    cfg = cal.config
+    values = cal.thresholds["transitions"]["values"]
+    for d, v in (values or {}).items():
+        if v["extra_delay_s"] >= cfg.must_detect_delay:
+            out.append(f"transitions, {d.replace('_', '-')}: the extra-dead-time threshold "
+                       f"{v['extra_delay_s']:.3f} s is at or above the must-detect ΔT "
+                       f"{cfg.must_detect_delay:g} s: a must-detect delay can pass")
+        if v["tau_factor"] >= cfg.must_detect_factor:
+            out.append(f"transitions, {d.replace('_', '-')}: the time-constant threshold "
+                       f"{v['tau_factor']:.2f} is at or above the must-detect k "
+                       f"{cfg.must_detect_factor:g}: a must-detect slow sensor can pass")
+    for rule in ("thesis", "residual_events"):
+        v = cal.thresholds[rule]["values"]
+        if v["J_mu"] is not None and max(v["J_mu"], v["J_sigma"]) > WIDE_RESIDUAL_THRESHOLD:
+            out.append(f"{rule}: J_mu {v['J_mu']:.3f} / J_sigma {v['J_sigma']:.3f} λ are wider "
+                       f"than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on these "
+                       "trips is that large, and few faults will cross them")
+    if n_healthy < FEW_TRIPS:
+        out.append(f"{n_healthy} healthy trips: 0 false alarms in {n_healthy} bounds the "
+                   f"per-trip rate only at ≈ {min(1.0, 3 / n_healthy):.2f} (95 %); "
+                   "calibrate on more trips for a rate you can defend")
+    return out
+
+
+def trip_warnings(diagnosis: dict[str, Any], cal: Calibration) -> list[str]:
+    """What makes one trip's verdict weak: a decision on the least evidence the maturation
+    allows, much of the trip outside the training data.
+
+    Parameters
+    ----------
+    diagnosis : dict
+        As :func:`o2diag.monitor.diagnose.diagnose` made it.
+    cal : Calibration
+        The calibration it was judged with.
+    """
+    out = []
+    need = cal.config.maturation_last
+    if diagnosis["verdict"] == "ok":
+        states = [e for e in diagnosis["directions"].values() if e.get("state") == "pass"]
+        if diagnosis["rule"] == "transitions" and any(e["n"] <= need for e in states):
+            out.append(f"judged on the least evidence the maturation allows ({need} "
+                       "answers in a direction)")
+        if diagnosis["rule"] != "transitions" and diagnosis["windows_evaluated"] <= 2 * need:
+            out.append(f"judged on {diagnosis['windows_evaluated']} windows only")
+    if diagnosis["outside_training_range"] > 0.25:
+        out.append(f"{100 * diagnosis['outside_training_range']:.0f} % of the trip lies "
+                   "outside the training data's ranges")
+    return out
 
 
 def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
@@ -278,9 +362,15 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
            for a, p in zip(analyses, paths, strict=True)]
     codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
                           [d["verdict"] for d in out])
-    for d, code in zip(out, codes, strict=True):
+    loggers = list(meta.get("loggers") or [])
+    for a, d, code in zip(analyses, out, codes, strict=True):
         d["dtc"] = code
         d["channel_map"] = map_note
+        d["warnings"] = trip_warnings(d, cal)
+        if loggers and a.logger and a.logger not in loggers:
+            d["notes"].append(f"logged with {a.logger}, the model was trained on logs of "
+                              f"{', '.join(loggers)}: a calibration belongs to one ECU "
+                              "software and logger setup")
     if plots is not None:
         from o2diag.report.monitor_figures import plot_transition_plane, plot_trip_timeline
 

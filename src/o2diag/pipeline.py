@@ -436,6 +436,9 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
     return result
 
 
+#: A closed-loop fit on the training data below this is reported as weak [%].
+WEAK_FIT_PERCENT = 50.0
+
 #: The thesis's NARX inputs (DESIGN.md §2.2).
 MODEL28_INPUTS = ("air_mass", "fuel_mass", "maf", "rail_pressure", "lambda_controller")
 
@@ -566,11 +569,17 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     metadata = {
         "raster": raster, "resampling": "zero-phase anti-aliased, linear interpolation",
         "channel_map": store_channel_map(cmap),
+        "loggers": sorted({str(r.metadata["logger"]) for r in recs
+                           if r.metadata.get("logger")}),
         "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
         "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
         "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
                           "excluded": "fuel cut-off, sensor not ready"},
         "enable": None, "thresholds": None, "notes": notes,
+        "warnings": ([f"the closed-loop fit on the training data is {fit_sim:.0f} % (below "
+                      f"{WEAK_FIT_PERCENT:g} %): λ̂ hardly follows λ in free run, so the "
+                      "residual rules (thesis, residual_events) will judge weakly"]
+                     if not fit_sim >= WEAK_FIT_PERCENT else []),
     }
     save(model, output_path, metadata)
     return {"kind": "training", "version": 1,
@@ -580,7 +589,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "delays": delays, "hidden": list(hidden), "trainer": trainer,
             "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "stop": model.history_.stop, "epochs": len(model.history_.train),
-            "notes": notes}
+            "notes": notes, "warnings": metadata["warnings"]}
 
 
 def load_grid(spec: str) -> list[Any]:

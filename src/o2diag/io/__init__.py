@@ -32,6 +32,9 @@ _WRITABLE = ("mdf", "csv", "parquet")
 
 def format_of(path: str | os.PathLike[str]) -> str:
     """Format name of ``path`` from its extension; raises FileFormatError if unknown."""
+    if Path(path).is_dir():
+        raise FileFormatError(f"{path}: is a folder, expected a measurement file (give the "
+                              f"files in it, e.g. {Path(path) / '*.mf4'})")
     suffix = Path(path).suffix.lower()
     try:
         return FORMATS[suffix]

@@ -17,7 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from o2diag.exceptions import ChannelError, FileFormatError
-from o2diag.io.raw import RawChannel, RawLog, header_parts, match_channel
+from o2diag.io.raw import (
+    RawChannel,
+    RawLog,
+    drop_truncated_row,
+    header_parts,
+    match_channel,
+)
 
 __all__ = ["read_raw_csv", "read_raw_mdf", "read_raw_parquet"]
 
@@ -179,7 +185,7 @@ def _decode(raw_bytes: bytes) -> str:
 
 def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
                  decimal: str | None = None, time: str | None = None,
-                 time_unit: str | None = None) -> RawLog:
+                 time_unit: str | None = None, allow_truncated: bool | None = None) -> RawLog:
     """A CSV export: header row, optional unit row, delimiter and decimal mark detected.
 
     Logger layouts are recognised by their content: MHD (a byte-order mark, the logger's
@@ -202,6 +208,10 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
         t, timestamp, ... or the first one.
     time_unit : str, optional
         Unit of the time column where the file gives none (default s).
+    allow_truncated : bool, optional
+        A file cut off mid-row is read up to its last whole row (with a note) instead of
+        refused; default as ``o2diag --allow-truncated`` set it
+        (:func:`~o2diag.io.raw.drop_truncated_row`).
     """
     text = _decode(Path(path).read_bytes())
     lines = text.splitlines()
@@ -239,6 +249,7 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
         rows = rows[1:]
     if not rows:
         raise FileFormatError(f"{path}: no data rows")
+    rows = drop_truncated_row(rows, width, text, str(path), allow_truncated, log.notes)
     if layout.logger:
         log.notes.append(f"logger: {log.logger}")
     for j, name in enumerate(header):

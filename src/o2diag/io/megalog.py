@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from o2diag.exceptions import FileFormatError
-from o2diag.io.raw import RawChannel, RawLog
+from o2diag.io.raw import RawChannel, RawLog, drop_truncated_row
 
 __all__ = ["read_raw_mlg", "read_raw_msl"]
 
@@ -23,7 +23,7 @@ _MLG_TYPES = {0: "u1", 1: "i1", 2: ">u2", 3: ">i2", 4: ">u4", 5: ">i4", 6: ">i8"
               10: "u1", 11: ">u2", 12: ">u4"}
 
 
-def read_raw_msl(path: str | os.PathLike[str]) -> RawLog:
+def read_raw_msl(path: str | os.PathLike[str], allow_truncated: bool | None = None) -> RawLog:
     """A MegaLogViewer text log: info lines, a ``Time`` header, optional units, rows.
 
     Parameters
@@ -31,6 +31,9 @@ def read_raw_msl(path: str | os.PathLike[str]) -> RawLog:
     path : path-like
         The ``.msl`` file. ``MARK`` lines become markers; words in bit-field columns are
         missing values.
+    allow_truncated : bool, optional
+        Read a file cut off mid-row up to its last whole row instead of refusing it
+        (:func:`~o2diag.io.raw.drop_truncated_row`).
     """
     raw = Path(path).read_bytes()
     text = raw.decode("utf-8", errors="replace")
@@ -60,6 +63,8 @@ def read_raw_msl(path: str | os.PathLike[str]) -> RawLog:
             marks = [(max(i - 1, 0), m) for i, m in marks]
     if not rows:
         raise FileFormatError(f"{path}: no data rows after the header")
+    notes: list[str] = []
+    rows = drop_truncated_row(rows, width, text, str(path), allow_truncated, notes)
     matrix = np.full((len(rows), width), np.nan)
     for i, row in enumerate(rows):
         for j, cell in enumerate(row[:width]):
@@ -67,7 +72,7 @@ def read_raw_msl(path: str | os.PathLike[str]) -> RawLog:
                 matrix[i, j] = float(cell)
             except ValueError:
                 pass
-    log = RawLog(str(path), "msl")
+    log = RawLog(str(path), "msl", notes=notes)
     t = matrix[:, 0]
     good = np.isfinite(t)
     if not good.any():

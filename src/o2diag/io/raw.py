@@ -23,8 +23,8 @@ from o2diag.io.resample import resample_continuous, resample_hold
 from o2diag.io.units import convert, normalize_unit
 from o2diag.recording import Recording, Segment
 
-__all__ = ["RawChannel", "RawLog", "TimeReport", "build_recording", "check_time", "header_parts",
-           "match_channel"]
+__all__ = ["ALLOW_TRUNCATED_ENV", "RawChannel", "RawLog", "TimeReport", "build_recording",
+           "check_time", "drop_truncated_row", "header_parts", "match_channel"]
 
 FloatArray = NDArray[np.float64]
 
@@ -98,6 +98,47 @@ class RawLog:
 
 _DS1 = re.compile(r"^(?P<label>.*?)\((?P<alias>[^()]*)\)\s*\((?P<unit>[^()]*)\)\s*$")
 _UNIT = re.compile(r"^(?P<label>.*?)\s*\((?P<unit>[^()]*)\)\s*$")
+
+
+#: Set (to 1) by ``o2diag --allow-truncated``: text logs cut off mid-row are read up to the
+#: last whole row instead of refused. The readers' ``allow_truncated`` argument overrides it.
+ALLOW_TRUNCATED_ENV = "O2DIAG_ALLOW_TRUNCATED"
+
+
+def drop_truncated_row(rows: list[list[str]], width: int, text: str, path: str,
+                       allow: bool | None, notes: list[str]) -> list[list[str]]:
+    """Refuse, or drop with a note, a text log's last row when the file was cut off in it
+    (fewer cells than the header and no line end: a logger killed mid-write).
+
+    Parameters
+    ----------
+    rows : list of list of str
+        The data rows.
+    width : int
+        Cells of the header.
+    text : str
+        The whole file (to see whether it ends with a line end).
+    path : str
+        The file, for messages.
+    allow : bool or None
+        Keep the whole rows before it; None: as :data:`ALLOW_TRUNCATED_ENV` says.
+    notes : list of str
+        Where the note goes when the row is dropped.
+    """
+    import os
+
+    if not rows or len(rows[-1]) >= width or text.endswith(("\n", "\r")):
+        return rows
+    if allow is None:
+        allow = os.environ.get(ALLOW_TRUNCATED_ENV, "") not in ("", "0")
+    line = len(text.splitlines())  # the cut row is the file's last line
+    if not allow:
+        raise FileFormatError(f"{path}: cut off in the middle of line {line} ({len(rows[-1])} "
+                              f"of {width} cells, no line end); {len(rows) - 1} whole rows "
+                              "before it; give --allow-truncated to use them")
+    notes.append(f"cut off in the middle of line {line}: that row is left out, the "
+                 f"{len(rows) - 1} whole rows before it are kept")
+    return rows[:-1]
 
 
 def header_parts(name: str) -> tuple[tuple[str, ...], str | None]:

@@ -46,6 +46,7 @@ class TripAnalysis:
     trip_start, trip_stop : the trip's span in the file's time [s]
     fuel_cut_source : where the cut-off flag came from (``"flag"``, a fuel channel,
         ``"lambda_setpoint"``), None where the log shows no cut-off
+    logger : the logger and its version, where the log's header says
     """
 
     name: str
@@ -62,6 +63,7 @@ class TripAnalysis:
     trip_start: float | None = None
     trip_stop: float | None = None
     fuel_cut_source: str | None = "flag"
+    logger: str | None = None
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -154,7 +156,7 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         mixture_bias=bias, iumpr=iumpr_denominator(recording, iumpr),
         file=str(recording.metadata.get("file") or name), trip=int(trip.get("index", 1)),
         trip_start=trip.get("start"), trip_stop=trip.get("stop"),
-        fuel_cut_source=fuel_cut_source(fine))
+        fuel_cut_source=fuel_cut_source(fine), logger=recording.metadata.get("logger"))
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,

@@ -258,10 +258,18 @@ def _diagnoses(workdir: Path) -> list[dict[str, Any]]:
         raise FileFormatError(f"{diag}: not a readable result file ({exc})") from None
 
 
-def _summary(workdir: Path) -> str:
-    """The verdicts as ``diagnose`` gave them (never recomputed), first in the report."""
+def _summary(workdir: Path, meta: dict[str, Any] | None) -> str:
+    """The verdicts as ``diagnose`` gave them (never recomputed), and what is weak, first in
+    the report."""
     diagnoses = _diagnoses(workdir)
     out = _h2("Summary: diagnosed trips")
+    warnings = list((meta or {}).get("warnings") or [])
+    warnings += list((meta or {}).get("calibration_warnings") or [])
+    warnings += [f"{d.get('name', d['file'])}: {w}" for d in diagnoses
+                 for w in d.get("warnings", [])]
+    if warnings:
+        out += ("<div class='missing'><p>Warnings (results are weak where these say):</p><ul>"
+                + "".join(f"<li>{_esc(w)}</li>" for w in warnings) + "</ul></div>")
     if not diagnoses:
         return out + _missing("diagnosis.ndjson", "o2diag diagnose MODEL TRIP... --workdir "
                                                   "WORKDIR")
@@ -375,7 +383,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
     model_file = Path(model_path) if model_path else workdir / "model.o2m"
     parts = [f"<h1>o2diag report: {_esc(workdir.name)}</h1>",
              f"<p class='note'>o2diag {__version__}; results of the workdir "
-             f"{_esc(workdir.name)}.</p>", _summary(workdir)]
+             f"{_esc(workdir.name)}.</p>"]
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         model = meta = doc = cal = None
@@ -384,6 +392,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
             doc = model_document(model_file)
             if meta.get("monitor"):
                 cal = Calibration.from_dict(meta["monitor"])
+        parts.append(_summary(workdir, meta))
         # data overview
         parts.append(_h2("Data"))
         training = [workdir / f for f in (meta or {}).get("training_files", [])
