@@ -109,3 +109,50 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
     assert main(["train", str(data), "-o", str(tmp_path / "m.bin")]) == 2
     assert main(["train", str(data), "-o", str(model), "--hidden", "x"]) == 2
     assert main(["train", str(data), "-o", str(model), "--inputs", "air_mass,nope"]) == 2
+
+
+def test_version_bare_command_and_flags_anywhere(capsys, tmp_path):
+    from o2diag import __version__
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"o2diag {__version__}"
+    assert main([]) == 0
+    assert "Usage: o2diag" in capsys.readouterr().out
+    out = tmp_path / "t.csv"
+    assert main(["simulate", "--cycle", "nedc", "-o", str(out), "-q"]) == 0  # -q after it
+    capsys.readouterr()
+    assert main(["train", str(out), "--epochs", "1", "--delays", "2", "--hidden", "2", "-o",
+                 str(tmp_path / "m.o2m"), "-v"]) == 0                      # -v after it
+    assert "o2diag: INFO: training a NARX" in capsys.readouterr().err
+    assert main(["simulate", "--help"]) == 0
+    assert "[s]" in capsys.readouterr().out  # units in brackets survive the help's markup
+
+
+def test_truncated_text_logs_are_refused_unless_allowed(tmp_path, capsys, monkeypatch):
+    from o2diag.io.raw import ALLOW_TRUNCATED_ENV
+
+    monkeypatch.delenv(ALLOW_TRUNCATED_ENV, raising=False)
+    path = tmp_path / "cut.csv"
+    path.write_text("time,rpm,lam\n0,1000,1\n0.1,1000,1\n0.2,1000,1\n0.3,10")
+    assert main(["inspect", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cut off in the middle of line 5" in err
+    assert "3 whole rows" in err
+    assert main(["inspect", str(path), "--allow-truncated", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)[0]
+    assert report["samples"] == 3 and any("cut off" in n for n in report["notes"])
+    msl = tmp_path / "cut.msl"
+    msl.write_text('"speeduino"\nTime\tRPM\tAFR\ns\trpm\tAFR\n0\t900\t14.7\n0.1\t900\t14.7\n'
+                   "0.2\t9")
+    monkeypatch.delenv(ALLOW_TRUNCATED_ENV, raising=False)
+    assert main(["inspect", str(msl)]) == 2
+    assert "cut off in the middle" in capsys.readouterr().err
+
+
+def test_unreachable_scheduler_is_one_error(monkeypatch):
+    import o2diag._parallel
+    from o2diag.exceptions import ParameterError
+
+    monkeypatch.setattr(o2diag._parallel, "SCHEDULER_TIMEOUT", 1.0)
+    with pytest.raises(ParameterError, match="cannot reach the dask scheduler tcp://127.0.0.1:9"):
+        o2diag._parallel.map_tasks(abs, [1, -2], scheduler="tcp://127.0.0.1:9")

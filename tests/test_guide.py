@@ -1,0 +1,56 @@
+"""The user guide's walk-through on the shared real logs, run verbatim (its shell blocks of
+section 7) in a folder laid out like the repository beside ../shared: it must end with exit
+0, without a traceback, in reports that show every diagnosed trip and say what is weak."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GUIDE = ROOT / "docs" / "user_guide.md"
+
+
+def _walkthrough_blocks() -> list[str]:
+    text = GUIDE.read_text(encoding="utf-8")
+    section = text[text.index("## 7. Walk-through"):]
+    section = section[:section.index("\n## ", 5)]
+    return re.findall(r"```bash\n(.*?)```", section, flags=re.S)
+
+
+def test_the_guide_has_a_walkthrough():
+    blocks = _walkthrough_blocks()
+    assert len(blocks) == 2
+    assert all("o2diag report" in b and "o2diag diagnose" in b for b in blocks)
+
+
+@pytest.mark.parametrize("block", [0, 1], ids=["bmw_mhd", "mx5_speeduino"])
+def test_walkthrough_runs_verbatim(shared_dir, tmp_path, block):
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    (repo / "examples").symlink_to(ROOT / "examples")
+    (tmp_path / "shared").symlink_to(shared_dir)
+    script = _walkthrough_blocks()[block]
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
+                                 f"{os.environ.get('PATH', '')}", "COLUMNS": "80"}
+    run = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=repo, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "Traceback" not in run.stdout + run.stderr
+    workdir = repo / ("work" if block == 0 else "mx5")
+    verdicts = [json.loads(line) for line in
+                (workdir / "diagnosis.ndjson").read_text(encoding="utf-8").splitlines()]
+    assert len(verdicts) == (5 if block == 0 else 3)
+    page = (workdir / "report.html").read_text(encoding="utf-8")
+    summary = page[page.index("Summary: diagnosed trips"):page.index("<h2 id='data'>")]
+    for v in verdicts:
+        assert f"{v['name']}</td>" in summary
+    # both runs are weak (models fitted on one log, a handful of trips): the report says so
+    assert "Warnings (results are weak" in summary
+    assert "healthy trips: 0 false alarms in" in summary
