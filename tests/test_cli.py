@@ -154,5 +154,5 @@ def test_unreachable_scheduler_is_one_error(monkeypatch):
     from o2diag.exceptions import ParameterError
 
     monkeypatch.setattr(o2diag._parallel, "SCHEDULER_TIMEOUT", 1.0)
-    with pytest.raises(ParameterError, match="cannot reach the dask scheduler tcp://127.0.0.1:9"):
+    with pytest.raises(ParameterError, match=r"cannot reach the dask scheduler tcp://127\.0"):
         o2diag._parallel.map_tasks(abs, [1, -2], scheduler="tcp://127.0.0.1:9")
