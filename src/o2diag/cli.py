@@ -425,9 +425,8 @@ def sweep(
         _emit_json(result)
         return
     from rich.console import Console
-    from rich.table import Table
 
-    table = Table(title="NARX search (cf. thesis Table 4.8); closed-loop fit on the test "
+    table = _table("NARX search (cf. thesis Table 4.8); closed-loop fit on the test "
                         "blocks")
     for col in ("#", "R train", "R val", "R test", "MSE", "delay", "hidden", "LR", "trainer",
                 "sim fit %", "epochs", "s"):
@@ -439,6 +438,25 @@ def sweep(
                       r["trainer"], f"{r['closed_loop_fit_test']:.1f}", str(r["epochs"]),
                       f"{r['seconds']:.1f}")
     Console().print(table)
+
+
+def _table(title: str) -> Any:
+    """A rich table whose cells wrap rather than end in "…" on narrow terminals (piped
+    output, CI logs), and whose text is never read as markup (units in brackets stay)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    class _Folding(Table):
+        def add_column(self, header: Any = "", *args: Any,
+                       **kwargs: Any) -> None:
+            kwargs.setdefault("overflow", "fold")
+            super().add_column(escape(header), *args, **kwargs)
+
+        def add_row(self, *cells: Any, **kwargs: Any) -> None:
+            super().add_row(*(escape(c) if isinstance(c, str) else c for c in cells),
+                            **kwargs)
+
+    return _Folding(title=escape(title))
 
 
 def _bar(label: str, quiet: bool) -> Any:
@@ -567,35 +585,32 @@ def diagnose(
 
     A log that holds several drives gives one verdict per drive; the channel map stored in
     the model is used unless --channels is given."""
-    from o2diag._files import write_text
-    from o2diag.monitoring import diagnose_files
+    from o2diag.monitoring import diagnose_files, write_diagnoses
 
     _parallel(workers, scheduler)
     _make_folders(workdir, plots)
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
-                             _bar("diagnosing", json_out), plots, trip_pause, trip_length)
-    lines = [json.dumps(r, sort_keys=True, allow_nan=False) for r in results]
-    if workdir is not None:  # the logs' paths relative to the workdir, for the report
-        rel = [{**r, "path": os.path.relpath(Path(r["path"]).resolve(), workdir.resolve())}
-               for r in results]
-        write_text(workdir / "diagnosis.ndjson",
-                   "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rel))
+                             _bar("diagnosing", json_out), plots, trip_pause, trip_length,
+                             records=workdir / "trips" if workdir is not None else None)
+    # stdout is the same with or without --workdir; the workdir's copy names the records
+    lines = [json.dumps({k: v for k, v in r.items() if k != "record"}, sort_keys=True,
+                        allow_nan=False) for r in results]
+    if workdir is not None:
+        write_diagnoses(results, workdir)
     if json_out:
         sys.stdout.write("\n".join(lines) + "\n")
         return
     from rich.console import Console
-    from rich.markup import escape
-    from rich.table import Table
 
     console = Console()
     if console.width < 120:  # piped output, CI logs: a block per trip instead of a table
         for r in results:
             _print_diagnosis_block(r)
         return
-    table = Table(title="Diagnosis")
+    table = _table("Diagnosis")
     for col in ("trip", "start [s]", "verdict", "pattern", "conf.", "R→L ΔT [s] / k",
                 "L→R ΔT [s] / k", "DTC", "reason"):
-        table.add_column(escape(col))
+        table.add_column(col)
     for r in results:
         cells = []
         for d in ("rich_to_lean", "lean_to_rich"):
@@ -606,9 +621,8 @@ def diagnose(
         dtc = ",".join(r["dtc"]["codes"]) + (f" ({r['dtc']['status']})" if r["dtc"]["status"]
                                               else "")
         start = "-" if r["trip_start_s"] is None else f"{r['trip_start_s']:.0f}"
-        table.add_row(*(escape(c) for c in (r["name"], start, r["verdict"],
-                                             r["pattern"] or "-", conf, *cells, dtc or "-",
-                                             r["reason"])))
+        table.add_row(r["name"], start, r["verdict"], r["pattern"] or "-", conf, *cells,
+                      dtc or "-", r["reason"])
     console.print(table)
     for r in results:
         for warning in r.get("warnings", []):
@@ -664,6 +678,7 @@ def evaluate(
     else:
         assert simulate_n is not None
         result = evaluate_simulated(model, simulate_n, seed, workers, scheduler, bar)
+    result = {"kind": "evaluation", "version": 1, **result}
     if workdir is not None:
         write_json(workdir / "evaluation.json", result)
     if json_out:
@@ -704,10 +719,9 @@ def _fmt_rate(r: dict[str, Any]) -> str:
 
 def _print_evaluation(result: dict[str, Any]) -> None:
     from rich.console import Console
-    from rich.table import Table
 
     console = Console()
-    table = Table(title="Evaluation (count/n = rate, 95 % Clopper–Pearson interval)")
+    table = _table("Evaluation (count/n = rate, 95 % Clopper–Pearson interval)")
     table.add_column("measure")
     rules = list(result["rules"])
     for rule in rules:
@@ -731,7 +745,7 @@ def _print_evaluation(result: dict[str, Any]) -> None:
                     for r in result["rules"].values()))
     console.print(table)
     default = result["rules"][result["default_rule"]]
-    per = Table(title=f"Rule {result['default_rule']}: detection per pattern and severity")
+    per = _table(f"Rule {result['default_rule']}: detection per pattern and severity")
     for col in ("pattern", "severity", "detected (matured trips)", "not evaluated"):
         per.add_column(col)
     for p, rows_ in default["severity_curve"].items():
@@ -742,11 +756,10 @@ def _print_evaluation(result: dict[str, Any]) -> None:
 
 def _print_linear(result: dict[str, Any]) -> None:
     from rich.console import Console
-    from rich.table import Table
 
     rows = result["rows"]
     ranges = list(dict.fromkeys(r["range"] for r in rows))
-    table = Table(title=f"Fit % of {result['output']} on validation data: simulation "
+    table = _table(f"Fit % of {result['output']} on validation data: simulation "
                         "(one-step prediction) — cf. thesis Tables 4.2–4.7")
     table.add_column("inputs")
     table.add_column("model")
@@ -766,7 +779,6 @@ def _print_linear(result: dict[str, Any]) -> None:
 
 def _print_inspection(r: dict[str, Any]) -> None:
     from rich.console import Console
-    from rich.table import Table
 
     console = Console()
     rate = (f"logged at {r['source_rate_hz']:.1f} Hz (median), " if r["source_rate_hz"]
@@ -794,7 +806,7 @@ def _print_inspection(r: dict[str, Any]) -> None:
         console.print(f"  gap {g['start']:.2f} → {g['end']:.2f} s ({g['length']:.2f} s)")
     if len(r["gaps"]) > 10:
         console.print(f"  … {len(r['gaps']) - 10} more gaps")
-    table = Table(title="channels")
+    table = _table("channels")
     for col in ("channel", "unit", "min", "max", "mean", "source rate [Hz]", "NaN %"):
         table.add_column(col)
     for c in r["channels"]:
@@ -812,7 +824,7 @@ def _print_inspection(r: dict[str, Any]) -> None:
         console.print(f"  line {ln['frequency']:.3f} Hz, {ln['amplitude']:.3g}, "
                       f"{ln['prominence_db']:.1f} dB above the floor, {moving}")
     if r["pca"] is not None:
-        pca = Table(title="PCA on the correlation matrix (cf. thesis Table 4.1)")
+        pca = _table("PCA on the correlation matrix (cf. thesis Table 4.1)")
         rows = r["pca"]["table"]
         pca.add_column("input")
         for k in range(len(rows[0]) - 1):
@@ -827,10 +839,9 @@ def _print_inspection(r: dict[str, Any]) -> None:
 
 def _print_demo(result: dict[str, Any], workdir: Path) -> None:
     from rich.console import Console
-    from rich.table import Table
 
     console = Console()
-    trips = Table(title="Simulated trips")
+    trips = _table("Simulated trips")
     for col in ("file", "fault", "km", "λ ±3 % [%]", "fuel cuts", "idle air [mg]"):
         trips.add_column(col)
     for t in result["trips"]:
@@ -839,7 +850,7 @@ def _print_demo(result: dict[str, Any], workdir: Path) -> None:
                       f"{100 * (s['lambda_within_3pct'] or 0):.1f}", str(s["fuel_cuts"]),
                       "-" if s["idle_air_mass"] is None else f"{s['idle_air_mass']:.0f}")
     console.print(trips)
-    steps = Table(title="Forced fuel steps at 1500 rpm, 60 N·m: measured from λ")
+    steps = _table("Forced fuel steps at 1500 rpm, 60 N·m: measured from λ")
     for col in ("sensor", "delay L→R [s]", "delay R→L [s]", "τ L→R [s]", "τ R→L [s]"):
         steps.add_column(col)
     for row in result["step_tests"]:
@@ -855,7 +866,7 @@ def _print_demo(result: dict[str, Any], workdir: Path) -> None:
                       f"simulation fit on the whole range: "
                       + ", ".join(f"{k} {v:.1f} %" for k, v in result["linear_best_fit_all"]
                                   .items()))
-        res = Table(title="Closed-loop residual r = λ − λ̂ on each test trip (the monitor's "
+        res = _table("Closed-loop residual r = λ − λ̂ on each test trip (the monitor's "
                           "input)")
         for col in ("file", "sensor", "RMS", "std"):
             res.add_column(col)

@@ -8,7 +8,6 @@ Trips are analysed one per task (serially, or on dask.distributed with ``workers
 
 from __future__ import annotations
 
-import csv
 import logging
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
@@ -31,7 +30,8 @@ from o2diag.monitor.calibration import Calibration, calibrate
 from o2diag.monitor.config import RULES, MonitorConfig, window_samples
 from o2diag.monitor.decision import trouble_codes
 from o2diag.monitor.diagnose import diagnose
-from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses
+from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses, read_labels
+from o2diag.monitor.records import record_name, save_trip_record
 from o2diag.prep.trips import TripRule
 
 __all__ = [
@@ -323,8 +323,8 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                    channel_map: Any = None, rule: str | None = None,
                    workers: int | None = None, scheduler: str | None = None,
                    progress: Progress | None = None, plots: Path | None = None,
-                   trip_pause: float | None = None, trip_length: float | None = None
-                   ) -> list[dict[str, Any]]:
+                   trip_pause: float | None = None, trip_length: float | None = None,
+                   records: Path | None = None) -> list[dict[str, Any]]:
     """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
     order given (taken as consecutive driving cycles of one car).
 
@@ -346,6 +346,10 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         Folder for a timeline per trip and the plane of the fuel cut-off answers.
     trip_pause, trip_length : float, optional
         How logs split into trips [s]; default the calibration's, else the channel map's.
+    records : Path, optional
+        Folder for a record of each trip (:mod:`o2diag.monitor.records`: the residual trace,
+        the answers, the windows), named in each diagnosis under ``record``: what the report
+        draws.
     """
     model, meta, cal = load_calibrated(model_path)
     if rule is not None and rule not in RULES:
@@ -367,6 +371,9 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         d["dtc"] = code
         d["channel_map"] = map_note
         d["warnings"] = trip_warnings(d, cal)
+        if records is not None:
+            records.mkdir(parents=True, exist_ok=True)
+            d["record"] = save_trip_record(a, records / record_name(a)).name
         if loggers and a.logger and a.logger not in loggers:
             d["notes"].append(f"logged with {a.logger}, the model was trained on logs of "
                               f"{', '.join(loggers)}: a calibration belongs to one ECU "
@@ -386,44 +393,27 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     return out
 
 
-def read_labels(path: str | Path) -> list[tuple[Path, TripLabel]]:
-    """The trips of a ``labels.csv`` (DESIGN.md §4) with their truth.
+def write_diagnoses(results: Sequence[dict[str, Any]], workdir: Path) -> Path:
+    """``WORKDIR/diagnosis.ndjson``: one diagnosis per line, each log's path relative to the
+    workdir (no absolute paths in result files; the report finds the logs and records).
 
     Parameters
     ----------
-    path : path-like
-        Columns ``file`` (relative to the labels file), ``fault``, ``severity``, ``aged``,
-        ``onset_s`` (the last two optional).
+    results : sequence of dict
+        From :func:`diagnose_files`.
+    workdir : Path
+        The workdir.
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise FileFormatError(f"{path}: cannot read the labels ({exc})") from None
-    rows = list(csv.DictReader(text.splitlines()))
-    if not rows or "file" not in rows[0] or "fault" not in rows[0]:
-        raise FileFormatError(f"{path}: labels need the columns file and fault")
-    out = []
-    for i, row in enumerate(rows, start=2):
-        where = f"{path}: line {i}"
-        fault = (row.get("fault") or "").strip() or None
-        if fault is not None and fault not in FAULT_PATTERNS and fault not in NON_SENSOR:
-            raise FileFormatError(f"{where}: fault {fault!r} is not one of "
-                                  f"{', '.join(FAULT_PATTERNS + NON_SENSOR)}")
-        sev_text = (row.get("severity") or "").strip()
-        try:
-            severity = float(sev_text) if sev_text else None
-            onset = float((row.get("onset_s") or "").strip() or 0.0)
-        except ValueError:
-            raise FileFormatError(f"{where}: severity and onset_s must be numbers") from None
-        if fault in FAULT_PATTERNS and severity is None:
-            raise FileFormatError(f"{where}: fault {fault} needs a severity")
-        aged_text = (row.get("aged") or "").strip().lower()
-        if aged_text not in ("", "true", "false", "1", "0", "yes", "no"):
-            raise FileFormatError(f"{where}: aged {aged_text!r} must be true or false")
-        out.append((path.parent / row["file"].strip(),
-                    TripLabel(fault, severity, aged_text in ("true", "1", "yes"), onset)))
-    return out
+    import json
+    import os
+
+    from o2diag._files import write_text
+
+    lines = []
+    for r in results:
+        rel = os.path.relpath(Path(r["path"]).resolve(), workdir.resolve())
+        lines.append(json.dumps({**r, "path": rel}, sort_keys=True, allow_nan=False) + "\n")
+    return write_text(workdir / "diagnosis.ndjson", "".join(lines))
 
 
 def _evaluate(diagnoses_by_rule: dict[str, list[dict[str, Any]]], labels: list[TripLabel],

@@ -130,8 +130,8 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
     from o2diag.narx import load
 
     train_files = [workdir / t.file for t in plan if t.file.startswith("train_")]
-    steps = ["inspect", "linear", "train", "sweep", "residuals", "calibrate", "evaluate",
-             "report"]
+    steps = ["inspect", "linear", "train", "sweep", "residuals", "calibrate", "diagnose",
+             "evaluate", "report"]
     figures = workdir / "figures"
     figures.mkdir(exist_ok=True)
     out: dict[str, Any] = {}
@@ -177,6 +177,12 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
             out["residuals"] = rows
         elif step == "calibrate":
             out["calibration"] = _demo_calibration(workdir, seed)
+        elif step == "diagnose":  # what the report shows: the verdicts and the trip records
+            from o2diag.monitoring import diagnose_files, write_diagnoses
+
+            tests = [workdir / t.file for t in plan if not t.file.startswith("train_")]
+            write_diagnoses(diagnose_files(workdir / "model.o2m", tests,
+                                           records=workdir / "trips"), workdir)
         elif step == "evaluate":
             out["evaluation"] = _demo_evaluation(workdir, seed)
         else:
@@ -209,7 +215,8 @@ def _demo_calibration(workdir: Path, seed: int) -> dict[str, Any]:
     meta["enable"] = {"rule": cal.config.rule, "config": cal.config.to_dict()}
     meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
     save(model, workdir / "model.o2m", meta)
-    result = {"trips": [s["cycle"] for s in specs], "thresholds": cal.thresholds,
+    result = {"kind": "calibration", "version": 1,
+              "trips": [s["cycle"] for s in specs], "thresholds": cal.thresholds,
               "reference": cal.to_dict()["reference"], "held_out": cal.held_out}
     write_json(workdir / "calibration.json", result)
     return result
@@ -224,7 +231,7 @@ def _demo_evaluation(workdir: Path, seed: int) -> dict[str, Any]:
     fleet = evaluate_fleet(model, meta, cal, simulated_specs(DEMO_EVALUATION_TRIPS, seed + 2000,
                                                              n_aged=5, per_pattern=1,
                                                              non_sensor=1))
-    result = {"files": files, "fleet": fleet}
+    result = {"kind": "evaluation", "version": 1, "files": files, "fleet": fleet}
     write_json(workdir / "evaluation.json", result)
     return result
 
@@ -322,7 +329,8 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
         warnings.append(f"no fuel cut-off found (from {source})")
     made = set(rec.metadata.get("fallbacks", {})) | set(rec.metadata.get("derived", {}))
     for ch in channels:
-        if ch["min"] is not None and ch["min"] == ch["max"] and ch["name"] not in made:
+        if ch["name"] in _WATCHED and ch["min"] is not None and ch["min"] == ch["max"] \
+                and ch["name"] not in made:
             warnings.append(f"{ch['name']} is constant ({ch['min']:.4g}) while the engine runs")
     rates = [1.0 / r["median_step"] for r in checks.get("channels", {}).values()
              if r.get("median_step")]
@@ -428,13 +436,17 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
         for k, (inputs, (time, y, sims)) in enumerate(table.validation.items(), start=1):
             plot_best_fit(time, y, sims, plots / f"linear_best_fit_{k}.png",
                           f"{output} from {', '.join(inputs)}")
-    result = table.to_dict()
+    result = {"kind": "linear", "version": 1, **table.to_dict()}
     result["files"] = [Path(f).name for f in files]
     if workdir is not None:
         write_json(workdir / "linear.json", result)
         table.write_csv(workdir / "linear.csv")
     return result
 
+
+#: Channels whose being constant while the engine runs makes a log useless for the model.
+_WATCHED = ("engine_speed", "air_mass", "fuel_mass", "maf", "rail_pressure", "throttle",
+            "manifold_pressure", "lambda_controller", "lambda_sensor", "coolant_temperature")
 
 #: A closed-loop fit on the training data below this is reported as weak [%].
 WEAK_FIT_PERCENT = 50.0
@@ -687,7 +699,8 @@ def sweep_models(files: Sequence[str | Path], grid: str = "thesis", channel_map:
     us, ys, _ = training_data(recs, present, output, max(3.0, 3 * longest * raster))
     rows = run_sweep(us, ys, configs, epochs=epochs, workers=workers, scheduler=scheduler,
                      progress=progress)
-    result = {"files": [Path(f).name for f in files], "inputs": present, "epochs": epochs,
+    result = {"kind": "sweep", "version": 1,
+              "files": [Path(f).name for f in files], "inputs": present, "epochs": epochs,
               "rows": [asdict(r) for r in rows]}
     if workdir is not None:
         write_json(workdir / "sweep.json", result)

@@ -116,6 +116,7 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                      "data's ranges (inputs, λ or |dλ/dt|): no residual there")
     numerator = verdict in ("ok", "fault")
     return {
+        "kind": "diagnosis", "version": 1,
         "file": analysis.file or analysis.name, "trip": analysis.trip, "name": analysis.name,
         "trip_start_s": analysis.trip_start, "trip_end_s": analysis.trip_stop,
         "verdict": verdict, "pattern": pattern,

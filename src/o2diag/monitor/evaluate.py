@@ -9,18 +9,21 @@ when the fault starts (default 0).
 
 from __future__ import annotations
 
+import csv
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+from o2diag.exceptions import FileFormatError
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.stats import rate
 
-__all__ = ["NON_SENSOR", "TripLabel", "evaluate_diagnoses"]
+__all__ = ["NON_SENSOR", "TripLabel", "evaluate_diagnoses", "read_labels"]
 
 #: Non-sensor conditions an evaluation may contain: the sensor must not be blamed.
 NON_SENSOR = ("injector_drift", "maf_drift", "exhaust_leak")
@@ -178,3 +181,43 @@ def _reliability(detected: Sequence[tuple[dict[str, Any], TripLabel]]) -> list[d
                      "accuracy": rate(sum(d["pattern"] == lab.fault for d, lab in inside),
                                       len(inside))})
     return rows
+
+
+def read_labels(path: str | Path) -> list[tuple[Path, TripLabel]]:
+    """The trips of a ``labels.csv`` (DESIGN.md §4) with their truth.
+
+    Parameters
+    ----------
+    path : path-like
+        Columns ``file`` (relative to the labels file), ``fault``, ``severity``, ``aged``,
+        ``onset_s`` (the last two optional).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read the labels ({exc})") from None
+    rows = list(csv.DictReader(text.splitlines()))
+    if not rows or "file" not in rows[0] or "fault" not in rows[0]:
+        raise FileFormatError(f"{path}: labels need the columns file and fault")
+    out = []
+    for i, row in enumerate(rows, start=2):
+        where = f"{path}: line {i}"
+        fault = (row.get("fault") or "").strip() or None
+        if fault is not None and fault not in FAULT_PATTERNS and fault not in NON_SENSOR:
+            raise FileFormatError(f"{where}: fault {fault!r} is not one of "
+                                  f"{', '.join(FAULT_PATTERNS + NON_SENSOR)}")
+        sev_text = (row.get("severity") or "").strip()
+        try:
+            severity = float(sev_text) if sev_text else None
+            onset = float((row.get("onset_s") or "").strip() or 0.0)
+        except ValueError:
+            raise FileFormatError(f"{where}: severity and onset_s must be numbers") from None
+        if fault in FAULT_PATTERNS and severity is None:
+            raise FileFormatError(f"{where}: fault {fault} needs a severity")
+        aged_text = (row.get("aged") or "").strip().lower()
+        if aged_text not in ("", "true", "false", "1", "0", "yes", "no"):
+            raise FileFormatError(f"{where}: aged {aged_text!r} must be true or false")
+        out.append((path.parent / row["file"].strip(),
+                    TripLabel(fault, severity, aged_text in ("true", "1", "yes"), onset)))
+    return out

@@ -230,20 +230,15 @@ def _evaluation(ev: dict[str, Any], title: str) -> str:
     return out
 
 
-def _trip_files(workdir: Path) -> list[tuple[Path, str]]:
-    """The trips the report shows, with their truth where a labels file gives it."""
+def _truth(workdir: Path) -> dict[str, str]:
+    """The truth of each log a labels file names (by file name), where there is one."""
     labels = workdir / "labels.csv"
-    if labels.is_file():
-        from o2diag.monitoring import read_labels
+    if not labels.is_file():
+        return {}
+    from o2diag.monitor.evaluate import read_labels
 
-        return [(p, lab.fault or ("aged" if lab.aged else "healthy"))
-                for p, lab in read_labels(labels) if p.is_file()]
-    out: list[tuple[Path, str]] = []
-    for d in _diagnoses(workdir):
-        path = workdir / str(d.get("path") or d["file"])  # relative to the workdir
-        if path.is_file() and all(path != p for p, _ in out):
-            out.append((path, "unlabelled"))
-    return out
+    return {p.name: lab.fault or ("aged" if lab.aged else "healthy")
+            for p, lab in read_labels(labels)}
 
 
 def _diagnoses(workdir: Path) -> list[dict[str, Any]]:
@@ -288,12 +283,10 @@ def _summary(workdir: Path, meta: dict[str, Any] | None) -> str:
                         rows, left=7)
 
 
-def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
-                      tmp: Path, channel_map: Any) -> str:
-    from o2diag.io.channelmap import as_channel_map, stored_channel_map
-    from o2diag.monitor.analysis import analyse_file
-    from o2diag.monitor.diagnose import diagnose
-    from o2diag.prep.trips import TripRule
+def _monitor_sections(workdir: Path, cal: Any, tmp: Path) -> str:
+    """Residuals, decision planes and trips, drawn from the trip records ``diagnose --workdir``
+    wrote, with the verdicts it gave: nothing is analysed or decided again."""
+    from o2diag.monitor.records import load_trip_record
     from o2diag.report.monitor_figures import (
         plot_decision_plane,
         plot_residual_distributions,
@@ -301,27 +294,22 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
         plot_trip_timeline,
     )
 
-    trips = _trip_files(workdir)[:_MAX_TRIPS]
-    if not trips:
-        return _missing("trips to show", "o2diag diagnose MODEL TRIP... --workdir WORKDIR")
-    if channel_map is None:
-        channel_map = stored_channel_map(meta.get("channel_map"))
-    stored = (meta.get("enable") or {}).get("trips") or {}
-    split = TripRule.from_map(as_channel_map(channel_map), stored.get("pause_s"),
-                              stored.get("length_s"))
-    labelled = [(a, lab) for p, lab in trips
-                for a in analyse_file(p, model, meta, cal.config, channel_map, trips=split)]
-    analyses = [a for a, _ in labelled]
-    diagnoses = [diagnose(a, cal) for a in analyses]
+    diagnoses = [d for d in _diagnoses(workdir) if d.get("record")][:_MAX_TRIPS]
+    if not diagnoses:
+        return _missing("trip records", "o2diag diagnose MODEL TRIP... --workdir WORKDIR")
+    analyses = [load_trip_record(workdir / "trips" / str(d["record"])) for d in diagnoses]
+    truth = _truth(workdir)
+    labels = [truth.get(Path(str(d["file"])).name, "unlabelled") for d in diagnoses]
     cls = ["healthy" if lab in ("healthy", "aged", "unlabelled") else "faulty"
-           for _, lab in labelled]
+           for lab in labels]
     out = _h2("Residuals and decisions")
     res = {c: np.concatenate([a.trace.residual[a.trace.evaluable] for a, k in
                               zip(analyses, cls, strict=True) if k == c] or [np.zeros(0)])
            for c in ("healthy", "faulty")}
     out += _figure(plot_residual_distributions({k: v for k, v in res.items() if v.size},
                                                tmp / "residuals.png"),
-                   "Fig 5.6: residual distributions of healthy (incl. aged) and faulty trips")
+                   "Fig 5.6: residual distributions of healthy (incl. aged) and faulty trips "
+                   "— look for how far the faulty spread leaves the healthy one")
     for rule, title, attr in (("thesis", "Steady closed-loop windows (the thesis's rule)",
                                "steady"),
                               ("residual_events", "Windows after λ events", "events")):
@@ -330,18 +318,19 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
                     for w in getattr(a, attr)] for c in ("healthy", "faulty")}
         out += _figure(plot_decision_plane(wins, th["J_mu"], th["J_sigma"],
                                            tmp / f"plane_{rule}.png", title),
-                       f"Fig 5.7: decision plane, rule {rule}")
+                       f"Fig 5.7: decision plane, rule {rule} — a window fails in the upper "
+                       "right corner, beyond both thresholds")
     tw = {c: [w for a, k in zip(analyses, cls, strict=True) if k == c
               for w in cal.transition_windows(a)] for c in ("healthy", "faulty")}
     out += _figure(plot_transition_plane(tw, cal.thresholds["transitions"]["values"],
                                          tmp / "transitions.png"),
-                   "The default rule: every evaluated fuel cut-off answer of the trips shown")
+                   "The default rule: every evaluated fuel cut-off answer of the trips shown "
+                   "— healthy answers belong below and left of the thresholds")
     out += _h2("Trips")
     rows = []
-    for (a, lab), d in zip(labelled, diagnoses, strict=True):
+    for a, lab, d in zip(analyses, labels, diagnoses, strict=True):
         est = d["directions"]
-        rows.append((a.name, lab, d["verdict"], d["pattern"], d["reason"],
-                     d["confidence"],
+        rows.append((a.name, lab, d["verdict"], d["pattern"], d["reason"], d["confidence"],
                      est["rich_to_lean"]["extra_delay_s"], est["rich_to_lean"]["tau_factor"],
                      est["lean_to_rich"]["extra_delay_s"], est["lean_to_rich"]["tau_factor"]))
     out += _table(["trip", "truth", "verdict", "pattern", "reason", "confidence",
@@ -349,7 +338,7 @@ def _monitor_sections(workdir: Path, model: Any, meta: dict[str, Any], cal: Any,
     for a, d in zip(analyses, diagnoses, strict=True):
         img = plot_trip_timeline(a, d, cal.transition_windows(a),
                                  cal.thresholds["transitions"]["values"],
-                                 tmp / f"trip_{a.name}.png")
+                                 tmp / f"{d['record']}.png")
         out += _figure(img, f"{a.name}: λ, λ̂, residual and the fuel cut-off answers; "
                             f"{d['verdict']} — {d['reason']}")
     return out
@@ -368,9 +357,10 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
     model_path : path-like, optional
         Default ``WORKDIR/model.o2m``.
     channel_map : ChannelMap or path-like, optional
-        The trips' channel map (to redraw their timelines).
+        The training data's channel map (to draw it); default the one stored in the model.
     """
     from o2diag.io import load_measurement
+    from o2diag.io.channelmap import stored_channel_map
     from o2diag.monitor.calibration import Calibration
     from o2diag.narx import load
     from o2diag.narx.modelfile import model_document
@@ -386,12 +376,14 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
              f"{_esc(workdir.name)}.</p>"]
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        model = meta = doc = cal = None
+        meta = doc = cal = None
         if model_file.is_file():
-            model, meta = load(model_file)
+            _, meta = load(model_file)
             doc = model_document(model_file)
             if meta.get("monitor"):
                 cal = Calibration.from_dict(meta["monitor"])
+            if channel_map is None:
+                channel_map = stored_channel_map(meta.get("channel_map"))
         parts.append(_summary(workdir, meta))
         # data overview
         parts.append(_h2("Data"))
@@ -479,7 +471,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         parts.append(_h2("Monitor calibration"))
         if cal is not None:
             parts.append(_calibration(cal))
-            parts.append(_monitor_sections(workdir, model, meta or {}, cal, tmp, channel_map))
+            parts.append(_monitor_sections(workdir, cal, tmp))
         else:
             parts.append(_missing("a calibrated monitor", "o2diag calibrate MODEL HEALTHY... "
                                   "-o WORKDIR/model.o2m"))
