@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from o2diag.exceptions import ParameterError
+from o2diag.exceptions import FileFormatError, ParameterError
 from o2diag.monitor import (
     LEAN_TO_RICH,
     RICH_TO_LEAN,
@@ -282,3 +282,33 @@ def test_operation_outside_the_training_ranges_is_reported(small_model, calibrat
     d = diagnose(analysis, calibrated)
     assert d["outside_training_range"] > 0.3
     assert any("outside the training data" in n for n in d["notes"])
+
+
+def test_trip_record_round_trip_is_exact_and_decides_the_same(small_model, calibrated,
+                                                              tmp_path):
+    import dataclasses
+    import zipfile
+
+    from o2diag.monitor.records import load_trip_record, save_trip_record
+    from o2diag.sim import Fault
+
+    _, analysis = _trip(small_model, 31, Fault("lean_to_rich_delay", 0.3))
+    path = save_trip_record(analysis, tmp_path / "t.npz")
+    with zipfile.ZipFile(path) as z:  # arrays and a JSON text only: nothing to unpickle
+        assert sorted(z.namelist()) == sorted(f"{n}.npy" for n in (
+            "time", "segment", "measured", "predicted", "residual", "in_range", "record"))
+    back = load_trip_record(path)
+    for f in dataclasses.fields(analysis):
+        a, b = getattr(analysis, f.name), getattr(back, f.name)
+        if f.name == "trace":
+            for name in ("time", "segment", "measured", "predicted", "residual", "in_range"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        elif f.name == "transitions":  # NaN where not evaluable: compare as written
+            assert [repr(t) for t in a] == [repr(t) for t in b]
+        else:
+            assert a == b, f.name
+    assert diagnose(back, calibrated) == diagnose(analysis, calibrated)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(FileFormatError, match="not a trip record"):
+        load_trip_record(bad)
