@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from o2diag.io import load_measurement, write_recording
+from o2diag.jobs import training_data
 from o2diag.narx import NARX
-from o2diag.pipeline import training_data
 from o2diag.recording import Recording, Segment
 from o2diag.sim import Fault, simulate
 

@@ -30,8 +30,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from o2diag.io import write_recording
-    from o2diag.monitoring import calibrate_fleet, evaluate_fleet, simulated_specs
-    from o2diag.pipeline import train_model
+    from o2diag.jobs import calibrate_fleet, evaluate_fleet, simulated_specs, train_model
     from o2diag.sim import simulate
 
     t0 = time.perf_counter()

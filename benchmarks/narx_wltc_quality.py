@@ -31,9 +31,9 @@ import numpy as np
 from o2diag.ident import ARX, N4SID, ImpulseResponse, fit_percent, rms_error
 from o2diag.ident.structure import arx_structure_search
 from o2diag.io import load_measurement, write_recording
+from o2diag.jobs import MODEL28_INPUTS, training_data
 from o2diag.monitor.residuals import in_training_ranges
 from o2diag.narx import NARX, NARXCommittee
-from o2diag.pipeline import MODEL28_INPUTS, training_data
 from o2diag.prep import ZScoreScaler
 from o2diag.sim import simulate
 

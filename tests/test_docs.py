@@ -74,3 +74,22 @@ def test_import_is_light():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
     assert out.stderr == ""
+
+
+def test_the_report_reads_results_and_imports_no_job():
+    """Data flows one way: the report assembles what the jobs wrote; of the jobs, only
+    ``jobs.report`` imports the report's assembly (figures for ``--plots`` are drawing)."""
+    import ast
+    from pathlib import Path
+
+    src = Path(o2diag.__file__).parent
+
+    def imports(path):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        return {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+
+    for path in (src / "report").glob("*.py"):
+        assert not {m for m in imports(path) if m.startswith("o2diag.jobs")}, path
+    for path in (src / "jobs").glob("*.py"):
+        if path.name != "report.py":
+            assert "o2diag.report.html" not in imports(path), path

@@ -7,7 +7,7 @@ import pytest
 
 from o2diag.exceptions import ParameterError
 from o2diag.io import load_measurement, read_raw
-from o2diag.pipeline import inspect_file
+from o2diag.jobs import inspect_file
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -72,8 +72,7 @@ def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
     has no fuel cut-off (DFCO never active), so the default rule cannot decide there and says
     why; the residual rules give verdicts."""
     from o2diag.io import write_recording
-    from o2diag.monitoring import calibrate_model, diagnose_files
-    from o2diag.pipeline import train_model
+    from o2diag.jobs import calibrate_model, diagnose_files, train_model
     from o2diag.prep import derive_from_map
     from o2diag.recording import Recording
 

@@ -122,8 +122,8 @@ def test_config_checks_and_round_trip():
 # --- end to end on simulated trips ----------------------------------------------------------
 @pytest.fixture(scope="module")
 def small_model():
+    from o2diag.jobs import training_data
     from o2diag.narx import NARX
-    from o2diag.pipeline import training_data
     from o2diag.sim import simulate
 
     rec = simulate("nedc", raster=0.1, random_state=0)
@@ -222,7 +222,7 @@ def test_short_trip_is_not_evaluated_and_counts_no_numerator(small_model, calibr
 
 
 def test_calibration_survives_the_model_file(small_model, calibrated, tmp_path):
-    from o2diag.monitoring import load_calibrated
+    from o2diag.jobs import load_calibrated
     from o2diag.narx import save
 
     model, meta = small_model

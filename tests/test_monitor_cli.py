@@ -10,7 +10,7 @@ import pytest
 
 from o2diag.cli import main
 from o2diag.exceptions import FileFormatError
-from o2diag.monitoring import read_labels
+from o2diag.jobs import read_labels
 
 #: o2diag channel → (the logger's name, its unit, factor from o2diag's unit to it)
 LOGGER = {

@@ -198,7 +198,7 @@ def test_med17_ds1_log(shared_dir):
 
 
 def test_bmw_mhd_log(shared_dir, tmp_path):
-    from o2diag.pipeline import inspect_file
+    from o2diag.jobs import inspect_file
 
     path = shared_dir / LOGS / "bmw_n55_mhd_2020-02-25_drive_13hz.csv"
     raw = read_raw(path)

@@ -66,7 +66,7 @@ def test_every_cycle_simulates_plausibly():
 
 
 def test_demo_runs_every_stage_and_faults_raise_the_residual(tmp_path):
-    from o2diag.pipeline import run_demo
+    from o2diag.jobs import run_demo
 
     result = run_demo(tmp_path, seed=0, raster=0.01)
     for name in ("model.o2m", "linear.csv", "linear.json", "labels.csv", "simulation.json",

@@ -5,8 +5,8 @@ import pytest
 
 from o2diag.cli import main
 from o2diag.exceptions import ParameterError
+from o2diag.jobs import load_grid
 from o2diag.narx.sweep import THESIS_GRID, SweepConfig, run_sweep, sweep_csv
-from o2diag.pipeline import load_grid
 
 
 def _data(n=1500):
@@ -71,7 +71,7 @@ def test_cli_sweep(tmp_path, capsys):
 
 def test_thesis_rows_by_number():
     from o2diag.exceptions import ParameterError
-    from o2diag.pipeline import load_grid
+    from o2diag.jobs import load_grid
 
     rows = load_grid("thesis:28,3")
     assert [r.number for r in rows] == [28, 3] and rows[0].hidden == (8, 8)

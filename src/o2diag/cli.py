@@ -250,7 +250,7 @@ def demo(
     """The whole job on the embedded default: simulate training data and test trips, train
     Model 28, compare linear models, calibrate the monitor and evaluate it on trips the model
     never saw."""
-    from o2diag.pipeline import run_demo
+    from o2diag.jobs import run_demo
 
     workdir.mkdir(parents=True, exist_ok=True)
     if not os.access(workdir, os.W_OK):
@@ -281,7 +281,7 @@ def inspect(
     json_out: JsonOpt = False,
 ) -> None:
     """Channels, units and ranges, sample rates and logging gaps, narrow-band lines, PCA."""
-    from o2diag.pipeline import inspect_file
+    from o2diag.jobs import inspect_file
 
     _make_folders(plots, workdir)
     results = [inspect_file(f, channels, raster, channel, plots, delimiter, decimal)
@@ -316,7 +316,7 @@ def linear(
     json_out: JsonOpt = False,
 ) -> None:
     """Impulse response, N4SID and ARX per input set and engine-speed range (Tables 4.2–4.7)."""
-    from o2diag.pipeline import linear_tables
+    from o2diag.jobs import linear_tables
 
     sets = None
     if inputs:
@@ -358,7 +358,7 @@ def train(
     json_out: JsonOpt = False,
 ) -> None:
     """Train the NARX model of the healthy sensor (default: the thesis's Model 28)."""
-    from o2diag.pipeline import train_model
+    from o2diag.jobs import train_model
 
     _check_output(output_model, (".o2m",), "a model file")
     try:
@@ -413,7 +413,7 @@ def sweep(
     json_out: JsonOpt = False,
 ) -> None:
     """The NARX configuration search of thesis Table 4.8, serial or on dask."""
-    from o2diag.pipeline import sweep_models
+    from o2diag.jobs import sweep_models
 
     _parallel(workers, scheduler)
     _make_folders(workdir)
@@ -518,8 +518,8 @@ def calibrate(
     Every trip of every log counts; the channel map stored in the model is used unless
     --channels is given."""
     from o2diag._files import write_json
+    from o2diag.jobs import calibrate_model
     from o2diag.monitor import MonitorConfig
-    from o2diag.monitoring import calibrate_model
 
     _parallel(workers, scheduler)
     if output is not None:
@@ -585,7 +585,7 @@ def diagnose(
 
     A log that holds several drives gives one verdict per drive; the channel map stored in
     the model is used unless --channels is given."""
-    from o2diag.monitoring import diagnose_files, write_diagnoses
+    from o2diag.jobs import diagnose_files, write_diagnoses
 
     _parallel(workers, scheduler)
     _make_folders(workdir, plots)
@@ -666,7 +666,7 @@ def evaluate(
 ) -> None:
     """Detection, false alarms, isolation, time to detection and IUMPR, with intervals."""
     from o2diag._files import write_json
-    from o2diag.monitoring import evaluate_labels, evaluate_simulated
+    from o2diag.jobs import evaluate_labels, evaluate_simulated
 
     _parallel(workers, scheduler)
     if (labels is None) == (simulate_n is None):
@@ -699,11 +699,11 @@ def report(
 ) -> None:
     """One self-contained HTML report of a workdir: data, spectrum, PCA, linear and NARX
     results, model card, calibration, residuals, decision planes, trips, evaluation."""
-    from o2diag.report.html import build_report
+    from o2diag.jobs.report import write_report
 
     _check_output(output, (".html", ".htm"), "the report")
     with _status("building the report (re-analysing the trips shown)", json_out):
-        path = build_report(workdir, output, model, channels)
+        path = write_report(workdir, output, model, channels)
     if json_out:
         _emit_json({"report": str(path), "bytes": path.stat().st_size})
         return

@@ -1,0 +1,172 @@
+"""``o2diag calibrate``: the monitor's thresholds from the user's healthy logs, written into the
+model file, with what is weak about them."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from o2diag.exceptions import ParameterError
+from o2diag.io.channelmap import (
+    store_channel_map,
+)
+from o2diag.jobs._shared import (
+    Progress,
+    _analyse_files,
+    _cut_off_notes,
+    _flatten,
+    _trip_rule,
+    resolve_channel_map,
+)
+from o2diag.monitor.calibration import Calibration, calibrate
+from o2diag.monitor.config import MonitorConfig, window_samples
+
+__all__ = ["FEW_TRIPS", "WIDE_RESIDUAL_THRESHOLD", "calibrate_model", "calibration_warnings"]
+
+_log = logging.getLogger(__name__)
+
+
+def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
+                    faulty: Sequence[str | Path] = (), output: str | Path | None = None,
+                    channel_map: Any = None, config: MonitorConfig | None = None,
+                    workers: int | None = None, scheduler: str | None = None,
+                    progress: Progress | None = None, window: str | int | None = None,
+                    trip_pause: float | None = None, trip_length: float | None = None,
+                    rule: str | None = None) -> dict[str, Any]:
+    """Calibrate the monitor on trips and write the thresholds into a model file.
+
+    Every trip of every file counts (:mod:`o2diag.prep.trips`). Nothing is written unless the
+    calibration succeeds.
+
+    Parameters
+    ----------
+    model_path : path-like
+        The trained model (``o2diag train``).
+    healthy : sequence of path-like
+        Logs with a sensor within specification.
+    faulty : sequence of path-like, optional
+        Logs with a known sensor fault (they split the false-alarm budget).
+    output : path-like, optional
+        The calibrated model; default: replace ``model_path`` atomically.
+    channel_map : ChannelMap or path-like, optional
+        The logs' channel map; default the one stored in the model.
+    config : MonitorConfig, optional
+        Enable conditions, maturation, specification, false-alarm target.
+    workers, scheduler : optional
+        Parallel analysis (see :func:`o2diag._parallel.map_tasks`).
+    progress : callable, optional
+        Wraps the iteration over analysed files.
+    window : str or int, optional
+        Residual window: samples (``50``) or seconds (``"5s"``); overrides ``config``'s.
+    trip_pause, trip_length : float, optional
+        How logs split into trips [s]; default the channel map's.
+    rule : str, optional
+        The default decision rule; overrides ``config``'s. None: ``config``'s rule, or
+        ``residual_events`` when no healthy trip shows a fuel cut-off answer (said in the
+        notes).
+    """
+    from o2diag.narx import load, save
+
+    model, meta = load(model_path)
+    config = config or MonitorConfig()
+    if rule is not None:
+        config = replace(config, rule=rule)
+    if window is not None:
+        config = replace(config, window=window_samples(window, float(meta.get("raster", 0.1))))
+    cmap, map_note = resolve_channel_map(meta, channel_map, model_path)
+    trips = _trip_rule(cmap, trip_pause, trip_length)
+    per_file = _analyse_files([*healthy, *faulty], model, meta, config, cmap, workers,
+                              scheduler, progress, trips)
+    good = _flatten(per_file[:len(healthy)])
+    bad = _flatten(per_file[len(healthy):])
+    if len(good) < 2:
+        raise ParameterError(
+            f"calibration needs at least 2 healthy trips, got {len(good)} from "
+            f"{len(healthy)} file(s) (a trip ends where the engine is off or the log pauses "
+            f"for more than {trips.pause:g} s); give more logs, or cut a long drive into "
+            "pieces with --trip-length SECONDS")
+    notes = [f"channel map: {map_note}", *_cut_off_notes(good)]
+    if trips.length is not None:
+        notes.append(f"drives cut into pieces of at most {trips.length:g} s "
+                     "(--trip-length): pieces are not OBD driving cycles")
+    cal = calibrate(good, config, bad)
+    if cal.thresholds[config.rule]["values"] is None or (
+            config.rule != "transitions"
+            and cal.thresholds[config.rule]["values"]["J_mu"] is None):
+        why = "; ".join(cal.thresholds[config.rule].get("notes", []))
+        if rule is None and config.rule == "transitions" and \
+                cal.thresholds["residual_events"]["values"]["J_mu"] is not None:
+            config = replace(config, rule="residual_events")
+            cal = replace(cal, config=config)
+            notes.append(f"default rule residual_events: {why}")
+        else:
+            raise ParameterError(f"rule {config.rule} cannot be calibrated on these "
+                                 f"{len(good)} healthy trips: {why}")
+    warnings = calibration_warnings(cal, len(good))
+    meta = dict(meta)
+    meta["monitor"] = cal.to_dict()
+    meta["calibration_warnings"] = warnings
+    meta["enable"] = {"rule": config.rule, "config": config.to_dict(),
+                      "trips": trips.to_dict()}
+    meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
+    if cmap is not None:
+        meta["channel_map"] = store_channel_map(cmap)
+    target = Path(output) if output else Path(model_path)
+    save(model, target, meta)
+    _log.info("calibrated on %d healthy and %d faulty trips; wrote %s", len(good), len(bad),
+              target)
+    return {"kind": "calibration", "version": 1, "model": str(target),
+            "rule": config.rule, "thresholds": cal.thresholds,
+            "reference": cal.to_dict()["reference"], "held_out": cal.held_out,
+            "data": cal.data, "trips": {"healthy": len(good), "faulty": len(bad),
+                                        "files": len(healthy) + len(faulty),
+                                        "rule": trips.to_dict()},
+            "notes": notes, "warnings": warnings}
+
+
+#: A residual threshold wider than this lets most faults pass (λ is held within a few
+#: per cent of its set point; a must-detect fault moves it by about as much) [-].
+WIDE_RESIDUAL_THRESHOLD = 0.05
+
+
+#: Fewer healthy trips than this bound the per-trip false-alarm rate only loosely.
+FEW_TRIPS = 10
+
+
+def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
+    """What is weak in a calibration: thresholds that cannot find a must-detect fault or
+    that hardly any fault crosses, and too few trips to show the false-alarm rate.
+
+    Parameters
+    ----------
+    cal : Calibration
+        The calibration.
+    n_healthy : int
+        Healthy trips it was made on.
+    """
+    out = []
+    cfg = cal.config
+    values = cal.thresholds["transitions"]["values"]
+    for d, v in (values or {}).items():
+        if v["extra_delay_s"] >= cfg.must_detect_delay:
+            out.append(f"transitions, {d.replace('_', '-')}: the extra-dead-time threshold "
+                       f"{v['extra_delay_s']:.3f} s is at or above the must-detect ΔT "
+                       f"{cfg.must_detect_delay:g} s: a must-detect delay can pass")
+        if v["tau_factor"] >= cfg.must_detect_factor:
+            out.append(f"transitions, {d.replace('_', '-')}: the time-constant threshold "
+                       f"{v['tau_factor']:.2f} is at or above the must-detect k "
+                       f"{cfg.must_detect_factor:g}: a must-detect slow sensor can pass")
+    for rule in ("thesis", "residual_events"):
+        v = cal.thresholds[rule]["values"]
+        if v["J_mu"] is not None and max(v["J_mu"], v["J_sigma"]) > WIDE_RESIDUAL_THRESHOLD:
+            out.append(f"{rule}: J_mu {v['J_mu']:.3f} / J_sigma {v['J_sigma']:.3f} λ are wider "
+                       f"than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on these "
+                       "trips is that large, and few faults will cross them")
+    if n_healthy < FEW_TRIPS:
+        out.append(f"{n_healthy} healthy trips: 0 false alarms in {n_healthy} bounds the "
+                   f"per-trip rate only at ≈ {min(1.0, 3 / n_healthy):.2f} (95 %); "
+                   "calibrate on more trips for a rate you can defend")
+    return out

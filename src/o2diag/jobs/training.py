@@ -1,0 +1,174 @@
+"""``o2diag train``: the NARX model of the healthy sensor from the user's logs, written as a
+model file that remembers its channel map."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from o2diag.exceptions import ParameterError as O2DiagErrorAlias
+
+__all__ = ["MODEL28_INPUTS", "WEAK_FIT_PERCENT", "train_model", "training_data"]
+
+_log = logging.getLogger(__name__)
+
+
+#: A closed-loop fit on the training data below this is reported as weak [%].
+WEAK_FIT_PERCENT = 50.0
+
+
+#: The thesis's NARX inputs (DESIGN.md §2.2).
+MODEL28_INPUTS = ("air_mass", "fuel_mass", "maf", "rail_pressure", "lambda_controller")
+
+
+def training_data(recordings: Sequence[Any], inputs: Sequence[str], output: str,
+                  min_duration: float) -> tuple[list[Any], list[Any], dict[str, Any]]:
+    """Input and output segments where the output is a valid sensor response (no fuel
+    cut-off, sensor ready), with the ranges the model file records.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        On one raster.
+    inputs : sequence of str
+        Input channels.
+    output : str
+        Output channel.
+    min_duration : float
+        Shortest stretch used. [s]
+    """
+    from o2diag.prep.segments import valid_output_stretches
+
+    us, ys = [], []
+    for rec in recordings:
+        part = valid_output_stretches(rec, output, min_duration)
+        if part is None:
+            continue
+        for seg in part.segments:
+            us.append(np.column_stack([seg.data[c] for c in inputs]))
+            ys.append(seg.data[output])
+    if not us:
+        raise O2DiagErrorAlias(f"no stretch of {min_duration} s with a valid {output} in the "
+                               "training data")
+    raster = recordings[0].raster
+    allu, ally = np.vstack(us), np.concatenate(ys)
+    slope = np.concatenate([np.abs(np.diff(y)) / raster for y in ys])
+    ranges = {c: [float(np.min(allu[:, j])), float(np.max(allu[:, j]))]
+              for j, c in enumerate(inputs)}
+    ranges[output] = [float(ally.min()), float(ally.max())]
+    ranges[f"|d{output}/dt|"] = [0.0, float(slope.max())]
+    return us, ys, ranges
+
+
+def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any = None,
+                raster: float = 0.1, inputs: Sequence[str] | None = None,
+                output: str = "lambda_sensor", delays: int = 5,
+                hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
+                epochs: int = 1000, random_state: int = 0, training: str = "open",
+                plots: Path | None = None) -> dict[str, Any]:
+    """Train a NARX of the healthy sensor on measurements and write the model file.
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        Training measurements (the thesis: steady-state map and sweeps).
+    output_path : Path
+        The ``.o2m`` file to write.
+    channel_map : ChannelMap or path-like, optional
+        See :func:`o2diag.io.load_measurement`.
+    raster : float
+        Model raster T_s. [s]
+    inputs : sequence of str, optional
+        Input channels; default the thesis's (air, fuel, MAF, rail pressure, λ controller),
+        falling back to those the files have.
+    output : str
+        Modelled channel.
+    delays : int
+        Input and feedback delays (lags 1 … delays). [samples]
+    hidden : tuple of int
+        Neurons per hidden layer.
+    trainer : str
+        ``lm``, ``br``, ``scg`` or ``gdx``.
+    restarts : int
+        Initialisations tried; the best closed-loop simulation on training data is kept.
+    epochs : int
+        Largest number of epochs.
+    random_state : int
+        Seed of the initial weights.
+    training : str
+        ``"open"`` or ``"closed"`` (closed-loop fine-tuning after the open-loop training).
+    plots : Path, optional
+        Folder for Figs 4.18–4.20.
+    """
+    from o2diag.ident import fit_percent
+    from o2diag.io.channelmap import as_channel_map, store_channel_map
+    from o2diag.narx import NARX, save
+    from o2diag.prep.trips import load_trips
+
+    cmap = as_channel_map(channel_map)
+    # the trips of every file: engine-off stretches between drives are no training data
+    recs = [recs_[0] for f in files for _, recs_ in load_trips(f, cmap, (raster,))]
+    notes = []
+    wanted = list(inputs) if inputs else list(MODEL28_INPUTS)
+    present = [c for c in wanted if all(c in r.channels for r in recs)]
+    if inputs and present != wanted:
+        missing = sorted(set(wanted) - set(present))
+        raise O2DiagErrorAlias(f"input(s) {missing} not in every training file")
+    if not present:
+        raise O2DiagErrorAlias(f"none of the inputs {wanted} is in the training files")
+    if present != wanted:
+        notes.append(f"inputs {sorted(set(wanted) - set(present))} are not logged; "
+                     f"training on {present}")
+    us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * delays * raster))
+    _log.info("training a NARX %s on %d samples in %d stretches of %d file(s), inputs %s",
+              "-".join(map(str, hidden)), sum(y.size for y in ys), len(ys), len(recs), present)
+    model = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
+                 random_state=random_state, training=training).fit(us, ys)
+    if plots is not None:
+        from o2diag.prep.segments import block_split_indices
+        from o2diag.report.figures import plot_narx_splits, plot_regression
+
+        k = model.max_lag_
+        blocks: dict[str, tuple[list[Any], list[Any]]] = {"train": ([], []), "val": ([], []),
+                                                          "test": ([], [])}
+        for y, p in zip(ys, model.predict(us, ys), strict=True):
+            for name, sl in zip(blocks, block_split_indices(y.size - k), strict=True):
+                blocks[name][0].append(y[k:][sl])
+                blocks[name][1].append(p[k:][sl])
+        splits = {n: (np.concatenate(a), np.concatenate(b)) for n, (a, b) in blocks.items()
+                  if sum(x.size for x in a) > 2}
+        plot_narx_splits(splits, plots / "narx_blocks.png")
+        plot_regression(splits, plots / "narx_regression.png")
+    sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
+    fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
+    span = delays * raster
+    notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "
+                 "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
+    metadata = {
+        "raster": raster, "resampling": "zero-phase anti-aliased, linear interpolation",
+        "channel_map": store_channel_map(cmap),
+        "loggers": sorted({str(r.metadata["logger"]) for r in recs
+                           if r.metadata.get("logger")}),
+        "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
+        "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
+        "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
+                          "excluded": "fuel cut-off, sensor not ready"},
+        "enable": None, "thresholds": None, "notes": notes,
+        "warnings": ([f"the closed-loop fit on the training data is {fit_sim:.0f} % (below "
+                      f"{WEAK_FIT_PERCENT:g} %): λ̂ hardly follows λ in free run, so the "
+                      "residual rules (thesis, residual_events) will judge weakly"]
+                     if not fit_sim >= WEAK_FIT_PERCENT else []),
+    }
+    save(model, output_path, metadata)
+    return {"kind": "training", "version": 1,
+            "model": str(output_path), "inputs": present, "output": output,
+            "channel_map": cmap.name if cmap is not None else None,
+            "trips": len(recs),
+            "delays": delays, "hidden": list(hidden), "trainer": trainer,
+            "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
+            "stop": model.history_.stop, "epochs": len(model.history_.train),
+            "notes": notes, "warnings": metadata["warnings"]}
