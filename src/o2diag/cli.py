@@ -384,7 +384,8 @@ def train(
                f"train / val / test {m['train']['R']:.3f} / "
                f"{m.get('val', {}).get('R', float('nan')):.3f} / "
                f"{m.get('test', {}).get('R', float('nan')):.3f}; closed-loop fit on the "
-               f"training data {result['closed_loop_fit_percent_train']:.1f} %; "
+               f"training data {result['closed_loop_fit_percent_train']:.1f} %, on its "
+               f"held-out test blocks {result['closed_loop_fit_percent_test']:.1f} %; "
                f"{result['stop']} after {result['epochs']} epochs")
     for note in result["notes"]:
         typer.echo(f"note: {note}")

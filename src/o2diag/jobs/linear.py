@@ -36,9 +36,10 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
         Folder for ``linear.json`` and ``linear.csv``.
     """
     from o2diag.ident.tables import linear_fit_table
-    from o2diag.io import load_measurement
+    from o2diag.prep.trips import load_trips
 
-    recs = [load_measurement(f, channel_map, raster) for f in files]
+    # the trips of every file, with the map's derived channels (the [engine] air charge)
+    recs = [r[0] for f in files for _, r in load_trips(f, channel_map, (raster,))]
     table = linear_fit_table(recs, input_sets, output=output, by=by)
     if plots is not None:
         from o2diag.report.figures import plot_best_fit, plot_structure_search

@@ -94,11 +94,12 @@ def sweep_models(files: Sequence[str | Path], grid: str = "thesis", channel_map:
     """
     from dataclasses import asdict
 
-    from o2diag.io import load_measurement
     from o2diag.narx.sweep import run_sweep, sweep_csv
+    from o2diag.prep.trips import load_trips
 
     configs = load_grid(grid)
-    recs = [load_measurement(f, channel_map, raster) for f in files]
+    # the trips of every file, with the map's derived channels (the [engine] air charge)
+    recs = [r[0] for f in files for _, r in load_trips(f, channel_map, (raster,))]
     wanted = list(inputs) if inputs else list(MODEL28_INPUTS)
     present = [c for c in wanted if all(c in r.channels for r in recs)]
     if not present:

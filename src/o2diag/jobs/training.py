@@ -107,6 +107,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     from o2diag.ident import fit_percent
     from o2diag.io.channelmap import as_channel_map, store_channel_map
     from o2diag.narx import NARX, save
+    from o2diag.narx.sweep import test_block_fit
     from o2diag.prep.trips import load_trips
 
     cmap = as_channel_map(channel_map)
@@ -145,6 +146,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         plot_regression(splits, plots / "narx_regression.png")
     sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
     fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
+    fit_test = test_block_fit(model, us, ys)
     span = delays * raster
     notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "
                  "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
@@ -155,13 +157,15 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                            if r.metadata.get("logger")}),
         "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
         "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
+        "closed_loop_fit_percent_test": fit_test,
         "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
                           "excluded": "fuel cut-off, sensor not ready"},
         "enable": None, "thresholds": None, "notes": notes,
-        "warnings": ([f"the closed-loop fit on the training data is {fit_sim:.0f} % (below "
-                      f"{WEAK_FIT_PERCENT:g} %): λ̂ hardly follows λ in free run, so the "
-                      "residual rules (thesis, residual_events) will judge weakly"]
-                     if not fit_sim >= WEAK_FIT_PERCENT else []),
+        "warnings": ([f"the closed-loop fit on the held-out test blocks is {fit_test:.0f} % "
+                      f"(training data {fit_sim:.0f} %; below {WEAK_FIT_PERCENT:g} %): λ̂ "
+                      "hardly follows λ in free run, so the residual rules (thesis, "
+                      "residual_events) will judge weakly"]
+                     if not min(fit_test, fit_sim) >= WEAK_FIT_PERCENT else []),
     }
     save(model, output_path, metadata)
     return {"kind": "training", "version": 1,
@@ -170,5 +174,6 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "trips": len(recs),
             "delays": delays, "hidden": list(hidden), "trainer": trainer,
             "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
+            "closed_loop_fit_percent_test": fit_test,
             "stop": model.history_.stop, "epochs": len(model.history_.train),
             "notes": notes, "warnings": metadata["warnings"]}

@@ -154,7 +154,7 @@ def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[Tri
                for d in diagnoses)
     by_kind: dict[str, list[int]] = {}
     for d, lab in zip(diagnoses, labels, strict=True):
-        k = by_kind.setdefault(lab.kind or "unknown", [0, 0, 0])
+        k = by_kind.setdefault(lab.kind or "logged (type not known)", [0, 0, 0])
         k[0] += 1
         k[1] += bool(d["iumpr"]["numerator"])
         k[2] += bool(d["iumpr"]["denominator"])

@@ -93,9 +93,7 @@ class SweepRow:
 
 def _run_one(task: tuple[SweepConfig, int, int], us: list[Any], ys: list[Any]) -> SweepRow:
     config, epochs, seed = task
-    from o2diag.ident import fit_percent
     from o2diag.narx.model import NARX
-    from o2diag.prep.segments import block_split_indices
 
     t0 = time.perf_counter()
     model = NARX(config.delay, config.delay, config.hidden, trainer=config.trainer,
@@ -103,18 +101,7 @@ def _run_one(task: tuple[SweepConfig, int, int], us: list[Any], ys: list[Any]) -
                  max_fail=0 if config.trainer == "br" else 6,
                  random_state=seed).fit(us, ys)
     seconds = time.perf_counter() - t0
-    k = model.max_lag_
-    meas, sims = [], []
-    for u, y in zip(us, ys, strict=True):
-        rows = y.size - k
-        test = block_split_indices(rows, (0.7, 0.15, 0.15))[2]
-        lo = k + test.start
-        if test.stop - test.start < 2:
-            continue
-        seg_u, seg_y = u[lo - k:], y[lo - k:]
-        sims.append(np.asarray(model.simulate(seg_u, seg_y[:k]))[k:])
-        meas.append(seg_y[k:])
-    fit = fit_percent(np.concatenate(meas), np.concatenate(sims)) if meas else float("nan")
+    fit = test_block_fit(model, us, ys)
     m = model.metrics_
     n_all = sum(v["n"] for v in m.values())
     mse = sum(v["mse"] * v["n"] for v in m.values()) / max(n_all, 1)
@@ -122,6 +109,34 @@ def _run_one(task: tuple[SweepConfig, int, int], us: list[Any], ys: list[Any]) -
                     config.trainer, m["train"]["R"], m.get("val", {}).get("R", float("nan")),
                     m.get("test", {}).get("R", float("nan")), mse, fit,
                     len(model.history_.train), model.history_.stop, seconds)
+
+
+def test_block_fit(model: Any, us: Sequence[Any], ys: Sequence[Any]) -> float:
+    """Closed-loop simulation fit % (MATLAB's ``compare``) on the test blocks: the last 15 % of
+    every segment, which the training never fitted (``divideblock``), each simulated freely
+    from its measured initial window.
+
+    Parameters
+    ----------
+    model : NARX
+        A trained model.
+    us, ys : lists of arrays
+        The training data's input and output segments.
+    """
+    from o2diag.ident import fit_percent
+    from o2diag.prep.segments import block_split_indices
+
+    k = model.max_lag_
+    meas, sims = [], []
+    for u, y in zip(us, ys, strict=True):
+        test = block_split_indices(y.size - k, (0.7, 0.15, 0.15))[2]
+        lo = k + test.start
+        if test.stop - test.start < 2:
+            continue
+        seg_u, seg_y = u[lo - k:], y[lo - k:]
+        sims.append(np.asarray(model.simulate(seg_u, seg_y[:k]))[k:])
+        meas.append(seg_y[k:])
+    return fit_percent(np.concatenate(meas), np.concatenate(sims)) if meas else float("nan")
 
 
 def run_sweep(us: Sequence[Any], ys: Sequence[Any], configs: Sequence[SweepConfig] = THESIS_GRID,

@@ -109,6 +109,15 @@ def _stage_figures(workdir: Path, patterns: Sequence[tuple[str, str]]) -> str:
     return "".join(out)
 
 
+def _unit_of(channel: str, output: str) -> str:
+    """The canonical unit of a channel of the training ranges (|dλ/dt| in 1/s)."""
+    from o2diag.conventions import canonical_unit
+
+    if channel.startswith("|d"):
+        return "1/s"
+    return canonical_unit(channel) or "-"
+
+
 def _model_card(meta: dict[str, Any], doc: dict[str, Any]) -> str:
     params = doc.get("params", {})
     metrics = doc.get("metrics", {})
@@ -123,14 +132,17 @@ def _model_card(meta: dict[str, Any], doc: dict[str, Any]) -> str:
             ("epochs", doc.get("training", {}).get("epochs")),
             ("training files", ", ".join(meta.get("training_files", []))),
             ("closed-loop fit on training data [%]", meta.get("closed_loop_fit_percent_train")),
+            ("closed-loop fit on the held-out test blocks [%]",
+             meta.get("closed_loop_fit_percent_test")),
             ("model written by o2diag", doc.get("o2diag_version")),
             ("report written by o2diag", __version__)]
     out = _table(["", ""], rows, left=2)
     out += _table(["split", "R", "MSE (normalized)", "samples"],
                   [(k, v.get("R"), v.get("mse"), v.get("n")) for k, v in metrics.items()])
     ranges = meta.get("training_ranges") or {}
-    out += _table(["channel", "training min", "training max"],
-                  [(k, v[0], v[1]) for k, v in ranges.items()])
+    out += _table(["channel", "unit", "training min", "training max"],
+                  [(k, _unit_of(k, meta.get("output", "lambda_sensor")), v[0], v[1])
+                   for k, v in ranges.items()], left=2)
     for note in meta.get("notes", []):
         out += f"<p class='note'>{_esc(note)}</p>"
     return out
@@ -175,6 +187,12 @@ def _calibration(cal: Any) -> str:
     return out
 
 
+def _iumpr(iumpr: dict[str, Any]) -> str:
+    num, den = iumpr["numerator"], iumpr["denominator"]
+    ratio = f" = {num / den:.2f}" if den else ""
+    return f"{num} / {den}{ratio}"
+
+
 def _evaluation(ev: dict[str, Any], title: str) -> str:
     rules = list(ev["rules"])
     rows: list[list[object]] = []
@@ -194,9 +212,9 @@ def _evaluation(ev: dict[str, Any], title: str) -> str:
                       ("matured on IUMPR-denominator trips",
                        lambda r: r["iumpr"]["matured_among_denominator_trips"])):
         rows.append([name, *(_rate(key(ev["rules"][r])) for r in rules)])
-    rows.append(["IUMPR numerator / denominator",
-                 *(f"{ev['rules'][r]['iumpr']['numerator']} / "
-                   f"{ev['rules'][r]['iumpr']['denominator']}" for r in rules)])
+    rows.append(["IUMPR = numerator (trips whose decision matured) / denominator (trips "
+                 "meeting CARB's general denominator)",
+                 *(_iumpr(ev["rules"][r]["iumpr"]) for r in rules)])
     out = f"<h3>{_esc(title)}</h3>"
     out += _table(["count/n = rate [95 % Clopper–Pearson]",
                    *(r + (" (default)" if r == ev["default_rule"] else "") for r in rules)],
@@ -265,6 +283,20 @@ def _summary(workdir: Path, meta: dict[str, Any] | None) -> str:
     if warnings:
         out += ("<div class='missing'><p>Warnings (results are weak where these say):</p><ul>"
                 + "".join(f"<li>{_esc(w)}</li>" for w in warnings) + "</ul></div>")
+    if meta:
+        fit_test = meta.get("closed_loop_fit_percent_test")
+        out += ("<p>Model: " + _esc(", ".join(meta.get("inputs", []))) + f" → "
+                f"{_esc(meta.get('output'))}; closed-loop fit on its held-out test blocks "
+                f"{_fmt(fit_test)} %, on its training data "
+                f"{_fmt(meta.get('closed_loop_fit_percent_train'))} %.</p>")
+        monitor = meta.get("monitor") or {}
+        rule = (monitor.get("config") or {}).get("rule")
+        th = (monitor.get("thresholds") or {}).get(rule or "", {})
+        if th:
+            out += (f"<p>Default rule {_esc(rule)}; thresholds "
+                    f"{_esc(json.dumps(th.get('values'), sort_keys=True))}, set by "
+                    f"{_esc(json.dumps(th.get('bound_by', 'the healthy trips')))} on "
+                    f"{len((monitor.get('data') or {}).get('healthy', []))} healthy trips.</p>")
     if not diagnoses:
         return out + _missing("diagnosis.ndjson", "o2diag diagnose MODEL TRIP... --workdir "
                                                   "WORKDIR")

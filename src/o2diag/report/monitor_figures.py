@@ -65,17 +65,20 @@ def plot_normalized(recording: Recording, channels: Sequence[str],
     title : str
         What the data are.
     """
-    fig = _canvas(8.0, 3.6)
-    ax = fig.add_subplot()
-    for i, c in enumerate(c for c in channels if c in recording.channels):
+    shown = [c for c in channels if c in recording.channels]
+    fig = _canvas(8.0, 1.1 + 0.9 * max(len(shown), 1))
+    axes = fig.subplots(max(len(shown), 1), 1, sharex=True, squeeze=False)[:, 0]
+    for i, (c, ax) in enumerate(zip(shown, axes, strict=False)):  # one strip per channel
         x = recording[c]
         lo, hi = np.nanmin(x), np.nanmax(x)
         scale = (hi - lo) or 1.0
-        ax.plot(recording.time, 2 * (x - lo) / scale - 1, lw=0.5, label=c, color=f"C{i}")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("normalized [-]")
-    ax.legend(fontsize=7, ncol=3, loc="upper right")
-    ax.set_title(f"{title}, min-max normalized (eq. 4.5; cf. Figs 5.4–5.5)")
+        ax.plot(recording.time, 2 * (x - lo) / scale - 1, lw=0.5, color=f"C{i}")
+        ax.set_ylim(-1.1, 1.1)
+        ax.set_yticks([-1, 1])
+        ax.set_ylabel(c, rotation=0, ha="right", va="center", fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].set_title(f"{title}, min-max normalized to [−1, 1] (eq. 4.5; cf. Figs 5.4–5.5)",
+                      fontsize=9)
     return _save(fig, path)
 
 
@@ -141,11 +144,17 @@ def plot_decision_plane(windows: Mapping[str, Sequence[ResidualWindow]],
         ax.annotate("fault region", (j_mu, j_sigma), xytext=(6, 6), textcoords="offset points",
                     fontsize=8)
     ax.set_xscale("symlog", linthresh=1e-3)
+    mus = [abs(w.mean) for ws in windows.values() for w in ws]
+    sds = [w.std for ws in windows.values() for w in ws if w.std > 0]
+    right = max([*mus, j_mu or 0.0, 1e-3]) * 2.5  # room for the thresholds and their label
+    ax.set_xlim(0.0, right)  # |μ_r| is never negative
+    if sds or j_sigma:
+        ax.set_ylim(min([*sds, j_sigma or np.inf]) / 1.5, max([*sds, j_sigma or 0.0]) * 2.5)
     ax.set_yscale("log")
     ax.set_xlabel("|μ_r| [-]")
     ax.set_ylabel("σ_r [-]")
     ax.legend(fontsize=7)
-    ax.set_title(f"{title}: J_μ ≤ |μ_r| and J_σ ≤ σ_r (eq. 5.4; cf. Fig 5.7)")
+    ax.set_title(f"{title}\nJ_μ ≤ |μ_r| and J_σ ≤ σ_r (eq. 5.4; cf. Fig 5.7)", fontsize=9)
     return _save(fig, path)
 
 
@@ -209,7 +218,13 @@ def plot_trip_timeline(analysis: TripAnalysis, diagnosis: Mapping[str, Any],
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
     ax1.plot(tr.time, tr.measured, lw=0.5, label="λ measured", color="C0")
     ax1.plot(tr.time, tr.predicted, lw=0.5, label="λ̂ closed-loop NARX", color="C1")
-    ax1.set_ylim(0.7, min(2.1, float(np.nanmax(tr.measured)) + 0.05))
+    both = np.r_[tr.measured, tr.predicted]
+    both = both[np.isfinite(both)]
+    if both.size:  # every reading in view (a reading far from 1 is the finding), clamps cut
+        lo = float(np.percentile(both, 0.2))
+        hi = min(2.1, float(np.percentile(both, 99.8)))
+        pad = 0.05 * max(hi - lo, 0.02)
+        ax1.set_ylim(lo - pad, max(hi, lo + 0.02) + pad)
     ax1.set_ylabel("λ [-]")
     ax1.legend(fontsize=7, loc="upper right")
     ax2.plot(tr.time, tr.residual, lw=0.5, color="C2")
