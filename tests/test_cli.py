@@ -156,3 +156,19 @@ def test_unreachable_scheduler_is_one_error(monkeypatch):
     monkeypatch.setattr(o2diag._parallel, "SCHEDULER_TIMEOUT", 1.0)
     with pytest.raises(ParameterError, match=r"cannot reach the dask scheduler tcp://127\.0"):
         o2diag._parallel.map_tasks(abs, [1, -2], scheduler="tcp://127.0.0.1:9")
+
+
+@pytest.mark.parametrize("json_flag", [[], ["--json"]])
+def test_folders_as_logs_and_misspelled_maps_are_one_line(tmp_path, capsys, json_flag):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    assert main(["inspect", str(folder), *json_flag]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is a folder, expected a measurement file" in err
+    log = tmp_path / "t.csv"
+    log.write_text("time,rpm,lam\n0,900,1\n0.1,900,1\n0.2,900,1\n0.3,900,1\n")
+    bad = tmp_path / "map.toml"
+    bad.write_text('[channels]\nengine_speed = "rpm"\nlamda_sensor = "lam"\n')
+    assert main(["inspect", str(log), "--channels", str(bad), *json_flag]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "did you mean 'lambda_sensor'" in err

@@ -372,7 +372,8 @@ def _monitor_sections(workdir: Path, cal: Any, tmp: Path) -> str:
                                  cal.thresholds["transitions"]["values"],
                                  tmp / f"{d['record']}.png")
         out += _figure(img, f"{a.name}: λ, λ̂, residual and the fuel cut-off answers; "
-                            f"{d['verdict']} — {d['reason']}")
+                            f"{d['verdict']} — {d['reason']} — look for answers in red and "
+                            "for λ leaving λ̂")
     return out
 
 
@@ -426,11 +427,14 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                 rec = derive_from_map(load_measurement(path, channel_map, 0.1), channel_map)
                 parts.append(_figure(plot_drive_traces(rec, tmp / f"train{i}.png",
                                                        f"Training data {path.name}"),
-                                     f"Figs 4.2–4.4: training data {path.name}"))
+                                     f"Figs 4.2–4.4: training data {path.name} — it "
+                                     "must hold the operating points, fuel cut-offs and "
+                                     "tip-ins the trips will hold"))
                 if i == 0 and meta:
                     parts.append(_figure(plot_normalized(rec, [*meta["inputs"], meta["output"]],
                                                          tmp / "normalized.png", path.name),
-                                         "Figs 5.4–5.5: model inputs and output, normalized"))
+                                         "Figs 5.4–5.5: model inputs and output, "
+                                         "normalized — look for inputs that move with λ"))
         else:
             parts.append(_missing("training data", "o2diag train FILE... -o WORKDIR/model.o2m "
                                   "with the files in WORKDIR"))
@@ -458,10 +462,13 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                 parts.append(_table(head, pca["table"]))
         else:
             parts.append(_missing("inspect.json", "o2diag inspect FILE --workdir WORKDIR"))
-        parts.append(_stage_figures(workdir, [("*_spectrum.png", "Fig 4.7: spectrum of λ"),
-                                              ("*_pca_explained.png", "Fig 4.5: explained "
-                                               "variance"),
-                                              ("*_pca_loadings.png", "Fig 4.6: loadings")]))
+        parts.append(_stage_figures(workdir, [
+            ("*_spectrum.png", "Fig 4.7: spectrum of λ — a narrow line that moves with engine "
+                               "speed is the controller's limit cycle, not noise"),
+            ("*_pca_explained.png", "Fig 4.5: explained variance — how many components carry "
+                                    "the inputs' variance"),
+            ("*_pca_loadings.png", "Fig 4.6: loadings — inputs that point the same way carry "
+                                   "the same information")]))
         # linear
         parts.append(_h2("Linear identification (Tables 4.2–4.7)"))
         lin = workdir / "linear.json"
@@ -475,9 +482,11 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         else:
             parts.append(_missing("linear.json", "o2diag linear FILE... --workdir WORKDIR"))
         parts.append(_stage_figures(workdir, [("linear_arx_structure_*.png",
-                                               "Fig 4.14: ARX structure selection"),
+                                               "Fig 4.14: ARX structure selection — the knee "
+                                               "where more parameters stop helping"),
                                               ("linear_best_fit_*.png",
-                                               "Figs 4.8–4.13: measured against simulated")]))
+                                               "Figs 4.8–4.13: measured against simulated — "
+                                               "where the linear model loses λ")]))
         # NARX
         parts.append(_h2("NARX model (Table 4.8, Figs 4.18–4.20)"))
         sweep = workdir / "sweep.json"
@@ -492,8 +501,11 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
             parts.append(_missing("sweep.json (the Table 4.8 search)",
                                   "o2diag sweep FILE... --workdir WORKDIR"))
         parts.append(_stage_figures(workdir, [("narx_blocks.png", "Figs 4.18–4.19: measured "
-                                               "and model output per split"),
-                                              ("narx_regression.png", "Fig 4.20: regression")]))
+                                               "and model output per split — the test block "
+                                               "is the one the training never fitted"),
+                                              ("narx_regression.png", "Fig 4.20: regression "
+                                               "— one-step R; judge the model by the "
+                                               "closed-loop fit instead")]))
         parts.append(_h2("Model card"))
         if meta is not None and doc is not None:
             parts.append(_model_card(meta, doc))
