@@ -312,3 +312,47 @@ def test_trip_record_round_trip_is_exact_and_decides_the_same(small_model, calib
     np.savez(bad, x=np.zeros(3))
     with pytest.raises(FileFormatError, match="not a trip record"):
         load_trip_record(bad)
+
+
+def _with(rec, **channels):
+    """The recording with some channels replaced by functions of each segment."""
+    segs = [Segment(s.time, {**s.data, **{k: f(s) for k, f in channels.items()}})
+            for s in rec.segments]
+    return Recording(segs, rec.units, rec.metadata, rec.raster)
+
+
+def test_readings_the_loop_cannot_make_are_implausible(small_model):
+    model, meta = small_model
+    rec, healthy = _trip(small_model, 41)
+    assert healthy.implausible is None
+    rng = np.random.default_rng(0)
+    # the MX-5 case: a wideband stuck near AFR 8.5 while the controller sits at neutral
+    stuck_rich = _with(rec, lambda_sensor=lambda s: 0.575 + 0.012 * np.sin(s.time / 7)
+                       + 0.004 * rng.standard_normal(s.n_samples),
+                       lambda_controller=lambda s: 1.0 + 0.002 * rng.standard_normal(
+                           s.n_samples))
+    a = analyse_recording("rich", stuck_rich, model, meta, MonitorConfig())
+    assert a.implausible and "no correction" in a.implausible and "0.57" in a.implausible
+    constant = _with(rec, lambda_sensor=lambda s: np.full(s.n_samples, 1.0))
+    c = analyse_recording("constant", constant, model, meta, MonitorConfig())
+    assert c.implausible and "stuck at 1" in c.implausible
+    # as far from the set point, but the controller correcting hard: no verdict on the
+    # sensor from this check (a mixture problem the controller fights)
+    fought = _with(rec, lambda_sensor=lambda s: np.where(
+        s.data["fuel_cut"] > 0.5, s.data["lambda_sensor"], s.data["lambda_sensor"] - 0.2),
+        lambda_controller=lambda s: np.full(s.n_samples, 1.2))
+    assert analyse_recording("fought", fought, model, meta, MonitorConfig()).implausible \
+        is None
+
+
+def test_trips_without_fuel_cut_off(small_model, calibrated):
+    from o2diag.jobs import simulate_spec, simulated_specs
+
+    specs = simulated_specs(4, random_state=3, n_aged=0, per_pattern=0, non_sensor=0,
+                            fuel_cut=False)
+    assert all(s["fuel_cut"] is False for s in specs)
+    rec, _ = simulate_spec(specs[0], raster=0.02)
+    assert rec["fuel_cut"].max() == 0  # DFCO off: the engine fuels through every overrun
+    model, meta = small_model
+    d = diagnose(analyse_recording("nocut", rec, model, meta, MonitorConfig()), calibrated)
+    assert d["verdict"] == "not_evaluated" and "no fuel cut-off in the trip" in d["reason"]

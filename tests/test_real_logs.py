@@ -298,10 +298,31 @@ def test_mx5_long_log_trains_calibrates_and_diagnoses_per_drive(shared_dir, tmp_
     assert [v["trip"] for v in verdicts] == [1, 2, 3]
     assert [round(v["trip_start_s"]) for v in verdicts] == [0, 1486, 2560]
     assert all(v["verdict"] in ("ok", "fault", "not_evaluated") for v in verdicts)
+    assert not any(v["verdict"] == "implausible" for v in verdicts)
     # --channels overrides the stored map and says so
     code, out, err = _run(["diagnose", cal, log, "--json", "--channels",
                            str(EXAMPLES / "speeduino_mx5.toml")])
     assert code == 0 and "overrides the channel map stored" in out
+    # the same car with a wideband stuck near AFR 8.5 and the controller at neutral
+    from o2diag.io import write_recording
+    from o2diag.prep import derive_from_map
+
+    cmap = EXAMPLES / "speeduino_mx5.toml"
+    rec = derive_from_map(load_measurement(log, cmap, raster=0.02), cmap)
+    rng = np.random.default_rng(5)
+    stuck = Recording([Segment(seg.time, {
+        **seg.data,
+        "lambda_sensor": np.where(seg.data["engine_speed"] > 300,
+                                  0.575 + 0.015 * rng.uniform(-1, 1, seg.n_samples),
+                                  seg.data["lambda_sensor"]),
+        "lambda_controller": np.ones(seg.n_samples)}) for seg in rec.segments],
+        rec.units, rec.metadata, rec.raster)
+    bad = write_recording(stuck, tmp_path / "stuck.mf4")
+    code, out, err = _run(["diagnose", cal, str(bad), "--json"])
+    assert code == 0, err
+    verdicts = [json.loads(line) for line in out.splitlines()]
+    assert [v["verdict"] for v in verdicts] == ["implausible"] * 3
+    assert all("no correction" in v["reason"] for v in verdicts)
 
 
 def test_bmw_log_train_calibrate_diagnose(shared_dir, tmp_path):

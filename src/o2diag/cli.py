@@ -189,6 +189,9 @@ def simulate(
     disturbance: Annotated[float, typer.Option(
         help="Amplitude of a narrow-band disturbance on λ [-] (0 = off).")] = 0.0,
     disturbance_frequency: Annotated[float, typer.Option(help="[Hz]")] = 2.45,
+    fuel_cut: Annotated[bool, typer.Option(
+        "--fuel-cut/--no-fuel-cut", help="Overrun fuel cut-off (DFCO) enabled; "
+                                          "--no-fuel-cut as on ECUs with DFCO off.")] = True,
     workdir: Annotated[Path | None, typer.Option(help="Also write simulation.json (the trip's "
                                                       "summary) here.")] = None,
     json_out: JsonOpt = False,
@@ -199,6 +202,7 @@ def simulate(
     from o2diag.io import write_recording
     from o2diag.sim import EngineParams, Environment, Fault, SensorParams, parse_fault
     from o2diag.sim import simulate as run
+    from o2diag.sim.params import EcuParams
     from o2diag.sim.summary import summarize_trip
 
     _check_output(output)
@@ -217,7 +221,8 @@ def simulate(
                      aged_extra_delay=d_aged, **({"tau0": tau0} if tau0 is not None else {}))
     env = Environment(ambient_temperature=ambient_temperature, altitude=altitude,
                       ambient_pressure=ambient_pressure, start=start)
-    recording = run(cycle, fault=flt, sensor=sensor, engine=engine, environment=env,
+    ecu = EcuParams() if fuel_cut else EcuParams().without_fuel_cut()
+    recording = run(cycle, fault=flt, sensor=sensor, engine=engine, ecu=ecu, environment=env,
                     raster=raster, dt=dt, random_state=seed)
     write_recording(recording, output)
     summary = summarize_trip(recording, lean_limit=lean_limit).to_dict()
@@ -659,6 +664,9 @@ def evaluate(
         "--simulate", help="Evaluate on a simulated fleet with N healthy trips (and aged, "
                            "faulty, non-sensor trips in proportion).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the simulated fleet.")] = 1,
+    fuel_cut: Annotated[bool, typer.Option(
+        "--fuel-cut/--no-fuel-cut", help="With --simulate: the fleet's cars cut the fuel in "
+                                          "overrun (--no-fuel-cut: DFCO off).")] = True,
     channels: ChannelsOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
@@ -678,7 +686,8 @@ def evaluate(
         result = evaluate_labels(model, labels, channels, workers, scheduler, bar)
     else:
         assert simulate_n is not None
-        result = evaluate_simulated(model, simulate_n, seed, workers, scheduler, bar)
+        result = evaluate_simulated(model, simulate_n, seed, workers, scheduler, bar,
+                                    fuel_cut=fuel_cut)
     result = {"kind": "evaluation", "version": 1, **result}
     if workdir is not None:
         write_json(workdir / "evaluation.json", result)

@@ -171,7 +171,8 @@ def load_measurement(
         ``.mf4`` / ``.mdf`` / ``.dat``, ``.csv``, ``.parquet``, ``.msl`` or ``.mlg``.
     channel_map : ChannelMap or path-like, optional
         Source channel and conventions per target channel (a TOML file or a parsed
-        :class:`~o2diag.io.channelmap.ChannelMap`). Without one, channel names are kept.
+        :class:`~o2diag.io.channelmap.ChannelMap`). Without one, channel names are kept. A
+        file o2diag wrote holds canonical channels and is read without it.
     raster : float, optional
         Target raster T_s [s]; default the map's, else 0.1 s. A file o2diag wrote, loaded
         without a map, keeps its segments: it is read exactly at its own raster, or
@@ -214,7 +215,9 @@ def load_measurements(
     cmap = channel_map
     if cmap is not None and not isinstance(cmap, ChannelMap):
         cmap = load_channel_map(cmap)
-    if cmap is None and fmt in _WRITABLE and _is_own(path, fmt):
+    if fmt in _WRITABLE and _is_own(path, fmt):
+        # o2diag's own file holds canonical channels already: a channel map (one stored in a
+        # model, say) has nothing to map in it
         own = read_recording(path)  # its segments and units as written
         return [own if r is None else resample_recording(own, r) for r in rasters]
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,

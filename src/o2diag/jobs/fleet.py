@@ -35,7 +35,8 @@ TRIP_MIX = ("wltc", "urban", "mixed", "highway", "idle_heavy", "nedc", "mixed")
 # --- simulated fleets -------------------------------------------------------------------------
 def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = None,
                     per_pattern: int | None = None, severities: dict[str, tuple[float, ...]]
-                    | None = None, non_sensor: int | None = None) -> list[dict[str, Any]]:
+                    | None = None, non_sensor: int | None = None, fuel_cut: bool = True
+                    ) -> list[dict[str, Any]]:
     """A simulated evaluation fleet: healthy parts in varied environments, aged parts within
     specification, the six patterns, and non-sensor faults, over a mix of trip types.
 
@@ -54,6 +55,9 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
         must-detect one and one above: (0.1, 0.2, 0.3, 0.5) s and (2, 2.5, 3, 5).
     non_sensor : int, optional
         Trips per non-sensor condition; default ``max(1, n_healthy // 20)``.
+    fuel_cut : bool
+        False: every car of the fleet has its overrun fuel cut-off disabled (many hobby ECUs,
+        DFCO switched off), so no trip holds a cut-off answer.
     """
     if n_healthy < 0:
         raise ParameterError(f"{n_healthy} healthy trips")
@@ -70,7 +74,8 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
                       "cycle": kind, "seed": int(rng.integers(1 << 30)),
                       "ambient": float(rng.uniform(-5, 35)),
                       "altitude": float(rng.uniform(0, 1500)),
-                      "start": "cold" if rng.random() < 0.2 else "warm", **extra})
+                      "start": "cold" if rng.random() < 0.2 else "warm",
+                      **({} if fuel_cut else {"fuel_cut": False}), **extra})
 
     for i in range(n_healthy):
         add(TRIP_MIX[i % len(TRIP_MIX)])
@@ -103,7 +108,7 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
     """
     from o2diag.recording import Recording, Segment
     from o2diag.sim import Fault, SensorParams, simulate
-    from o2diag.sim.params import EngineParams, Environment
+    from o2diag.sim.params import EcuParams, EngineParams, Environment
 
     seed = int(spec["seed"])
     sensor = SensorParams().sample(seed)
@@ -121,8 +126,9 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
         engine = replace(engine, exhaust_leak=spec["severity"])
     env = Environment(ambient_temperature=spec["ambient"], altitude=spec["altitude"],
                       start=spec["start"])
-    rec = simulate(spec["cycle"], fault=fault, sensor=sensor, engine=engine, environment=env,
-                   raster=raster, random_state=seed + 2)
+    ecu = EcuParams() if spec.get("fuel_cut", True) else EcuParams().without_fuel_cut()
+    rec = simulate(spec["cycle"], fault=fault, sensor=sensor, engine=engine, ecu=ecu,
+                   environment=env, raster=raster, random_state=seed + 2)
     if cond == "maf_drift":  # the ECU fuels by speed density: a drifted MAF misleads the model
         scale = 1.0 + spec["severity"]
         rec = Recording([Segment(s.time, {**s.data, "maf": s.data["maf"] * scale})
@@ -140,7 +146,8 @@ def _simulated_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
 def evaluate_simulated(model_path: str | Path, n_healthy: int, random_state: int = 0,
                        workers: int | None = None, scheduler: str | None = None,
                        progress: Progress | None = None, n_aged: int | None = None,
-                       per_pattern: int | None = None, non_sensor: int | None = None
+                       per_pattern: int | None = None, non_sensor: int | None = None,
+                       fuel_cut: bool = True
                        ) -> dict[str, Any]:
     """Evaluate a calibrated model on a simulated fleet (:func:`simulated_specs`).
 
@@ -158,10 +165,12 @@ def evaluate_simulated(model_path: str | Path, n_healthy: int, random_state: int
         Wraps the iteration over finished trips.
     n_aged, per_pattern, non_sensor : int, optional
         Class sizes, as :func:`simulated_specs`.
+    fuel_cut : bool
+        False: a fleet whose cars never cut the fuel in overrun.
     """
     model, meta, cal = load_calibrated(model_path)
     specs = simulated_specs(n_healthy, random_state, n_aged=n_aged, per_pattern=per_pattern,
-                            non_sensor=non_sensor)
+                            non_sensor=non_sensor, fuel_cut=fuel_cut)
     return evaluate_fleet(model, meta, cal, specs, workers, scheduler, progress)
 
 

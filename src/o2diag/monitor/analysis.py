@@ -89,6 +89,43 @@ def _enable(transitions: list[Transition], recording: Recording, config: Monitor
     return out
 
 
+#: Share of a trip's closed-loop samples on which a reading must sit far from its set point,
+#: with the controller neutral, to be one the loop cannot make [-].
+_OFF_SHARE = 0.9
+#: Fewest such samples to judge on [-].
+_OFF_SAMPLES = 100
+
+
+def _off_set_point(recording: Recording, running: np.ndarray, config: MonitorConfig,
+                   output: str) -> str | None:
+    """A reading far from the set point through the whole trip while the λ controller makes
+    no correction: in closed loop a working sensor's reading is driven back to the set point,
+    so this reading is not the gas's (a sensor stuck at a plausible-looking value)."""
+    if "lambda_controller" not in recording.channels:
+        return None
+    mask = running.copy()
+    if "closed_loop_active" in recording.channels:
+        mask &= recording["closed_loop_active"] > 0.5
+    if mask.sum() < _OFF_SAMPLES:
+        return None
+    lam = recording[output][mask]
+    ctl = recording["lambda_controller"][mask]
+    logged = ("lambda_setpoint" in recording.channels
+              and "lambda_setpoint" not in recording.metadata.get("fallbacks", {}))
+    setpoint = recording["lambda_setpoint"][mask] if logged else np.ones(lam.size)
+    limit = config.implausible_offset * (1.0 if logged else 2.0)
+    far = np.abs(lam - setpoint) > limit
+    neutral = np.abs(ctl - 1.0) < config.neutral_band
+    if far.mean() >= _OFF_SHARE and neutral.mean() >= _OFF_SHARE:
+        return (f"{output} reads {float(np.median(lam)):.3g} against a set point of "
+                f"{float(np.median(setpoint)):.3g}{'' if logged else ' (assumed)'} on "
+                f"{100 * far.mean():.0f} % of the trip's closed-loop samples while the λ "
+                f"controller makes no correction (factor {float(np.median(ctl)):.3f}): the "
+                "loop would drive a working sensor back to its set point, so the reading is "
+                "not the gas's")
+    return None
+
+
 def _implausible(recording: Recording, transitions: list[Transition],
                  config: MonitorConfig, output: str) -> str | None:
     lam = recording[output]
@@ -103,6 +140,9 @@ def _implausible(recording: Recording, transitions: list[Transition],
     if float(np.std(values)) < config.stuck_std:
         return (f"{output} stuck at {float(np.median(values)):.4g} while the engine runs "
                 f"({running.sum()} samples)")
+    off = _off_set_point(recording, running, config, output)
+    if off:
+        return off
     entries = [t for t in transitions if t.direction == RICH_TO_LEAN
                and t.reason in ("", "the reading does not rise far enough",
                                 "no answer within the window")]

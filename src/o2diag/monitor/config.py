@@ -44,6 +44,10 @@ class MonitorConfig:
     mixture_bias_limit : median residual above which a mixture fault (injector, MAF, leak:
         not the sensor) is noted [-]
     stuck_std : λ standard deviation below which a running engine's reading is stuck [-]
+    implausible_offset : a reading this far from the logged set point (twice this where no set
+        point is logged), on most of a trip's closed-loop samples while the λ controller makes
+        no correction, is one the loop cannot make: implausible [-]
+    neutral_band : a λ controller factor within 1 ± this makes no correction [-]
     bootstrap : resamples behind the isolation confidence [-]
     random_state : seed of the bootstrap
     """
@@ -66,6 +70,8 @@ class MonitorConfig:
     range_margin: float = 0.05
     mixture_bias_limit: float = 0.03
     stuck_std: float = 1e-4
+    implausible_offset: float = 0.15
+    neutral_band: float = 0.02
     bootstrap: int = 200
     random_state: int = 0
 

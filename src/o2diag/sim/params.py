@@ -211,6 +211,11 @@ class EcuParams:
     idle_speed: float = 780.0
     idle_speed_cold_increase: float = 300.0
 
+    def without_fuel_cut(self) -> EcuParams:
+        """The same ECU with its overrun fuel cut-off disabled (DFCO off, as on many hobby
+        ECUs): the engine keeps fuelling in overrun."""
+        return _replace(self, fuel_cut_speed_in=1e9, fuel_cut_speed_out=1e9)  # never reached
+
 
 @dataclass(frozen=True)
 class SensorParams:
