@@ -3,6 +3,7 @@ independent reference, division, restarts, determinism, model files."""
 
 import io
 import json
+import warnings
 import zipfile
 
 import numpy as np
@@ -268,3 +269,79 @@ def test_committee_members_folds_and_median():
         NARXCommittee([proto], folds=1).fit(u, y)
     with pytest.raises(NotFittedError):
         _ = NARXCommittee().max_lag_
+
+
+def test_shooting_windows_cover_the_segment_from_measured_initial_windows():
+    from o2diag.narx.closed_training import shooting_windows
+
+    u = np.arange(100.0)[:, None]
+    y = np.arange(100.0)
+    wins = shooting_windows([(u, y)], k=3, horizon=20)
+    assert [w[1][0] for w in wins] == [0.0, 20.0, 40.0, 60.0, 80.0]  # k = 3 samples before
+    simulated = np.concatenate([w[1][3:] for w in wins])
+    np.testing.assert_array_equal(simulated, y[3:])  # every step simulated exactly once
+    assert shooting_windows([(u, y)], k=3, horizon=500) == [(u, y)]
+
+
+def test_companion_radius_matches_the_roots_of_a_known_recursion():
+    from o2diag.narx.closed_training import _companion_radius
+
+    # y(t) = 1.5 y(t-1) - 0.56 y(t-2): roots 0.8 and 0.7; 0.5 y(t-1) + 0.5 y(t-3): root 1
+    gains = np.array([[1.5, -0.56, 0.0], [0.5, 0.0, 0.5], [1.1, 0.0, 0.0]])
+    rho = _companion_radius(gains, np.array([1, 2, 3]))
+    np.testing.assert_allclose(rho, [0.8, 1.0, 1.1], atol=1e-9)
+    sparse = _companion_radius(np.array([[0.0, 0.81]]), np.array([1, 2]))
+    np.testing.assert_allclose(sparse, [0.9], atol=1e-9)
+
+
+def test_lm_step_rejects_a_trial_that_overflows():
+    from o2diag.narx.trainers import lm_step
+
+    theta = np.zeros(2)
+    calls = []
+
+    def evaluate(trial):
+        calls.append(trial)
+        if len(calls) < 3:
+            return float(np.exp(np.float64(1e4))), None  # overflow → inf, no warning
+        return 0.5, "ok"
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, perf, mu, extra = lm_step(np.eye(2), np.ones(2), theta, 1.0, 1e-3, evaluate)
+    assert extra == "ok" and perf == 0.5 and len(calls) == 3
+    assert mu == pytest.approx(1e-3 * 10 * 10 * 0.1)
+
+
+def test_closed_loop_training_on_a_duffing_oscillator_never_diverges():
+    """x'' + 2ζω x' + ω² x + α x³ = u, a band-limited random input, a test record 20 % larger
+    than the training record: no warning, a finite simulation, and far better than the
+    output's own spread."""
+    from scipy.signal import butter, sosfilt
+
+    from o2diag.narx import NARX
+
+    def duffing(amplitude, seed, n=3000, dt=0.05):
+        rng = np.random.default_rng(seed)
+        u = amplitude * sosfilt(butter(4, 0.15, output="sos"), rng.standard_normal(n))
+        x = v = 0.0
+        out = np.empty(n)
+        for i in range(n):  # semi-implicit Euler, 4 substeps
+            for _ in range(4):
+                a = u[i] - 2 * 0.1 * 1.0 * v - x - 1.0 * x ** 3
+                v += a * dt / 4
+                x += v * dt / 4
+            out[i] = x
+        return u[:, None], out + 0.002 * rng.standard_normal(n)
+
+    u, y = duffing(1.0, 0)
+    ut, yt = duffing(1.2, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = NARX(4, 4, (8,), epochs=60, random_state=0, training="closed",
+                     closed_loop_epochs=20).fit(u, y)
+        sim = model.simulate(ut, yt[:model.max_lag_])
+    assert np.all(np.isfinite(sim))
+    rms = float(np.sqrt(np.mean((sim - yt) ** 2)))
+    assert rms < 0.25 * float(np.std(yt)), rms
+    assert model.closed_loop_stability_["share_above_1"] < 0.05

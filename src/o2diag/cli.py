@@ -392,6 +392,10 @@ def train(
                f"training data {result['closed_loop_fit_percent_train']:.1f} %, on its "
                f"held-out test blocks {result['closed_loop_fit_percent_test']:.1f} %; "
                f"{result['stop']} after {result['epochs']} epochs")
+    rho = result["closed_loop_stability"]
+    typer.echo(f"closed-loop stability along the training data: spectral radius median "
+               f"{rho['median']:.2f}, 99th percentile {rho['p99']:.2f}, above 1 on "
+               f"{100 * rho['share_above_1']:.1f} % of the steps")
     for note in result["notes"]:
         typer.echo(f"note: {note}")
     for warning in result["warnings"]:

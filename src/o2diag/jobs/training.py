@@ -147,6 +147,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
     fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
     fit_test = test_block_fit(model, us, ys)
+    stability = model.closed_loop_stability_
     span = delays * raster
     notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "
                  "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
@@ -158,6 +159,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
         "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
         "closed_loop_fit_percent_test": fit_test,
+        "closed_loop_stability": stability,
         "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",
                           "excluded": "fuel cut-off, sensor not ready"},
         "enable": None, "thresholds": None, "notes": notes,
@@ -165,7 +167,11 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                       f"(training data {fit_sim:.0f} %; below {WEAK_FIT_PERCENT:g} %): λ̂ "
                       "hardly follows λ in free run, so the residual rules (thesis, "
                       "residual_events) will judge weakly"]
-                     if not min(fit_test, fit_sim) >= WEAK_FIT_PERCENT else []),
+                     if not min(fit_test, fit_sim) >= WEAK_FIT_PERCENT else [])
+        + ([f"the closed loop is locally unstable (spectral radius of its linearized "
+            f"recursion above 1) on {100 * stability['share_above_1']:.1f} % of the training "
+            f"steps (99th percentile {stability['p99']:.2f}): its simulation can run away "
+            "where the trips go"] if not stability["share_above_1"] <= 0.01 else []),
     }
     save(model, output_path, metadata)
     return {"kind": "training", "version": 1,
@@ -174,6 +180,6 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "trips": len(recs),
             "delays": delays, "hidden": list(hidden), "trainer": trainer,
             "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
-            "closed_loop_fit_percent_test": fit_test,
+            "closed_loop_fit_percent_test": fit_test, "closed_loop_stability": stability,
             "stop": model.history_.stop, "epochs": len(model.history_.train),
             "notes": notes, "warnings": metadata["warnings"]}

@@ -1,8 +1,22 @@
 """Closed-loop (parallel) training: Levenberg–Marquardt on the simulation error, with the
 dynamic derivatives of the simulated output through the recursion (real-time recurrent
-learning), as MATLAB users retrain a network after ``closeloop``. Segments are simulated from
-their measured initial windows; the validation blocks' simulation error stops training after
-``max_fail`` rising epochs (the best weights are kept)."""
+learning), as MATLAB users retrain a network after ``closeloop``.
+
+Training cannot blow up:
+
+- **truncated horizons** (multiple shooting): the training segments are cut into windows of
+  ``horizon`` steps, each simulated from the *measured* samples before it, so an unstable
+  trial cannot run away for a whole segment and the recurrent derivatives stay bounded; the
+  horizon doubles every ``grow_every`` epochs until it spans the segments;
+- **guards**: a trial whose simulation overflows or is NaN is a failed step (μ rises,
+  :func:`~o2diag.narx.trainers.lm_step`); a Jacobian that is not finite halves the horizon;
+- the **validation blocks** are always simulated freely over their whole length: their error
+  picks the weights kept (``max_fail`` rising epochs stop training).
+
+:func:`closed_loop_stability` then reports the local feedback gain along the simulated
+trajectory: the spectral radius of the linearized recursion (the companion matrix of
+d f / d ŷ(t − l)) at every step of the training data.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +28,7 @@ from numpy.typing import NDArray
 from o2diag.ident._data import tapped_delays
 from o2diag.narx.trainers import TrainingHistory, gram, lm_step
 
-__all__ = ["train_closed_loop"]
+__all__ = ["closed_loop_stability", "shooting_windows", "train_closed_loop"]
 
 FloatArray = NDArray[np.float64]
 
@@ -36,9 +50,97 @@ def _error(sims: list[FloatArray], segs: list[tuple[FloatArray, FloatArray]], k:
     return value if np.isfinite(value) else float("inf")
 
 
+def shooting_windows(segs: list[tuple[FloatArray, FloatArray]], k: int, horizon: int
+                     ) -> list[tuple[FloatArray, FloatArray]]:
+    """Cut segments into windows of ``horizon`` simulated steps, each with the ``k`` measured
+    samples before it as its initial window (the last window takes what is left).
+
+    Parameters
+    ----------
+    segs : list of (u, y)
+        Segments (inputs (n, m), output (n,)).
+    k : int
+        Largest lag (initial window). [samples]
+    horizon : int
+        Steps simulated per window. [samples]
+    """
+    out = []
+    for u, y in segs:
+        n = y.size
+        if horizon <= 0 or n - k <= horizon:
+            out.append((u, y))
+            continue
+        for start in range(k, n - k // 2, horizon):
+            stop = min(n, start + horizon)
+            if stop - start >= 2:
+                out.append((u[start - k: stop], y[start - k: stop]))
+    return out
+
+
+def _companion_radius(gains: FloatArray, lags: NDArray[np.int64]) -> FloatArray:
+    """Spectral radius, per row, of the companion matrix whose first row holds the feedback
+    gains at ``lags`` (1-based)."""
+    n, m = gains.shape[0], int(lags.max())
+    comp = np.zeros((n, m, m))
+    comp[:, 0, lags - 1] = gains
+    if m > 1:
+        comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        eig = np.linalg.eigvals(comp)
+    return np.asarray(np.abs(eig).max(axis=1), dtype=np.float64)
+
+
+def closed_loop_stability(model: object, segs: list[tuple[FloatArray, FloatArray]]
+                          ) -> dict[str, float]:
+    """How close the closed loop runs to instability along its own simulated trajectory.
+
+    At each simulated step, the linearized recursion ŷ(t) ≈ Σ_l g_l(t) ŷ(t − l) has the
+    companion matrix of the feedback gains g_l = d f / d ŷ(t − l); its spectral radius ρ(t)
+    above 1 means disturbances grow there. Reported over every step of the segments.
+
+    Parameters
+    ----------
+    model : NARX
+        A fitted model.
+    segs : list of (u, y) scaled segments
+        Where to simulate (the training data).
+
+    Returns
+    -------
+    dict
+        ``median``, ``p99`` and ``max`` of ρ, and ``share_above_1`` (share of steps with
+        ρ > 1); NaN where nothing could be simulated.
+    """
+    net = model.network_  # type: ignore[attr-defined]
+    theta = model.theta_  # type: ignore[attr-defined]
+    out_lags = np.asarray(model.output_lags_, dtype=np.int64)  # type: ignore[attr-defined]
+    in_lags = model.input_lags_  # type: ignore[attr-defined]
+    k = model.max_lag_  # type: ignore[attr-defined]
+    radii = []
+    with np.errstate(over="ignore", invalid="ignore"):
+        for s, (u, _) in zip(_simulate_all(model, theta, segs, k), segs, strict=True):
+            if not np.all(np.isfinite(s)):
+                radii.append(np.array([np.inf]))
+                continue
+            phi, _ = tapped_delays(u, s, list(out_lags), in_lags)
+            if phi.shape[0] == 0:
+                continue
+            _, _, dx = net.jacobians(theta, phi)
+            radii.append(_companion_radius(np.asarray(dx[:, : out_lags.size]), out_lags))
+    if not radii:
+        nan = float("nan")
+        return {"median": nan, "p99": nan, "max": nan, "share_above_1": nan}
+    rho = np.concatenate(radii)
+    finite = rho[np.isfinite(rho)]
+    return {"median": float(np.median(finite)) if finite.size else float("inf"),
+            "p99": float(np.percentile(finite, 99)) if finite.size else float("inf"),
+            "max": float(rho.max()), "share_above_1": float(np.mean(rho > 1.0))}
+
+
 def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
                       validation: list[tuple[FloatArray, FloatArray]], epochs: int = 50,
-                      max_fail: int = 6) -> tuple[FloatArray, TrainingHistory]:
+                      max_fail: int = 6, horizon: int | None = None, grow_every: int = 5
+                      ) -> tuple[FloatArray, TrainingHistory]:
     """Fine-tune a fitted NARX on its closed-loop simulation error (scaled data).
 
     Parameters
@@ -51,6 +153,11 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
         Largest number of closed-loop epochs.
     max_fail : int
         Validation failures before stopping (0: none).
+    horizon : int, optional
+        First simulation horizon of the training windows [samples]; default 10 × the
+        largest lag (at least 20).
+    grow_every : int
+        Epochs between doublings of the horizon.
     """
     from o2diag.narx.closed_loop import recurrent_jacobian
 
@@ -62,27 +169,50 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
     hist = TrainingHistory()
     start = time.perf_counter()
     mu, mu_max = 1e-3, 1e10
-    sims = _simulate_all(model, theta, train, k)
-    perf = _error(sims, train, k)
-    best, best_val, fails = theta.copy(), _error(_simulate_all(model, theta, validation, k),
-                                                 validation, k), 0
+    longest = max((y.size - k for _, y in train), default=0)
+    h = max(20, 10 * k) if horizon is None else max(2, int(horizon))
+    windows = shooting_windows(train, k, h)
+    with np.errstate(over="ignore", invalid="ignore"):
+        sims = _simulate_all(model, theta, windows, k)
+        perf = _error(sims, windows, k)
+        best_val = _error(_simulate_all(model, theta, validation, k), validation, k)
+    best, fails = theta.copy(), 0
     for epoch in range(1, epochs + 1):
+        if epoch > 1 and (epoch - 1) % grow_every == 0 and h < longest:
+            h = min(2 * h, longest)  # the horizon grows towards the whole segments
+            windows = shooting_windows(train, k, h)
+            with np.errstate(over="ignore", invalid="ignore"):
+                sims = _simulate_all(model, theta, windows, k)
+                perf = _error(sims, windows, k)
         blocks, errors = [], []
-        for (u, y), s in zip(train, sims, strict=True):
-            phi, _ = tapped_delays(u, s, list(out_lags), in_lags)
-            if phi.shape[0] == 0:
-                continue
-            _, direct, dx = net.jacobians(theta, phi)
-            feedback = np.ascontiguousarray(dx[:, : out_lags.size])
-            blocks.append(recurrent_jacobian(np.ascontiguousarray(direct), feedback, out_lags,
-                                             k))
-            errors.append(y[k:] - s[k:])
-        jac, e = np.vstack(blocks), np.concatenate(errors)
-        jj, je = gram(np.asfortranarray(jac)), jac.T @ e
+        with np.errstate(over="ignore", invalid="ignore"):
+            for (u, y), s in zip(windows, sims, strict=True):
+                phi, _ = tapped_delays(u, s, list(out_lags), in_lags)
+                if phi.shape[0] == 0:
+                    continue
+                _, direct, dx = net.jacobians(theta, phi)
+                feedback = np.ascontiguousarray(dx[:, : out_lags.size])
+                blocks.append(recurrent_jacobian(np.ascontiguousarray(direct), feedback,
+                                                 out_lags, k))
+                errors.append(y[k:] - s[k:])
+            jac, e = np.vstack(blocks), np.concatenate(errors)
+            jj, je = gram(np.asfortranarray(jac)), jac.T @ e
+        if not (np.all(np.isfinite(jj)) and np.all(np.isfinite(je))):
+            if h <= max(2, k):
+                hist.stop = "the closed loop diverges even over the shortest horizon"
+                break
+            h = max(2, h // 2)  # derivatives grew without bound: a shorter horizon
+            windows = shooting_windows(train, k, h)
+            with np.errstate(over="ignore", invalid="ignore"):
+                sims = _simulate_all(model, theta, windows, k)
+                perf = _error(sims, windows, k)
+            continue
         hist.gradient.append(float(np.linalg.norm(2 * je / e.size)))
-        def evaluate(trial: FloatArray) -> tuple[float, list[FloatArray]]:
-            trial_sims = _simulate_all(model, trial, train, k)
-            return _error(trial_sims, train, k), trial_sims
+
+        def evaluate(trial: FloatArray, windows: list[tuple[FloatArray, FloatArray]] = windows
+                     ) -> tuple[float, list[FloatArray]]:
+            trial_sims = _simulate_all(model, trial, windows, k)
+            return _error(trial_sims, windows, k), trial_sims
 
         theta, perf, mu, accepted = lm_step(jj, je, theta, perf, mu, evaluate)
         if accepted is not None:
@@ -93,8 +223,9 @@ def train_closed_loop(model: object, train: list[tuple[FloatArray, FloatArray]],
         if mu > mu_max:
             hist.stop = "μ reached its maximum"
             break
-        val = (_error(_simulate_all(model, theta, validation, k), validation, k)
-               if validation else float("nan"))
+        with np.errstate(over="ignore", invalid="ignore"):
+            val = (_error(_simulate_all(model, theta, validation, k), validation, k)
+                   if validation else float("nan"))
         hist.validation.append(val)
         if not validation or max_fail <= 0:
             best, hist.best_epoch = theta.copy(), epoch

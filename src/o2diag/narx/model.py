@@ -104,6 +104,9 @@ class NARX(ParamsMixin):
         Of the kept restart.
     scale_min_, scale_max_ : arrays
         Min-max scaling of [inputs …, output], fitted on the training blocks.
+    closed_loop_stability_ : dict
+        Spectral radius of the linearized closed loop along its simulation of the training
+        blocks (:func:`~o2diag.narx.closed_training.closed_loop_stability`).
     metrics_ : dict
         Open-loop R and MSE (scaled) on train / validation / test.
     """
@@ -264,6 +267,9 @@ class NARX(ParamsMixin):
                                                    self.closed_loop_epochs, self.max_fail)
             self.theta_ = theta
             self.closed_loop_history_ = closed_hist
+        from o2diag.narx.closed_training import closed_loop_stability
+
+        self.closed_loop_stability_ = closed_loop_stability(self, train_scaled)
         self.metrics_ = {}
         for name, (xs, ts) in data.items():
             if ts.size:

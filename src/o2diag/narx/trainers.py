@@ -72,7 +72,8 @@ def lm_step(jj: FloatArray, je: FloatArray, theta: FloatArray, perf: float, mu: 
     θ + Δ and lower μ if ``evaluate`` reports a smaller performance, else raise μ and retry.
 
     Returns (θ, performance, μ, what ``evaluate`` returned for the accepted θ, or None); μ
-    above ``mu_max`` means no step was found.
+    above ``mu_max`` means no step was found. A trial whose performance overflows or is NaN
+    is rejected like a worse one (μ rises); no warning reaches the user.
     """
     eye = np.eye(theta.size)
     while mu <= mu_max:
@@ -86,8 +87,9 @@ def lm_step(jj: FloatArray, je: FloatArray, theta: FloatArray, perf: float, mu: 
         except np.linalg.LinAlgError:
             mu *= mu_inc
             continue
-        trial_perf, extra = evaluate(trial)
-        if trial_perf < perf:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            trial_perf, extra = evaluate(trial)  # a step that overflows is a failed step
+        if np.isfinite(trial_perf) and trial_perf < perf:
             return trial, trial_perf, mu * mu_dec, extra
         mu *= mu_inc
     return theta, perf, mu, None
