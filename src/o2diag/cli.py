@@ -702,6 +702,51 @@ def evaluate(
 
 
 @app.command()
+def inject(
+    trips: Annotated[list[Path], typer.Argument(help="Logs of a healthy sensor.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Folder for the faulted "
+                                                                "copies and labels.csv.")],
+    fault: Annotated[list[str], typer.Option(
+        "--fault", help="PATTERN:SEVERITY, repeatable, e.g. lean_to_rich_delay:0.3 (ΔT in s) "
+                        "or symmetric_slow:3 (k on τ_nom).")],
+    onset: Annotated[float, typer.Option(help="Fault active from this time of each trip's "
+                                              "log [s].")] = 0.0,
+    tau_nominal: Annotated[float, typer.Option(
+        help="τ_nom of the nominal sensor for slow faults [s] (default: an LSU-class "
+             "value).")] = 0.075,
+    file_format: Annotated[str, typer.Option("--format", help="mf4, csv or parquet.")]
+    = "mf4",
+    channels: ChannelsOpt = None,
+    trip_pause: TripPauseOpt = None,
+    trip_length: TripLengthOpt = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Copies of recorded trips with a sensor fault added to λ as a fault-simulation box
+    would (on φ = 1/λ, the log's raster, refresh and quantization kept), and labels.csv."""
+    from o2diag.jobs.injection import inject_files
+    from o2diag.prep.trips import TripRule
+    from o2diag.sim import Fault, parse_fault
+
+    faults = [parse_fault(f) for f in fault]
+    faults = [Fault(f.pattern, f.severity, onset) for f in faults]
+    if output.exists() and not output.is_dir():
+        raise ParameterError(f"{output}: is a file, expected a folder")
+    from o2diag.io.channelmap import as_channel_map
+
+    cmap = as_channel_map(channels)
+    result = inject_files(trips, faults, output, cmap, tau_nominal,
+                          "." + file_format.lower().lstrip("."),
+                          TripRule.from_map(cmap, trip_pause, trip_length))
+    if json_out:
+        _emit_json(result)
+        return
+    typer.echo(f"wrote {len(result['files'])} faulted cop"
+               f"{'y' if len(result['files']) == 1 else 'ies'} and labels.csv into {output}")
+    for note in result["notes"]:
+        typer.echo(f"note: {note}")
+
+
+@app.command()
 def report(
     workdir: Annotated[Path, typer.Argument(help="Folder the stages wrote into (--workdir).")],
     output: Annotated[Path, typer.Option("-o", "--output", help="The HTML file.")]

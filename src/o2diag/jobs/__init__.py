@@ -8,7 +8,8 @@ imports :mod:`o2diag.report.html`).
   (``sweep``);
 - :mod:`~o2diag.jobs.calibration` (``calibrate``), :mod:`~o2diag.jobs.diagnosis`
   (``diagnose``), :mod:`~o2diag.jobs.evaluation` (``evaluate --labels``),
-  :mod:`~o2diag.jobs.fleet` (simulated fleets, ``evaluate --simulate``);
+  :mod:`~o2diag.jobs.fleet` (simulated fleets, ``evaluate --simulate``),
+  :mod:`~o2diag.jobs.injection` (``inject``: threshold parts from the user's logs);
 - :mod:`~o2diag.jobs.report` (``report``), :mod:`~o2diag.jobs.demo` (``demo``).
 """
 
@@ -25,6 +26,7 @@ from o2diag.jobs.fleet import (
     simulate_spec,
     simulated_specs,
 )
+from o2diag.jobs.injection import inject_files
 from o2diag.jobs.inspection import inspect_file
 from o2diag.jobs.linear import linear_tables
 from o2diag.jobs.report import write_report
@@ -43,6 +45,7 @@ __all__ = [
     "evaluate_fleet",
     "evaluate_labels",
     "evaluate_simulated",
+    "inject_files",
     "inspect_file",
     "linear_tables",
     "load_calibrated",

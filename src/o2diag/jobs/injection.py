@@ -1,0 +1,90 @@
+"""``o2diag inject``: threshold parts from the user's own logs — copies of recorded trips with a
+fault added to the λ reading as a fault-simulation box would (:mod:`o2diag.prep.inject`), on
+the log's own raster, with ``labels.csv`` beside them."""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from o2diag._files import write_text
+from o2diag.exceptions import ParameterError
+from o2diag.prep.trips import TripRule
+
+__all__ = ["inject_files"]
+
+_log = logging.getLogger(__name__)
+
+
+def _log_raster(path: Any, channel_map: Any) -> float:
+    """The λ channel's own logging step, rounded to 1 ms (0.1 s where the file is silent)."""
+    from o2diag.io import load_measurement
+
+    rec = load_measurement(path, channel_map)
+    checks = rec.metadata.get("time_checks", {}).get("channels", {})
+    step = (checks.get("lambda_sensor") or {}).get("median_step")
+    if step is None:
+        return float(rec.raster)
+    return max(0.001, round(float(step), 3))
+
+
+def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str | Path,
+                 channel_map: Any = None, tau_nominal: float = 0.075, fmt: str = ".mf4",
+                 trips: TripRule | None = None) -> dict[str, Any]:
+    """Write a faulted copy of every trip of every log for every fault, and ``labels.csv``.
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        Logs of a healthy sensor.
+    faults : sequence of Fault
+        What to inject (pattern, severity, onset).
+    output : path-like
+        Folder for the copies and ``labels.csv``.
+    channel_map : ChannelMap or path-like, optional
+        The logs' channel map.
+    tau_nominal : float
+        τ_nom of the nominal sensor, for the slow faults (k·τ_nom). [s]
+    fmt : str
+        ``".mf4"``, ``".csv"`` or ``".parquet"``.
+    trips : TripRule, optional
+        How logs split into trips; default the map's.
+    """
+    from o2diag.io import write_recording
+    from o2diag.io.channelmap import as_channel_map
+    from o2diag.prep.inject import inject_fault
+    from o2diag.prep.trips import load_trips
+
+    if fmt not in (".mf4", ".csv", ".parquet"):
+        raise ParameterError(f"format {fmt!r}: expected .mf4, .csv or .parquet")
+    if not faults:
+        raise ParameterError("give at least one --fault PATTERN:SEVERITY")
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    cmap = as_channel_map(channel_map)
+    rows, written = ["file,fault,severity,aged,onset_s"], []
+    for path in files:
+        raster = _log_raster(path, cmap)
+        parts = load_trips(path, cmap, (raster,), trips)
+        stem = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(path).stem)
+        for trip, (rec,) in parts:
+            for fault in faults:
+                faulted = inject_fault(rec, fault, tau_nominal)
+                name = (f"{stem}{'' if len(parts) == 1 else f'.trip{trip.index}'}."
+                        f"{fault.pattern}_{fault.severity:g}{fmt}")
+                write_recording(faulted, out / name)
+                rows.append(f"{name},{fault.pattern},{fault.severity:g},false,{fault.onset:g}")
+                written.append({"file": name, "source": Path(path).name, "trip": trip.index,
+                                "pattern": fault.pattern, "severity": fault.severity,
+                                "raster": raster,
+                                "quantum": faulted.metadata["injected"]["quantum"]})
+                _log.info("wrote %s", out / name)
+    write_text(out / "labels.csv", "\n".join(rows) + "\n")
+    return {"kind": "injection", "version": 1, "folder": str(out), "files": written,
+            "labels": "labels.csv", "tau_nominal": tau_nominal,
+            "notes": ["injected on φ = 1/λ as a fault-simulation box; it cannot show the "
+                      "ECU's closed-loop reaction to a faulty reading (exact at fuel cut-off "
+                      "answers, where the controller is frozen)"]}

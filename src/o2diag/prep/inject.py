@@ -1,0 +1,164 @@
+"""Fault injection into recorded λ, as a fault-simulation box does in the car (DESIGN.md §2,
+"What production-ECU logs look like"): OEMs make threshold parts by delaying or filtering the
+sensor's signal; o2diag does the same to logs of a healthy sensor.
+
+The box acts on the pump-current-like signal φ = 1/λ (the sensor's output is proportional to
+the oxygen excess, not to λ):
+
+- **delay** (``*_delay``, severity ΔT [s]): φ_f(t) = φ(t − ΔT). One direction only: the
+  lean-to-rich delay lets λ's *fall* (φ rising) come late, ``min(φ, φ_d)``; the rich-to-lean
+  delay its rise, ``max(φ, φ_d)``. A pure extra dead time is exact.
+- **slow** (``*_slow``, severity k): an extra first-order lag on φ whose time constant
+  (k − 1)·τ_nom makes the effective time constant about k·τ_nom (the sum of two cascaded
+  lags' time constants). One direction only: the lag acts while φ rises (lean-to-rich) or
+  falls (rich-to-lean), and follows at once otherwise. It approximates a slow sensor.
+
+The faulted reading keeps the log's raster, its refresh (values held over the same frames as
+logged) and its quantization (rounded to the log's own step). What injection cannot show is
+the ECU's reaction to a faulty reading in closed loop; at a fuel cut-off answer the
+controller is frozen, so there it is exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from o2diag.exceptions import ParameterError
+from o2diag.recording import Recording, Segment
+from o2diag.sim.params import Fault
+
+__all__ = ["inject_fault", "lambda_quantum", "refresh_mask"]
+
+FloatArray = NDArray[np.float64]
+
+
+def lambda_quantum(values: FloatArray) -> tuple[float, float]:
+    """The step a logger quantizes λ to and the grid's offset, ``(0, 0)`` where it does not
+    quantize: the values are ``offset + n · step``.
+
+    Parameters
+    ----------
+    values : array
+        The logged λ. [-]
+    """
+    x = np.unique(np.round(values[np.isfinite(values)], 9))
+    if x.size < 3:
+        return 0.0, 0.0
+    steps = np.diff(x)
+    q = float(np.min(steps))
+    ratio = steps / q
+    # a quantized channel has (nearly) every step a multiple of its quantum
+    if not (q > 1e-6 and np.mean(np.abs(ratio - np.round(ratio)) < 0.02) > 0.95):
+        return 0.0, 0.0
+    q = float((x[-1] - x[0]) / np.round((x[-1] - x[0]) / q))  # refined over the whole range
+    offset = float(np.median(x - np.round(x / q) * q))
+    return q, offset
+
+
+def refresh_mask(values: FloatArray) -> NDArray[np.bool_]:
+    """The samples at which a logger refreshed a channel: where it changes, or every sample
+    when it changes on most (a channel refreshed every second frame repeats each value).
+
+    Parameters
+    ----------
+    values : array
+        The logged channel.
+    """
+    change = np.r_[True, np.diff(values) != 0]
+    if change.mean() > 0.75:  # refreshed every frame
+        return np.ones(values.size, bool)
+    # refreshed every m-th frame: the changes fall on one phase of that period
+    idx = np.flatnonzero(change)
+    gaps = np.diff(idx)
+    if gaps.size == 0:
+        return np.ones(values.size, bool)
+    m = int(np.min(gaps[gaps > 0]))
+    phase = int(np.bincount(idx % m).argmax()) if m > 1 else 0
+    mask = np.zeros(values.size, bool)
+    mask[phase::m] = True
+    mask[0] = True
+    return mask
+
+
+def _lag(phi: FloatArray, dt: float, tau: float, rising: bool | None) -> FloatArray:
+    """First-order lag on samples held between instants (exact for a zero-order-held input);
+    ``rising`` True: lags only while the input is above the state, False: below, None: both."""
+    a = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
+    out = np.empty_like(phi)
+    s = phi[0]
+    for i, x in enumerate(phi):
+        if not np.isfinite(x):
+            s = x
+        elif not np.isfinite(s):
+            s = x
+        elif rising is None or (x > s) == rising:
+            s = s + a * (x - s)
+        else:
+            s = x
+        out[i] = s
+    return out
+
+
+def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
+                 channel: str = "lambda_sensor") -> Recording:
+    """A copy of ``recording`` with ``fault`` added to its λ reading.
+
+    Parameters
+    ----------
+    recording : Recording
+        A log of a healthy sensor, on the log's own raster.
+    fault : Fault
+        Pattern and severity (ΔT in s, or k against the nominal sensor); ``onset`` [s] on the
+        recording's time.
+    tau_nominal : float
+        The nominal sensor's time constant τ_nom, which sets the slow fault's extra lag
+        (k − 1)·τ_nom; the default is an LSU-class value (DESIGN.md §1: 50–100 ms). [s]
+    channel : str
+        The λ channel.
+
+    Returns
+    -------
+    Recording
+        The same channels, λ faulted (re-quantized and held as the log's), metadata with the
+        injected fault under ``"injected"``.
+    """
+    if channel not in recording.channels:
+        raise ParameterError(f"{recording.origin or 'recording'}: no {channel} to inject into")
+    if not tau_nominal > 0:
+        raise ParameterError(f"tau_nominal {tau_nominal!r} must be > 0 s")
+    slow = fault.kind == "slow"  # the Fault has checked its severity (k ≥ 1, ΔT ≥ 0)
+    direction: bool | None = (None if fault.pattern.startswith("symmetric")
+                              else fault.pattern.startswith("lean_to_rich"))
+    quantum, grid = lambda_quantum(recording[channel])
+    segments = []
+    for seg in recording.segments:
+        lam = seg.data[channel]
+        ok = np.isfinite(lam) & (lam > 0)
+        phi = np.where(ok, 1.0 / np.where(ok, lam, 1.0), np.nan)
+        t = seg.time
+        if slow:
+            faulted = _lag(phi, recording.raster, (fault.severity - 1.0) * tau_nominal,
+                           direction)
+        else:
+            good = np.isfinite(phi)
+            late = np.interp(t - fault.severity, t[good], phi[good]) if good.sum() >= 2 \
+                else phi
+            late = np.where(t - fault.severity < t[0], phi[0], late)
+            faulted = (late if direction is None
+                       else np.minimum(phi, late) if direction else np.maximum(phi, late))
+        faulted = np.where(t >= fault.onset, faulted, phi)
+        out = np.where(np.isfinite(faulted) & (faulted > 0), 1.0 / faulted, lam)
+        if quantum > 0:
+            out = grid + np.round((out - grid) / quantum) * quantum
+        out = np.clip(out, np.nanmin(lam), np.nanmax(lam))  # the logged clamps hold
+        held = refresh_mask(lam)
+        if not held.all():
+            idx = np.maximum.accumulate(np.where(held, np.arange(out.size), 0))
+            out = out[idx]
+        segments.append(Segment(seg.time, {**seg.data, channel: np.where(ok, out, lam)}))
+    meta = {**recording.metadata,
+            "injected": {"pattern": fault.pattern, "severity": fault.severity,
+                         "onset": fault.onset, "tau_nominal": tau_nominal,
+                         "quantum": quantum, "on": "phi = 1/lambda"}}
+    return Recording(segments, recording.units, meta, recording.raster, recording.origin)
