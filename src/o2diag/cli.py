@@ -54,13 +54,7 @@ def _check_output(path: Path, suffixes: tuple[str, ...] | None = None,
     if path.is_dir():
         raise ParameterError(f"{path}: is a folder, expected a file name")
     parent = path.parent if str(path.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise ParameterError(f"{path}: cannot write, {parent} is a file, not a folder")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot create folder {parent} ({exc.strerror})"
-                             ) from None
+    _make_folders(parent)
     if not os.access(parent, os.W_OK):
         raise ParameterError(f"{path}: cannot write, folder {parent} is not writable")
 

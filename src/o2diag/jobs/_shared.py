@@ -83,11 +83,6 @@ def resolve_channel_map(meta: dict[str, Any], channel_map: Any, model_path: str 
     return None, "no channel map (files with o2diag's channel names)"
 
 
-def _trip_rule(cmap: ChannelMap | None, pause: float | None, length: float | None
-               ) -> TripRule:
-    return TripRule.from_map(cmap, pause, length)
-
-
 def _flatten(per_file: list[list[TripAnalysis]]) -> list[TripAnalysis]:
     return [a for trips in per_file for a in trips]
 

@@ -18,11 +18,11 @@ from o2diag.jobs._shared import (
     _analyse_files,
     _cut_off_notes,
     _flatten,
-    _trip_rule,
     resolve_channel_map,
 )
 from o2diag.monitor.calibration import Calibration, calibrate
 from o2diag.monitor.config import MonitorConfig, window_samples
+from o2diag.prep.trips import TripRule
 
 __all__ = ["FEW_TRIPS", "WIDE_RESIDUAL_THRESHOLD", "calibrate_model", "calibration_warnings"]
 
@@ -77,7 +77,7 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     if window is not None:
         config = replace(config, window=window_samples(window, float(meta.get("raster", 0.1))))
     cmap, map_note = resolve_channel_map(meta, channel_map, model_path)
-    trips = _trip_rule(cmap, trip_pause, trip_length)
+    trips = TripRule.from_map(cmap, trip_pause, trip_length)
     per_file = _analyse_files([*healthy, *faulty], model, meta, config, cmap, workers,
                               scheduler, progress, trips)
     good = _flatten(per_file[:len(healthy)])

@@ -12,7 +12,6 @@ from o2diag.jobs._shared import (
     Progress,
     _analyse_files,
     _flatten,
-    _trip_rule,
     load_calibrated,
     resolve_channel_map,
 )
@@ -21,6 +20,7 @@ from o2diag.monitor.config import RULES
 from o2diag.monitor.decision import trouble_codes
 from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.records import record_name, save_trip_record
+from o2diag.prep.trips import TripRule
 
 __all__ = ["diagnose_files", "trip_warnings", "write_diagnoses"]
 
@@ -86,9 +86,7 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     if rule is not None and rule not in RULES:
         raise ParameterError(f"rule {rule!r}; expected one of {', '.join(RULES)}")
     cmap, map_note = resolve_channel_map(meta, channel_map, model_path)
-    stored = (meta.get("enable") or {}).get("trips") or {}
-    trips = _trip_rule(cmap, trip_pause if trip_pause is not None else stored.get("pause_s"),
-                       trip_length if trip_length is not None else stored.get("length_s"))
+    trips = TripRule.from_model(meta, cmap, trip_pause, trip_length)
     per_file = _analyse_files(files, model, meta, cal.config, cmap, workers, scheduler,
                               progress, trips)
     analyses = _flatten(per_file)

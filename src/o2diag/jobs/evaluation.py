@@ -10,7 +10,6 @@ from o2diag.jobs._shared import (
     Progress,
     _analyse_files,
     _flatten,
-    _trip_rule,
     load_calibrated,
     resolve_channel_map,
 )
@@ -18,6 +17,7 @@ from o2diag.monitor.calibration import Calibration
 from o2diag.monitor.config import RULES
 from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import TripLabel, evaluate_diagnoses, read_labels
+from o2diag.prep.trips import TripRule
 
 __all__ = ["evaluate_labels"]
 
@@ -49,8 +49,7 @@ def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map
     model, meta, cal = load_calibrated(model_path)
     pairs = read_labels(labels_path)
     cmap, _ = resolve_channel_map(meta, channel_map, model_path)
-    stored = (meta.get("enable") or {}).get("trips") or {}
-    trips = _trip_rule(cmap, stored.get("pause_s"), stored.get("length_s"))
+    trips = TripRule.from_model(meta, cmap)
     per_file = _analyse_files([p for p, _ in pairs], model, meta, cal.config, cmap,
                               workers, scheduler, progress, trips)
     analyses = _flatten(per_file)  # every trip of a file carries the file's label

@@ -69,6 +69,26 @@ class TripRule:
         return cls(pause=float(pause if pause is not None else base_pause),
                    length=length if length is not None else base_length)
 
+    @classmethod
+    def from_model(cls, metadata: dict[str, Any], channel_map: Any,
+                   pause: float | None = None, length: float | None = None) -> TripRule:
+        """The rule a calibrated model was calibrated with (``enable.trips`` of its file), so
+        that diagnosis cuts logs as calibration did; then the map's; the command line's
+        values where given.
+
+        Parameters
+        ----------
+        metadata : dict
+            The model file's metadata.
+        channel_map : ChannelMap or None
+            The logs' map.
+        pause, length : float, optional
+            Overrides. [s]
+        """
+        stored = (metadata.get("enable") or {}).get("trips") or {}
+        return cls.from_map(channel_map, pause if pause is not None else stored.get("pause_s"),
+                            length if length is not None else stored.get("length_s"))
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""
         return {"pause_s": self.pause, "length_s": self.length,
