@@ -66,7 +66,8 @@ def _write_csv(path, seed, fault=None):
 @pytest.fixture(scope="module")
 def trips(tmp_path_factory):
     root = tmp_path_factory.mktemp("csv_trips")
-    (root / "logger.toml").write_text(MAP.replace('raster = 0.1', 'raster = 0.1\ntime = "Zeit"'),
+    # the time channel named under [channels], as DESIGN.md §3 lists it
+    (root / "logger.toml").write_text(MAP.replace('[channels]', '[channels]\ntime = "Zeit"'),
                                       encoding="utf-8")
     for i, seed in enumerate((3, 4, 5, 6)):
         _write_csv(root / f"healthy{i}.csv", seed)

@@ -211,7 +211,8 @@ def test_bmw_mhd_log(shared_dir, tmp_path):
     # 12 whose target passes λ 6.8 (100 AFR)
     assert r["fuel_cut"]["at_least_1s"] == 27
     assert r["coolant"]["start"] == 38 and r["coolant"]["end"] > 95
-    assert [t["index"] for t in r["trips"]] == [1]
+    # one drive of 1458 s, cut by the example map into five pieces of at most 300 s
+    assert [round(t["duration"]) for t in r["trips"]] == [292] * 5
 
 
 # --- fuel cut-off without a flag ---------------------------------------------------------------
@@ -331,12 +332,12 @@ def test_bmw_log_train_calibrate_diagnose(shared_dir, tmp_path):
     code, _, err = _run(["train", log, "--channels", str(EXAMPLES / "bmw_mhd.toml"),
                          "--epochs", "30", "-o", model])
     assert code == 0, err
-    # one drive: calibration needs trips, and says how to get them
-    code, _, err = _run(["calibrate", model, log, "-o", cal])
+    # one drive, not cut: calibration needs trips, and says how to get them
+    code, _, err = _run(["calibrate", model, log, "--trip-length", "100000", "-o", cal])
     assert code == 2 and err.count("\n") == 1 and "--trip-length" in err
     assert not Path(cal).exists()
-    code, out, err = _run(["calibrate", model, log, "--trip-length", "300", "-o", cal,
-                           "--json"])
+    # the example map cuts the drive into pieces of 300 s: no option beyond the first --channels
+    code, out, err = _run(["calibrate", model, log, "-o", cal, "--json"])
     assert code == 0, err
     assert json.loads(out)["trips"]["healthy"] == 5
     work = tmp_path / "work"
