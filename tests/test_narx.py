@@ -345,3 +345,29 @@ def test_closed_loop_training_on_a_duffing_oscillator_never_diverges():
     rms = float(np.sqrt(np.mean((sim - yt) ** 2)))
     assert rms < 0.25 * float(np.std(yt)), rms
     assert model.closed_loop_stability_["share_above_1"] < 0.05
+
+
+def test_auto_lags_span_the_delay_and_decay_of_a_known_system(tmp_path):
+    from o2diag.narx.lags import data_lags, sparse_lags
+
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((4000, 2))
+    y = np.zeros(4000)
+    for t in range(8, 4000):  # input 0 after 3 samples, decaying by 0.6; input 1 after 1
+        y[t] = 0.6 * y[t - 1] + u[t - 3, 0] + 0.3 * u[t - 1, 1]
+    y += 0.01 * rng.standard_normal(4000)
+    sel = data_lags([u], [y], max_span=20)
+    assert sel["delay"] == [3, 1]
+    # 95 % of 0.6^(2k)'s energy lies within 3 lags after the delay
+    assert 5 <= sel["span"][0] <= 7 and 3 <= sel["span"][1] <= 5
+    assert sel["input_lags"][0] == sparse_lags(sel["span"][0])
+    model = NARX("auto", "auto", (4,), epochs=30, random_state=0).fit(u, y)
+    assert model.input_lags_ == sel["input_lags"]
+    assert model.lag_selection_["span"] == sel["span"]
+    save(model, tmp_path / "m.o2m")
+    back, _ = load(tmp_path / "m.o2m")
+    assert back.input_lags_ == model.input_lags_ and back.output_lags_ == model.output_lags_
+    np.testing.assert_array_equal(back.simulate(u[:200], y[:back.max_lag_]),
+                                  model.simulate(u[:200], y[:model.max_lag_]))
+    with pytest.raises(ParameterError, match="'auto'"):
+        NARX("five", 2, (3,)).fit(u, y)

@@ -143,6 +143,13 @@ def _status(label: str, quiet: bool) -> Any:
     return Console(stderr=True).status(label)
 
 
+def _int_option(text: str, name: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ParameterError(f"{name} {text!r} must be a whole number or 'auto'") from None
+
+
 def _parse_aged(text: str | None) -> tuple[float, float]:
     if text is None:
         return 1.0, 0.0
@@ -339,7 +346,9 @@ def train(
     inputs: Annotated[str | None, typer.Option(
         help="Comma-separated inputs (default: air_mass, fuel_mass, maf, rail_pressure, "
              "lambda_controller, those logged).")] = None,
-    delays: Annotated[int, typer.Option(help="Input and feedback delays [samples].")] = 5,
+    delays: Annotated[str, typer.Option(
+        help="Input and feedback delays [samples], or 'auto': spans from the data's impulse "
+             "responses (delay + about 3 τ), input lags sparse.")] = "5",
     hidden: Annotated[str, typer.Option(help="Neurons per hidden layer, e.g. 8,8.")] = "8,8",
     trainer: Annotated[str, typer.Option(help="lm, br, scg or gdx.")] = "lm",
     restarts: Annotated[int, typer.Option(help="Initialisations tried.")] = 1,
@@ -367,7 +376,9 @@ def train(
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
     _make_folders(plots, workdir)
     with _status(f"training the NARX ({trainer}, up to {epochs} epochs)", json_out):
-        result = train_model(files, output_model, channels, raster, names, delays=delays,
+        result = train_model(files, output_model, channels, raster, names,
+                             delays=delays if delays == "auto" else _int_option(delays,
+                                                                                 "--delays"),
                              hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
                              random_state=seed, training="closed" if closed_loop else "open",
                              plots=plots)

@@ -66,7 +66,7 @@ def training_data(recordings: Sequence[Any], inputs: Sequence[str], output: str,
 
 def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any = None,
                 raster: float = 0.1, inputs: Sequence[str] | None = None,
-                output: str = "lambda_sensor", delays: int = 5,
+                output: str = "lambda_sensor", delays: int | str = 5,
                 hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
                 epochs: int = 1000, random_state: int = 0, training: str = "open",
                 plots: Path | None = None) -> dict[str, Any]:
@@ -87,8 +87,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         falling back to those the files have.
     output : str
         Modelled channel.
-    delays : int
-        Input and feedback delays (lags 1 … delays). [samples]
+    delays : int or "auto"
+        Input and feedback delays (lags 1 … delays) [samples]; ``"auto"``: chosen from the
+        data's impulse responses so that they span the delay plus about 3 τ, input lags
+        sparse (:mod:`o2diag.narx.lags`).
     hidden : tuple of int
         Neurons per hidden layer.
     trainer : str
@@ -124,7 +126,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     if present != wanted:
         notes.append(f"inputs {sorted(set(wanted) - set(present))} are not logged; "
                      f"training on {present}")
-    us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * delays * raster))
+    if delays != "auto" and not (isinstance(delays, int) and delays >= 1):
+        raise O2DiagErrorAlias(f"delays {delays!r} must be a number of samples ≥ 1 or 'auto'")
+    longest = 40 if delays == "auto" else int(delays)
+    us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * longest * raster))
     _log.info("training a NARX %s on %d samples in %d stretches of %d file(s), inputs %s",
               "-".join(map(str, hidden)), sum(y.size for y in ys), len(ys), len(recs), present)
     model = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
@@ -148,7 +153,15 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
     fit_test = test_block_fit(model, us, ys)
     stability = model.closed_loop_stability_
-    span = delays * raster
+    span = model.max_lag_ * raster
+    if model.lag_selection_ is not None:
+        sel = model.lag_selection_
+        notes.append("lags chosen from the data: input lags "
+                     + "; ".join(f"{c} {lags}" for c, lags in zip(present, model.input_lags_,
+                                                                    strict=True))
+                     + f"; output lags 1 … {len(model.output_lags_)} (per-input delay "
+                     f"{sel['delay']} and span {sel['span']} samples, {100 * sel['energy']:g} "
+                     "% of the impulse response's energy)")
     notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "
                  "delay plus about 3 τ of the training data (idle: ≈ 0.35 + 3 × 0.15 s)")
     metadata = {
@@ -178,7 +191,8 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "model": str(output_path), "inputs": present, "output": output,
             "channel_map": cmap.name if cmap is not None else None,
             "trips": len(recs),
-            "delays": delays, "hidden": list(hidden), "trainer": trainer,
+            "delays": delays, "input_lags": model.input_lags_,
+            "output_lags": model.output_lags_, "hidden": list(hidden), "trainer": trainer,
             "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "closed_loop_fit_percent_test": fit_test, "closed_loop_stability": stability,
             "stop": model.history_.stop, "epochs": len(model.history_.train),

@@ -44,7 +44,10 @@ def paired_windows(U: ArrayLike | Sequence[ArrayLike], y_init: ArrayLike | Seque
     return multi, us, inits
 
 
-def _lags(value: int | Sequence[int], what: str) -> list[int]:
+def _lags(value: int | str | Sequence[int], what: str) -> list[int]:
+    if isinstance(value, str):
+        raise ParameterError(f"{what} {value!r} must be a number of lags, a list of lags or "
+                             "'auto'")
     if isinstance(value, int | np.integer):
         if value < 1:
             raise ParameterError(f"{what} = {value} must be ≥ 1 (lags 1 … {what})")
@@ -60,9 +63,10 @@ class NARX(ParamsMixin):
 
     Parameters
     ----------
-    input_delays : int, or a list of lags, or a list of those per input
+    input_delays : int, or a list of lags, or a list of those per input, or ``"auto"``
+        (spans from the data's impulse responses, :mod:`o2diag.narx.lags`)
         Lags of the inputs in samples (``5`` = 1 … 5).
-    output_delays : int or list of lags
+    output_delays : int or list of lags, or ``"auto"``
         Feedback lags of the output.
     hidden : tuple of int
         Neurons per hidden layer (the thesis's Model 28: (8, 8)).
@@ -104,6 +108,8 @@ class NARX(ParamsMixin):
         Of the kept restart.
     scale_min_, scale_max_ : arrays
         Min-max scaling of [inputs …, output], fitted on the training blocks.
+    lag_selection_ : dict or None
+        What ``"auto"`` lags were chosen from (:func:`~o2diag.narx.lags.data_lags`).
     closed_loop_stability_ : dict
         Spectral radius of the linearized closed loop along its simulation of the training
         blocks (:func:`~o2diag.narx.closed_training.closed_loop_stability`).
@@ -111,8 +117,8 @@ class NARX(ParamsMixin):
         Open-loop R and MSE (scaled) on train / validation / test.
     """
 
-    def __init__(self, input_delays: int | Sequence[Any] = 5,
-                 output_delays: int | Sequence[int] = 5, hidden: tuple[int, ...] = (8, 8),
+    def __init__(self, input_delays: int | str | Sequence[Any] = 5,
+                 output_delays: int | str | Sequence[int] = 5, hidden: tuple[int, ...] = (8, 8),
                  activation: str = "tanh", trainer: str = "lm", epochs: int = 1000,
                  max_fail: int = 6, learning_rate: float = 0.01, division: str = "block",
                  scaling_range: tuple[float, float] = (0.0, 1.0), restarts: int = 1,
@@ -135,7 +141,7 @@ class NARX(ParamsMixin):
     # --- structure ---------------------------------------------------------------------
     def _input_lags(self, n_inputs: int) -> list[list[int]]:
         spec = self.input_delays
-        if isinstance(spec, int | np.integer):
+        if isinstance(spec, str | int | np.integer):
             return [_lags(spec, "input_delays")] * n_inputs
         items = list(spec)
         if items and all(isinstance(v, int | np.integer) for v in items):
@@ -204,8 +210,17 @@ class NARX(ParamsMixin):
             raise ParameterError(f"restarts = {self.restarts} must be ≥ 1")
         segs = as_segments(U, y)
         n_inputs = segs[0][0].shape[1]
-        self.output_lags_ = _lags(self.output_delays, "output_delays")
-        self.input_lags_ = self._input_lags(n_inputs)
+        self.lag_selection_ = None
+        if "auto" in (self.input_delays, self.output_delays):
+            from o2diag.narx.lags import data_lags
+
+            self.lag_selection_ = data_lags([u for u, _ in segs], [t for _, t in segs])
+        self.output_lags_ = (self.lag_selection_["output_lags"]
+                             if self.output_delays == "auto" and self.lag_selection_
+                             else _lags(self.output_delays, "output_delays"))
+        self.input_lags_ = (self.lag_selection_["input_lags"]
+                            if self.input_delays == "auto" and self.lag_selection_
+                            else self._input_lags(n_inputs))
         self.n_features_in_ = n_inputs
         # per segment: contiguous train / validation / test blocks of the regression rows
         raw_rows = [tapped_delays(u, t, self.output_lags_, self.input_lags_)[0].shape[0]
