@@ -235,3 +235,18 @@ def test_parallel_diagnosis_and_recalibration_are_identical(chain, tmp_path):
     from o2diag.narx.modelfile import model_document
 
     assert str(trips) not in json.dumps(model_document(again))
+
+
+def test_a_committee_trains_calibrates_and_diagnoses_like_one_network(trips, tmp_path, capsys):
+    cmap = str(trips / "logger.toml")
+    model, cal = tmp_path / "c.o2m", tmp_path / "cc.o2m"
+    assert main(["train", str(trips / "healthy0.csv"), "--channels", cmap, "--delays", "3",
+                 "--hidden", "4", "--epochs", "10", "--committee", "1", "-o", str(model),
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["committee"] == 4
+    assert main(["calibrate", str(model), *(str(trips / f"healthy{i}.csv") for i in (1, 2)),
+                 "-o", str(cal), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["diagnose", str(cal), str(trips / "faulty_delay.csv"), "--json"]) == 0
+    verdict = json.loads(capsys.readouterr().out)
+    assert verdict["verdict"] == "fault" and verdict["pattern"] == "lean_to_rich_delay"

@@ -371,3 +371,30 @@ def test_auto_lags_span_the_delay_and_decay_of_a_known_system(tmp_path):
                                   model.simulate(u[:200], y[:model.max_lag_]))
     with pytest.raises(ParameterError, match="'auto'"):
         NARX("five", 2, (3,)).fit(u, y)
+
+
+def test_committee_model_file_round_trip_is_exact(tmp_path):
+    rng = np.random.default_rng(3)
+    u = rng.standard_normal((1500, 1))
+    y = np.zeros(1500)
+    for t in range(2, 1500):
+        y[t] = 0.7 * y[t - 1] + 0.5 * np.tanh(u[t - 1, 0])
+    committee = NARXCommittee([NARX(2, 2, (3,), epochs=10)], folds=2, seeds=2).fit(u, y)
+    path = save(committee, tmp_path / "c.o2m", {"note": "x"})
+    back, meta = load(path)
+    assert isinstance(back, NARXCommittee) and meta == {"note": "x"}
+    assert len(back.members_) == 4 and back.members_info_ == committee.members_info_
+    np.testing.assert_array_equal(back.fold_rms_, committee.fold_rms_)
+    np.testing.assert_array_equal(back.simulate(u, y[:2]), committee.simulate(u, y[:2]))
+    median, q25, q75 = back.spread(u, y[:2])
+    assert np.all(q25 <= median) and np.all(median <= q75)
+    with zipfile.ZipFile(path) as z:
+        doc = json.loads(z.read("model.json"))
+        weights = z.read("weights.npz")
+    doc["members"] = doc["members"][:3]  # a member's weights without its description
+    bad = tmp_path / "bad.o2m"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("model.json", json.dumps(doc))
+        z.writestr("weights.npz", weights)
+    with pytest.raises(FileFormatError, match="weights.npz must hold exactly"):
+        load(bad)

@@ -351,7 +351,12 @@ def train(
              "responses (delay + about 3 τ), input lags sparse.")] = "5",
     hidden: Annotated[str, typer.Option(help="Neurons per hidden layer, e.g. 8,8.")] = "8,8",
     trainer: Annotated[str, typer.Option(help="lm, br, scg or gdx.")] = "lm",
-    restarts: Annotated[int, typer.Option(help="Initialisations tried.")] = 1,
+    restarts: Annotated[int, typer.Option(help="Initialisations tried; the best closed-loop "
+                                               "simulation of the training data is kept.")]
+    = 1,
+    committee: Annotated[int, typer.Option(
+        help="0: one network; N: a committee of 4 held-out folds × N seeds, simulating as "
+             "the members' median (saved in the model file, used by diagnose).")] = 0,
     epochs: Annotated[int, typer.Option(help="Largest number of epochs (1000: MATLAB "
                                              "trainlm's default; validation stops most "
                                              "runs far earlier).")] = 1000,
@@ -380,6 +385,7 @@ def train(
                              delays=delays if delays == "auto" else _int_option(delays,
                                                                                  "--delays"),
                              hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
+                             committee=committee,
                              random_state=seed, training="closed" if closed_loop else "open",
                              plots=plots)
     if workdir is not None:

@@ -17,6 +17,9 @@ __all__ = ["MODEL28_INPUTS", "WEAK_FIT_PERCENT", "train_model", "training_data"]
 _log = logging.getLogger(__name__)
 
 
+#: Held-out folds of a committee (each member trains on the other folds).
+COMMITTEE_FOLDS = 4
+
 #: A closed-loop fit on the training data below this is reported as weak [%].
 WEAK_FIT_PERCENT = 50.0
 
@@ -69,6 +72,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                 output: str = "lambda_sensor", delays: int | str = 5,
                 hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
                 epochs: int = 1000, random_state: int = 0, training: str = "open",
+                committee: int = 0,
                 plots: Path | None = None) -> dict[str, Any]:
     """Train a NARX of the healthy sensor on measurements and write the model file.
 
@@ -103,6 +107,11 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         Seed of the initial weights.
     training : str
         ``"open"`` or ``"closed"`` (closed-loop fine-tuning after the open-loop training).
+    committee : int
+        0: one network (the best of ``restarts``); N ≥ 1: a
+        :class:`~o2diag.narx.committee.NARXCommittee` of :data:`COMMITTEE_FOLDS` held-out
+        folds × N seeds, saved in the model file and used like one network; its test fit is
+        the members' cross-validated one.
     plots : Path, optional
         Folder for Figs 4.18–4.20.
     """
@@ -132,8 +141,18 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * longest * raster))
     _log.info("training a NARX %s on %d samples in %d stretches of %d file(s), inputs %s",
               "-".join(map(str, hidden)), sum(y.size for y in ys), len(ys), len(recs), present)
-    model = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
-                 random_state=random_state, training=training).fit(us, ys)
+    base = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
+                random_state=random_state, training=training)
+    if committee:
+        from o2diag.narx import NARXCommittee
+
+        model: Any = NARXCommittee([base], folds=COMMITTEE_FOLDS, seeds=committee).fit(us, ys)
+        ref = model.members_[int(np.argmin(model.fold_rms_))]  # its best-scored member
+        notes.append(f"a committee of {len(model.members_)} members ({COMMITTEE_FOLDS} "
+                     f"held-out folds × {committee} seeds), simulating as their median; "
+                     "metrics and lags below are its best-scored member's")
+    else:
+        model = ref = base.fit(us, ys)
     if plots is not None:
         from o2diag.prep.segments import block_split_indices
         from o2diag.report.figures import plot_narx_splits, plot_regression
@@ -141,7 +160,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         k = model.max_lag_
         blocks: dict[str, tuple[list[Any], list[Any]]] = {"train": ([], []), "val": ([], []),
                                                           "test": ([], [])}
-        for y, p in zip(ys, model.predict(us, ys), strict=True):
+        for y, p in zip(ys, ref.predict(us, ys), strict=True):
             for name, sl in zip(blocks, block_split_indices(y.size - k), strict=True):
                 blocks[name][0].append(y[k:][sl])
                 blocks[name][1].append(p[k:][sl])
@@ -151,15 +170,21 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         plot_regression(splits, plots / "narx_regression.png")
     sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
     fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
-    fit_test = test_block_fit(model, us, ys)
-    stability = model.closed_loop_stability_
+    if committee:  # every sample was trained on by some member: the folds are the test
+        fit_test = 100.0 * (1.0 - float(np.median(model.fold_rms_))
+                            / float(np.std(np.concatenate(ys))))
+        stability = max((m.closed_loop_stability_ for m in model.members_),
+                        key=lambda r: r["share_above_1"])
+    else:
+        fit_test = test_block_fit(model, us, ys)
+        stability = model.closed_loop_stability_
     span = model.max_lag_ * raster
-    if model.lag_selection_ is not None:
-        sel = model.lag_selection_
+    if ref.lag_selection_ is not None:
+        sel = ref.lag_selection_
         notes.append("lags chosen from the data: input lags "
-                     + "; ".join(f"{c} {lags}" for c, lags in zip(present, model.input_lags_,
+                     + "; ".join(f"{c} {lags}" for c, lags in zip(present, ref.input_lags_,
                                                                     strict=True))
-                     + f"; output lags 1 … {len(model.output_lags_)} (per-input delay "
+                     + f"; output lags 1 … {len(ref.output_lags_)} (per-input delay "
                      f"{sel['delay']} and span {sel['span']} samples, {100 * sel['energy']:g} "
                      "% of the impulse response's energy)")
     notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "
@@ -191,9 +216,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "model": str(output_path), "inputs": present, "output": output,
             "channel_map": cmap.name if cmap is not None else None,
             "trips": len(recs),
-            "delays": delays, "input_lags": model.input_lags_,
-            "output_lags": model.output_lags_, "hidden": list(hidden), "trainer": trainer,
-            "metrics": model.metrics_, "closed_loop_fit_percent_train": fit_sim,
+            "delays": delays, "input_lags": ref.input_lags_,
+            "output_lags": ref.output_lags_, "hidden": list(hidden), "trainer": trainer,
+            "committee": len(model.members_) if committee else None,
+            "metrics": ref.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "closed_loop_fit_percent_test": fit_test, "closed_loop_stability": stability,
-            "stop": model.history_.stop, "epochs": len(model.history_.train),
+            "stop": ref.history_.stop, "epochs": len(ref.history_.train),
             "notes": notes, "warnings": metadata["warnings"]}

@@ -78,6 +78,7 @@ class NARXCommittee(ParamsMixin):
         from o2diag._parallel import map_tasks
 
         structures = list(self.structures) if self.structures is not None else [NARX()]
+        self.prototypes_ = structures
         if self.folds < 2 or self.seeds < 1 or not structures:
             raise ParameterError(f"folds = {self.folds} must be ≥ 2, seeds = {self.seeds} ≥ 1, "
                                  "and at least one structure given")
@@ -108,6 +109,26 @@ class NARXCommittee(ParamsMixin):
         self.fold_rms_ = np.array([r for _, r in results])
         self.n_features_in_ = segs[0][0].shape[1]
         return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "members_"):
+            raise NotFittedError("this NARXCommittee is not fitted yet; call fit(U, y) first")
+
+    def spread(self, U: ArrayLike, y_init: ArrayLike) -> tuple[FloatArray, FloatArray,
+                                                              FloatArray]:
+        """The committee's simulation of one segment with its members' spread: the median
+        and the 25 % and 75 % quantiles over the members (an uncertainty band of λ̂).
+
+        Parameters
+        ----------
+        U : array (n_samples, n_inputs)
+            Inputs.
+        y_init : array (≥ max_lag_,)
+            The first measured outputs.
+        """
+        sims = self.member_simulations(U, y_init)
+        q25, median, q75 = np.percentile(sims, [25, 50, 75], axis=0)
+        return median, q25, q75
 
     @property
     def max_lag_(self) -> int:

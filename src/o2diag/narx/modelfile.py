@@ -30,25 +30,10 @@ _MEMBERS = {"model.json", "weights.npz"}
 _MAX_MEMBER = 64 * 1024 * 1024
 
 
-def save(model: NARX, path: str | os.PathLike[str], metadata: dict[str, Any] | None = None
-         ) -> Path:
-    """Write a fitted NARX (and the pipeline's metadata) as an ``.o2m`` file, atomically.
-
-    Parameters
-    ----------
-    model : NARX
-        A fitted model.
-    path : path-like
-        Target file.
-    metadata : dict, optional
-        JSON-ready description the pipeline adds: raster, channel names, preprocessing,
-        training ranges, enable configuration, thresholds.
-    """
+def _narx_doc(model: NARX) -> dict[str, Any]:
+    """One fitted network's description (everything but its weights)."""
     model._check_fitted()
-    doc = {
-        "format": "o2diag-model", "format_version": FORMAT_VERSION,
-        "o2diag_version": __version__, "kind": "narx",
-        "lag_convention": "samples of the raster; k means lags 1..k (MATLAB narxnet)",
+    return {
         "params": {k: (list(v) if isinstance(v, tuple) else v)
                    for k, v in model.get_params().items()},
         "output_lags": model.output_lags_, "input_lags": model.input_lags_,
@@ -59,11 +44,50 @@ def save(model: NARX, path: str | os.PathLike[str], metadata: dict[str, Any] | N
                      "epochs": len(model.history_.train),
                      "train": model.history_.train, "validation": model.history_.validation},
         "metrics": model.metrics_,
-        "metadata": metadata or {},
     }
+
+
+def save(model: Any, path: str | os.PathLike[str], metadata: dict[str, Any] | None = None
+         ) -> Path:
+    """Write a fitted NARX, or a fitted :class:`~o2diag.narx.committee.NARXCommittee`, (and
+    the pipeline's metadata) as an ``.o2m`` file, atomically.
+
+    A committee's file describes every member in ``model.json`` (``kind``
+    ``"narx_committee"``) and holds their weights as ``theta_0``, ``theta_1``, … in
+    ``weights.npz``: the same two members, the same safety rules.
+
+    Parameters
+    ----------
+    model : NARX or NARXCommittee
+        A fitted model.
+    path : path-like
+        Target file.
+    metadata : dict, optional
+        JSON-ready description the pipeline adds: raster, channel names, preprocessing,
+        training ranges, enable configuration, thresholds.
+    """
+    from o2diag.narx.committee import NARXCommittee
+
+    head = {"format": "o2diag-model", "format_version": FORMAT_VERSION,
+            "o2diag_version": __version__,
+            "lag_convention": "samples of the raster; k means lags 1..k (MATLAB narxnet)"}
+    if isinstance(model, NARXCommittee):
+        model._check_fitted()
+        doc = {**head, "kind": "narx_committee",
+               "committee": {"folds": model.folds, "seeds": model.seeds,
+                             "structures": [p.get_params() | {"hidden": list(p.hidden)}
+                                            for p in model.prototypes_],
+                             "members_info": model.members_info_,
+                             "fold_rms": model.fold_rms_.tolist()},
+               "members": [_narx_doc(m) for m in model.members_],
+               "metadata": metadata or {}}
+        arrays = {f"theta_{i}": m.theta_ for i, m in enumerate(model.members_)}
+    else:
+        doc = {**head, "kind": "narx", **_narx_doc(model), "metadata": metadata or {}}
+        arrays = {"theta": model.theta_}
     text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=True)
     weights = io.BytesIO()
-    np.savez(weights, theta=model.theta_)
+    np.savez(weights, **arrays)
     target = Path(path)
     with atomic_path(target) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
         for name, data in (("model.json", text.encode()), ("weights.npz", weights.getvalue())):
@@ -97,38 +121,8 @@ def _read_members(path: Path) -> dict[str, bytes]:
     return out
 
 
-def load(path: str | os.PathLike[str]) -> tuple[NARX, dict[str, Any]]:
-    """Read an ``.o2m`` file: the fitted NARX and the pipeline's metadata.
-
-    Parameters
-    ----------
-    path : path-like
-        The model file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such model file")
-    members = _read_members(path)
-    try:
-        doc = json.loads(members["model.json"].decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise FileFormatError(f"{path}: model.json is not valid JSON ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != "o2diag-model":
-        raise FileFormatError(f"{path}: model.json is not an o2diag model description")
-    if doc.get("format_version") != FORMAT_VERSION:
-        raise FileFormatError(f"{path}: model format version {doc.get('format_version')!r}; "
-                              f"this o2diag reads version {FORMAT_VERSION}")
-    try:
-        with np.load(io.BytesIO(members["weights.npz"]), allow_pickle=False) as npz:
-            if set(npz.files) != {"theta"}:
-                raise FileFormatError(f"{path}: weights.npz must hold exactly 'theta', holds "
-                                      f"{sorted(npz.files)}")
-            theta = np.asarray(npz["theta"])
-    except FileFormatError:
-        raise
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
-        raise FileFormatError(f"{path}: weights.npz is not a plain numeric array file "
-                              f"({exc})") from None
+def _narx_from_doc(doc: dict[str, Any], theta: Any, path: Path) -> NARX:
+    """One network from its description and weights, every check made."""
     if theta.dtype != np.float64 or theta.ndim != 1:
         raise FileFormatError(f"{path}: theta must be a 1-D float64 array, is "
                               f"{theta.dtype} {theta.shape}")
@@ -172,7 +166,78 @@ def load(path: str | os.PathLike[str]) -> tuple[NARX, dict[str, Any]]:
                               f"({type(exc).__name__}: {exc})") from None
     model.theta_ = theta.copy()
     model.network_ = net
-    return model, dict(doc.get("metadata", {}))
+    return model
+
+
+def load(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
+    """Read an ``.o2m`` file: the fitted NARX (or NARX committee) and the pipeline's
+    metadata.
+
+    Parameters
+    ----------
+    path : path-like
+        The model file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such model file")
+    members = _read_members(path)
+    try:
+        doc = json.loads(members["model.json"].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise FileFormatError(f"{path}: model.json is not valid JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "o2diag-model":
+        raise FileFormatError(f"{path}: model.json is not an o2diag model description")
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise FileFormatError(f"{path}: model format version {doc.get('format_version')!r}; "
+                              f"this o2diag reads version {FORMAT_VERSION}")
+    kind = doc.get("kind", "narx")
+    n = len(doc.get("members") or []) if kind == "narx_committee" else 1
+    expected = {"theta"} if kind == "narx" else {f"theta_{i}" for i in range(n)}
+    if kind not in ("narx", "narx_committee") or (kind == "narx_committee" and n == 0):
+        raise FileFormatError(f"{path}: model kind {kind!r} with {n} members is not one "
+                              "o2diag reads")
+    try:
+        with np.load(io.BytesIO(members["weights.npz"]), allow_pickle=False) as npz:
+            if set(npz.files) != expected:
+                raise FileFormatError(f"{path}: weights.npz must hold exactly "
+                                      f"{sorted(expected)[:3]}…, holds {sorted(npz.files)[:3]}")
+            thetas = {k: np.asarray(npz[k]) for k in expected}
+    except FileFormatError:
+        raise
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise FileFormatError(f"{path}: weights.npz is not a plain numeric array file "
+                              f"({exc})") from None
+    if kind == "narx":
+        return _narx_from_doc(doc, thetas["theta"], path), dict(doc.get("metadata", {}))
+    from o2diag.narx.committee import NARXCommittee
+
+    try:
+        info = dict(doc["committee"])
+        prototypes = []
+        for params in info["structures"]:
+            params = dict(params)
+            params["hidden"] = tuple(params["hidden"])
+            if isinstance(params.get("scaling_range"), list):
+                params["scaling_range"] = tuple(params["scaling_range"])
+            prototypes.append(NARX(**params))
+        committee = NARXCommittee(prototypes, folds=int(info["folds"]),
+                                  seeds=int(info["seeds"]))
+        committee.members_ = [_narx_from_doc(m, thetas[f"theta_{i}"], path)
+                              for i, m in enumerate(doc["members"])]
+        committee.prototypes_ = prototypes
+        committee.members_info_ = [dict(m) for m in info["members_info"]]
+        committee.fold_rms_ = np.asarray(info["fold_rms"], dtype=np.float64)
+        committee.n_features_in_ = committee.members_[0].n_features_in_
+    except FileFormatError:
+        raise
+    except (KeyError, TypeError, ValueError, ParameterError) as exc:
+        raise FileFormatError(f"{path}: the committee in model.json is incomplete or "
+                              f"malformed ({type(exc).__name__}: {exc})") from None
+    if len({m.n_features_in_ for m in committee.members_}) != 1 or \
+            len(committee.members_info_) != n or committee.fold_rms_.shape != (n,):
+        raise FileFormatError(f"{path}: the committee's {n} members do not agree")
+    return committee, dict(doc.get("metadata", {}))
 
 
 def model_document(path: str | os.PathLike[str]) -> dict[str, Any]:

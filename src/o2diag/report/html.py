@@ -119,9 +119,17 @@ def _unit_of(channel: str, output: str) -> str:
 
 
 def _model_card(meta: dict[str, Any], doc: dict[str, Any]) -> str:
+    committee = None
+    if doc.get("kind") == "narx_committee":  # describe its best-scored member
+        rms = doc["committee"]["fold_rms"]
+        best = int(np.argmin(rms))
+        committee = (f"{len(doc['members'])} members (held-out folds × seeds), simulating as "
+                     f"their median; member {best} shown, held-out RMS {rms[best]:.4g}")
+        doc = {**doc, **doc["members"][best]}
     params = doc.get("params", {})
     metrics = doc.get("metrics", {})
-    rows = [("inputs", ", ".join(meta.get("inputs", []))), ("output", meta.get("output")),
+    rows: list[tuple[str, Any]] = [("committee", committee)] if committee else []
+    rows += [("inputs", ", ".join(meta.get("inputs", []))), ("output", meta.get("output")),
             ("raster T_s [s]", meta.get("raster")),
             ("input lags [samples]", json.dumps(doc.get("input_lags"))),
             ("output lags [samples]", json.dumps(doc.get("output_lags"))),
