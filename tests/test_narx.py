@@ -396,5 +396,5 @@ def test_committee_model_file_round_trip_is_exact(tmp_path):
     with zipfile.ZipFile(bad, "w") as z:
         z.writestr("model.json", json.dumps(doc))
         z.writestr("weights.npz", weights)
-    with pytest.raises(FileFormatError, match="weights.npz must hold exactly"):
+    with pytest.raises(FileFormatError, match=r"weights\.npz must hold exactly"):
         load(bad)
