@@ -48,12 +48,16 @@ def _scored(u: np.ndarray, y: np.ndarray, inputs: list[str], ranges: dict[str, l
     return inside
 
 
+def _delays(text: str) -> int | str:
+    return text if text == "auto" else int(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--inputs", default=",".join(MODEL28_INPUTS))
     parser.add_argument("--epochs", type=int, default=200)
-    parser.add_argument("--input-delays", type=int, default=5)
-    parser.add_argument("--output-delays", type=int, default=5)
+    parser.add_argument("--input-delays", type=_delays, default=5)
+    parser.add_argument("--output-delays", type=_delays, default=5)
     parser.add_argument("--hidden", default="8,8")
     parser.add_argument("--trainer", default="lm")
     parser.add_argument("--closed-loop-epochs", type=int, default=50)
