@@ -18,12 +18,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _baselines import linear_simulations  # benchmarks/_baselines.py
 
-from o2diag.ident import ARX, ImpulseResponse, fit_percent
-from o2diag.ident.structure import arx_structure_search
+from o2diag.ident import fit_percent
 from o2diag.jobs import training_data
 from o2diag.narx import NARX
-from o2diag.prep import ZScoreScaler
 from o2diag.prep.trips import slice_recording
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,24 +60,7 @@ def main() -> None:
     model = best[1]
     k = model.max_lag_
     scores = {"persistence (initial λ held)": [np.full(y.size, y[k - 1]) for y in y_te]}
-    sx = ZScoreScaler().fit(np.vstack(u_tr))
-    sy = ZScoreScaler().fit(np.concatenate(y_tr)[:, None])
-    ue = [sx.transform(u) for u in u_tr]
-    ye = [sy.transform(y[:, None])[:, 0] for y in y_tr]
-    ut = [sx.transform(u) for u in u_te]
-    yt = [sy.transform(y[:, None])[:, 0] for y in y_te]
-    cut = [int(0.7 * y.size) for y in ye]
-    search = arx_structure_search([u[:c] for u, c in zip(ue, cut, strict=True)],
-                                  [y[:c] for y, c in zip(ye, cut, strict=True)],
-                                  [u[c:] for u, c in zip(ue, cut, strict=True)],
-                                  [y[c:] for y, c in zip(ye, cut, strict=True)],
-                                  na=range(1, 6), nb=range(1, 6), nk=range(0, 6))
-    na, nb, nk = search.best_fit
-    for name, lin in {f"ARX({na}, {nb}, {nk[0]})": ARX(na, nb, list(nk)),
-                      "impulse(20)": ImpulseResponse(length=20)}.items():
-        lin.fit(ue, ye)
-        scores[name] = [sy.inverse_transform(s[:, None])[:, 0]
-                        for s in lin.simulate(ut, yt, initial="estimate")]
+    scores.update(linear_simulations(u_tr, y_tr, u_te, y_te, n4sid=False))
     scores[f"NARX {args.delays} 8-8 closed-loop"] = model.simulate(u_te, [y[:k] for y in y_te])
     y_all = np.concatenate([y[k:] for y in y_te])
     print(f"command: python3 benchmarks/bmw_narx.py --delays {args.delays} --seeds "

@@ -27,14 +27,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _baselines import linear_simulations  # benchmarks/_baselines.py
 
-from o2diag.ident import ARX, N4SID, ImpulseResponse, fit_percent, rms_error
-from o2diag.ident.structure import arx_structure_search
+from o2diag.ident import fit_percent, rms_error
 from o2diag.io import load_measurement, write_recording
 from o2diag.jobs import MODEL28_INPUTS, training_data
 from o2diag.monitor.residuals import in_training_ranges
 from o2diag.narx import NARX, NARXCommittee
-from o2diag.prep import ZScoreScaler
 from o2diag.sim import simulate
 
 
@@ -94,26 +93,8 @@ def main() -> None:
     scores: dict[str, np.ndarray] = {}
     scores["persistence (initial λ held)"] = np.concatenate([np.full(y.size, y[k - 1])
                                                               for y in y_te])
-    sx = ZScoreScaler().fit(np.vstack(u_tr))
-    sy = ZScoreScaler().fit(np.concatenate(y_tr)[:, None])
-    ue = [sx.transform(u) for u in u_tr]
-    ye = [sy.transform(y[:, None])[:, 0] for y in y_tr]
-    ut = [sx.transform(u) for u in u_te]
-    yt = [sy.transform(y[:, None])[:, 0] for y in y_te]
-    cut = [int(0.7 * y.size) for y in ye]
-    search = arx_structure_search([u[:c] for u, c in zip(ue, cut, strict=True)],
-                                  [y[:c] for y, c in zip(ye, cut, strict=True)],
-                                  [u[c:] for u, c in zip(ue, cut, strict=True)],
-                                  [y[c:] for y, c in zip(ye, cut, strict=True)],
-                                  na=range(1, 6), nb=range(1, 6), nk=range(0, 6))
-    na, nb, nk = search.best_fit
-    linear = {f"ARX({na}, {nb}, {nk[0]})": ARX(na, nb, list(nk)),
-              "N4SID": N4SID("auto", max_order=8, method="ssarx"),
-              "impulse(20)": ImpulseResponse(length=20)}
-    for name, lin in linear.items():
-        lin.fit(ue, ye)
-        sims = lin.simulate(ut, yt, initial="estimate")
-        scores[name] = np.concatenate([sy.inverse_transform(s[:, None])[:, 0] for s in sims])
+    linear = linear_simulations(u_tr, y_tr, u_te, y_te)
+    scores.update({name: np.concatenate(sims) for name, sims in linear.items()})
     narx_name = f"NARX {args.input_delays}/{args.output_delays} {args.hidden} closed-loop"
     scores[narx_name] = np.concatenate(model.simulate(u_te, [y[:k] for y in y_te]))
     if args.committee:
