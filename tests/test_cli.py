@@ -172,3 +172,18 @@ def test_folders_as_logs_and_misspelled_maps_are_one_line(tmp_path, capsys, json
     assert main(["inspect", str(log), "--channels", str(bad), *json_flag]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "did you mean 'lambda_sensor'" in err
+
+
+def test_report_of_a_workdir_that_only_inspect_wrote(tmp_path, capsys):
+    """o2diag 0.1's inspect.json was a list: the report reads it, names every missing stage
+    with its command, and shows no trip it does not have."""
+    work = tmp_path / "work"
+    log = tmp_path / "t.csv"
+    log.write_text("time,rpm,lam\n" + "".join(f"{0.1 * i:.1f},1500,1.0\n" for i in range(300)))
+    assert main(["inspect", str(log), "--workdir", str(work)]) == 0
+    assert json.loads((work / "inspect.json").read_text())["kind"] == "inspection"
+    (work / "inspect.json").write_text(json.dumps([{"lines": [], "pca": None}]))
+    assert main(["report", str(work), "-o", str(work / "r.html")]) == 0
+    page = (work / "r.html").read_text(encoding="utf-8")
+    assert "diagnosis.ndjson not in this workdir: o2diag diagnose" in page
+    assert "model.o2m not in this workdir" in page
