@@ -200,8 +200,10 @@ def load(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
     try:
         with np.load(io.BytesIO(members["weights.npz"]), allow_pickle=False) as npz:
             if set(npz.files) != expected:
-                raise FileFormatError(f"{path}: weights.npz must hold exactly "
-                                      f"{sorted(expected)[:3]}…, holds {sorted(npz.files)[:3]}")
+                names = ", ".join(repr(k) for k in sorted(expected)[:3])
+                raise FileFormatError(f"{path}: weights.npz must hold exactly {names}"
+                                      f"{' …' if len(expected) > 3 else ''}, holds "
+                                      f"{sorted(npz.files)[:5]}")
             thetas = {k: np.asarray(npz[k]) for k in expected}
     except FileFormatError:
         raise
