@@ -356,3 +356,52 @@ def test_trips_without_fuel_cut_off(small_model, calibrated):
     model, meta = small_model
     d = diagnose(analyse_recording("nocut", rec, model, meta, MonitorConfig()), calibrated)
     assert d["verdict"] == "not_evaluated" and "no fuel cut-off in the trip" in d["reason"]
+
+
+@pytest.fixture(scope="module")
+def healthy_reading():
+    """A healthy NEDC reading at 0.1 s, off the clamp: what the model of the healthy sensor
+    would give (λ̂) in these tests of the estimator alone."""
+    from o2diag.io import resample_recording
+    from o2diag.sim import simulate
+
+    rec = resample_recording(simulate("nedc", raster=0.01, random_state=5), 0.1)
+    return np.minimum(rec["lambda_sensor"], 1.6)
+
+
+@pytest.mark.parametrize(("pattern", "severity"), [
+    ("lean_to_rich_delay", 0.3), ("rich_to_lean_delay", 0.4), ("symmetric_delay", 0.2),
+    ("symmetric_slow", 3.0), ("rich_to_lean_slow", 4.0), ("lean_to_rich_slow", 2.5)])
+def test_fault_parameters_recovered_through_the_model(healthy_reading, pattern, severity):
+    from o2diag.monitor.estimation import estimate_fault_parameters
+    from o2diag.prep.inject import faulted_phi
+
+    hat = healthy_reading
+    t = 0.1 * np.arange(hat.size)
+    noise = 0.003 * np.random.default_rng(1).standard_normal(hat.size)
+    measured = 1 / faulted_phi(1 / hat, t, 0.1, pattern, severity) + noise
+    est = estimate_fault_parameters(measured, hat, 0.1)
+    hit = ("rich_to_lean", "lean_to_rich") if pattern.startswith("symmetric") else (
+        pattern.rsplit("_", 1)[0],)
+    for d, e in est.items():
+        assert e["n"] > 100 and e["stretches"]
+        if d in hit:
+            if pattern.endswith("delay"):
+                assert e["extra_delay_s"] == pytest.approx(severity, abs=0.021)
+                assert e["loss_delay"] < e["loss_slow"] < e["loss_healthy"]
+            else:
+                assert e["tau_factor"] == pytest.approx(severity, rel=0.1)
+                assert e["loss_slow"] < e["loss_delay"] < e["loss_healthy"]
+        else:  # the other direction reads healthy
+            assert e["extra_delay_s"] <= 0.02 and e["tau_factor"] <= 1.3
+
+
+def test_a_healthy_reading_estimates_healthy(healthy_reading):
+    from o2diag.monitor.estimation import estimate_fault_parameters
+
+    noisy = healthy_reading + 0.003 * np.random.default_rng(2).standard_normal(
+        healthy_reading.size)
+    for e in estimate_fault_parameters(noisy, healthy_reading, 0.1).values():
+        assert e["extra_delay_s"] <= 0.02 and e["tau_factor"] <= 1.3
+    short = estimate_fault_parameters(noisy[:20], healthy_reading[:20], 0.1)
+    assert all(np.isnan(e["extra_delay_s"]) for e in short.values())

@@ -28,7 +28,7 @@ from o2diag.exceptions import ParameterError
 from o2diag.recording import Recording, Segment
 from o2diag.sim.params import Fault
 
-__all__ = ["inject_fault", "lambda_quantum", "refresh_mask"]
+__all__ = ["faulted_phi", "inject_fault", "lambda_quantum", "refresh_mask"]
 
 FloatArray = NDArray[np.float64]
 
@@ -100,6 +100,41 @@ def _lag(phi: FloatArray, dt: float, tau: float, rising: bool | None) -> FloatAr
     return out
 
 
+def faulted_phi(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
+                severity: float, tau_nominal: float = 0.075) -> FloatArray:
+    """The fault-simulation box on one stretch of φ = 1/λ: an extra dead time ΔT
+    (``*_delay``) or an extra first-order lag of (k − 1)·τ_nom (``*_slow``), on both
+    directions or on one (lean-to-rich: φ rising; rich-to-lean: φ falling).
+
+    Parameters
+    ----------
+    phi : array
+        φ = 1/λ on a uniform raster (NaN where there is no reading). [-]
+    time : array
+        Its time stamps. [s]
+    raster : float
+        The raster. [s]
+    pattern : str
+        One of the six fault patterns.
+    severity : float
+        ΔT [s] or k [-].
+    tau_nominal : float
+        τ_nom for the slow patterns. [s]
+    """
+    direction: bool | None = (None if pattern.startswith("symmetric")
+                              else pattern.startswith("lean_to_rich"))
+    if pattern.endswith("_slow"):
+        return _lag(phi, raster, (severity - 1.0) * tau_nominal, direction)
+    good = np.isfinite(phi)
+    if good.sum() < 2 or severity == 0:
+        return phi.copy()
+    late = np.interp(time - severity, time[good], phi[good])
+    late = np.where(time - severity < time[0], phi[0], late)
+    if direction is None:
+        return np.asarray(late, dtype=np.float64)
+    return np.minimum(phi, late) if direction else np.maximum(phi, late)
+
+
 def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
                  channel: str = "lambda_sensor") -> Recording:
     """A copy of ``recording`` with ``fault`` added to its λ reading.
@@ -127,9 +162,6 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
         raise ParameterError(f"{recording.origin or 'recording'}: no {channel} to inject into")
     if not tau_nominal > 0:
         raise ParameterError(f"tau_nominal {tau_nominal!r} must be > 0 s")
-    slow = fault.kind == "slow"  # the Fault has checked its severity (k ≥ 1, ΔT ≥ 0)
-    direction: bool | None = (None if fault.pattern.startswith("symmetric")
-                              else fault.pattern.startswith("lean_to_rich"))
     quantum, grid = lambda_quantum(recording[channel])
     segments = []
     for seg in recording.segments:
@@ -137,16 +169,8 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
         ok = np.isfinite(lam) & (lam > 0)
         phi = np.where(ok, 1.0 / np.where(ok, lam, 1.0), np.nan)
         t = seg.time
-        if slow:
-            faulted = _lag(phi, recording.raster, (fault.severity - 1.0) * tau_nominal,
-                           direction)
-        else:
-            good = np.isfinite(phi)
-            late = np.interp(t - fault.severity, t[good], phi[good]) if good.sum() >= 2 \
-                else phi
-            late = np.where(t - fault.severity < t[0], phi[0], late)
-            faulted = (late if direction is None
-                       else np.minimum(phi, late) if direction else np.maximum(phi, late))
+        faulted = faulted_phi(phi, t, recording.raster, fault.pattern, fault.severity,
+                              tau_nominal)
         faulted = np.where(t >= fault.onset, faulted, phi)
         out = np.where(np.isfinite(faulted) & (faulted > 0), 1.0 / faulted, lam)
         if quantum > 0:

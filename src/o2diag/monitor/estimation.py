@@ -1,0 +1,147 @@
+"""Fault parameters estimated through the healthy-sensor model (issue 16, item 1).
+
+λ̂ from the model of the healthy sensor is what a healthy sensor would read for the gas the
+engine made. Per direction, the extra dead time ΔT and the time-constant factor k are the
+values that make the fault-transformed λ̂ (:func:`o2diag.prep.inject.faulted_phi`: a delay
+or an extra lag on φ = 1/λ, in that direction only) match the measured λ best, in least
+squares over the informative samples: where λ̂ moves in that direction (cut-off edges,
+tip-ins and tip-outs, set-point steps, the limit cycle) and the moments after.
+
+A pure function of (λ, λ̂, mask): no model, no file, no threshold. Each estimate carries its
+uncertainty (from the curvature of the loss profile, with the residual variance of the best
+fit) and the stretches it came from.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from o2diag.prep.inject import faulted_phi
+from o2diag.prep.segments import mask_runs
+
+__all__ = ["DELAY_GRID", "FACTOR_GRID", "estimate_fault_parameters", "informative_samples"]
+
+FloatArray = NDArray[np.float64]
+
+#: Extra dead times tried [s].
+DELAY_GRID: FloatArray = np.round(np.arange(0.0, 1.0001, 0.02), 4).astype(np.float64)
+#: Time-constant factors tried [-].
+FACTOR_GRID: FloatArray = np.round(np.concatenate([np.arange(1.0, 3.0, 0.1),
+                                                   np.arange(3.0, 8.01, 0.25)]),
+                                   4).astype(np.float64)
+
+
+def informative_samples(predicted: FloatArray, raster: float, direction: str,
+                        min_rate: float = 0.5, after: float = 1.0) -> NDArray[np.bool_]:
+    """Where λ̂ moves in ``direction`` faster than ``min_rate`` [1/s], and ``after`` seconds
+    beyond (the answer lags the gas).
+
+    Parameters
+    ----------
+    predicted : array
+        λ̂ on a uniform raster. [-]
+    raster : float
+        [s]
+    direction : str
+        ``"rich_to_lean"`` (λ rising) or ``"lean_to_rich"`` (λ falling).
+    min_rate : float
+        Smallest |dλ̂/dt| that counts as a move. [1/s]
+    after : float
+        Samples this long after a move count too. [s]
+    """
+    slope = np.gradient(np.nan_to_num(predicted, nan=1.0), raster)
+    moving = slope > min_rate if direction == "rich_to_lean" else slope < -min_rate
+    width = max(1, round(after / raster))
+    out = moving.copy()
+    for a, b in mask_runs(moving):
+        out[a: min(out.size, b + width)] = True
+    return out & np.isfinite(predicted)
+
+
+def _profile(measured: FloatArray, phi_hat: FloatArray, time: FloatArray, raster: float,
+             pattern: str, grid: FloatArray, mask: NDArray[np.bool_],
+             tau_nominal: float) -> FloatArray:
+    sse = np.empty(grid.size)
+    for i, value in enumerate(grid):
+        phi_f = faulted_phi(phi_hat, time, raster, pattern, float(value), tau_nominal)
+        lam_f = np.where(phi_f > 0, 1.0 / np.where(phi_f > 0, phi_f, 1.0), np.nan)
+        d = (measured - lam_f)[mask]
+        sse[i] = float(np.nansum(d * d))
+    return sse
+
+
+def _best(grid: FloatArray, sse: FloatArray, n: int) -> tuple[float, float]:
+    """The minimum of a loss profile and its standard error (curvature × residual var)."""
+    i = int(np.argmin(sse))
+    value = float(grid[i])
+    if n < 3 or not 0 < i < grid.size - 1:
+        return value, float("nan")
+    h1, h2 = grid[i] - grid[i - 1], grid[i + 1] - grid[i]
+    curv = 2 * ((sse[i + 1] - sse[i]) / h2 - (sse[i] - sse[i - 1]) / h1) / (h1 + h2)
+    s2 = sse[i] / max(n - 1, 1)
+    return value, float(np.sqrt(2 * s2 / curv)) if curv > 0 else float("nan")
+
+
+def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raster: float,
+                              mask: NDArray[np.bool_] | None = None,
+                              tau_nominal: float = 0.075) -> dict[str, dict[str, Any]]:
+    """ΔT and k per direction that map λ̂ onto the measured λ.
+
+    Parameters
+    ----------
+    measured : array
+        The sensor's λ on a uniform raster (one stretch). [-]
+    predicted : array
+        The healthy-sensor model's λ̂ on the same samples. [-]
+    raster : float
+        [s]
+    mask : bool array, optional
+        Samples that may be used (valid, off the clamp, inside the training ranges); default
+        every finite one. Each direction then keeps those of :func:`informative_samples`.
+    tau_nominal : float
+        τ_nom, the scale of k. [s]
+
+    Returns
+    -------
+    dict
+        Per direction (``rich_to_lean``, ``lean_to_rich``): ``extra_delay_s`` and
+        ``tau_factor`` with their ``…_uncertainty``, the mean squared error of the healthy
+        reading (``loss_healthy``: ΔT = 0, k = 1) and of the best delay and slow forms
+        (``loss_delay``, ``loss_slow``; the smaller names the form), the samples ``n`` and
+        the ``stretches`` [(start, stop) in s from the first sample] they came from; NaN
+        where the direction has fewer than 3 informative samples.
+    """
+    lam = np.asarray(measured, dtype=np.float64)
+    hat = np.asarray(predicted, dtype=np.float64)
+    time: FloatArray = raster * np.arange(lam.size, dtype=np.float64)
+    valid = np.isfinite(lam) & np.isfinite(hat) & (hat > 0)
+    if mask is not None:
+        valid &= np.asarray(mask, dtype=bool)
+    phi_hat = np.where(hat > 0, 1.0 / np.where(hat > 0, hat, 1.0), np.nan)
+    out: dict[str, dict[str, Any]] = {}
+    for direction in ("rich_to_lean", "lean_to_rich"):
+        use = valid & informative_samples(hat, raster, direction)
+        n = int(use.sum())
+        stretches = [(float(time[a]), float(time[b - 1])) for a, b in mask_runs(use)]
+        if n < 3:
+            nan = float("nan")
+            out[direction] = {"extra_delay_s": nan, "extra_delay_s_uncertainty": nan,
+                              "tau_factor": nan, "tau_factor_uncertainty": nan, "n": n,
+                              "loss_healthy": nan, "loss_delay": nan, "loss_slow": nan,
+                              "stretches": stretches}
+            continue
+        sse_delay = _profile(lam, phi_hat, time, raster, f"{direction}_delay", DELAY_GRID,
+                             use, tau_nominal)
+        sse_slow = _profile(lam, phi_hat, time, raster, f"{direction}_slow", FACTOR_GRID, use,
+                            tau_nominal)
+        delay, delay_sd = _best(DELAY_GRID, sse_delay, n)
+        k, k_sd = _best(FACTOR_GRID, sse_slow, n)
+        out[direction] = {"extra_delay_s": delay, "extra_delay_s_uncertainty": delay_sd,
+                          "tau_factor": k, "tau_factor_uncertainty": k_sd, "n": n,
+                          "loss_healthy": float(sse_delay[0]) / n,
+                          "loss_delay": float(sse_delay.min()) / n,
+                          "loss_slow": float(sse_slow.min()) / n, "stretches": stretches}
+    return out
