@@ -80,6 +80,7 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     """
     have = set(recording.channels)
     rules: dict[str, str] = {}
+    none: str | None = None  # why no cut-off can be read
     source: str | None = "flag" if "fuel_cut" in have else None
     if "fuel_cut" not in have:
         quantity = next((c for c in FUEL_QUANTITIES if c in have), None)
@@ -95,15 +96,13 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
             source = "lambda_setpoint"
             rules["fuel_cut"] = f"lambda_setpoint above {cut_off_lambda_target:g}"
         else:
-            recording.metadata["fuel_cut_source"] = None
-            recording.metadata.setdefault("fallbacks", {})["fuel_cut"] = (
-                "none: the log has no fuel cut-off flag, injection time, fuel mass or flow, "
-                "or λ target")
+            none = ("none: the log has no fuel cut-off flag, injection time, fuel mass or "
+                    "flow, or λ target")
     if "lambda_sensor" in have and "lambda_setpoint" not in have:
         rules["lambda_setpoint"] = "constant 1"
     if "sensor_ready" not in have and "lambda_sensor" in have:
         rules["sensor_ready"] = "lambda_sensor finite and within 0.6 … 20"
-    if not rules:
+    if not rules and none is None:
         return recording
     segments = []
     for seg in recording.segments:
@@ -129,6 +128,7 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     units = dict(recording.units)
     units.update(dict.fromkeys(rules, "-"))
     metadata = dict(recording.metadata)
-    metadata["fallbacks"] = {**metadata.get("fallbacks", {}), **rules}
+    metadata["fallbacks"] = {**metadata.get("fallbacks", {}), **rules,
+                             **({"fuel_cut": none} if none else {})}
     metadata["fuel_cut_source"] = source
     return Recording(segments, units, metadata, recording.raster, recording.origin)
