@@ -22,6 +22,7 @@ controller is frozen, so there it is exact.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ParameterError
@@ -81,22 +82,29 @@ def refresh_mask(values: FloatArray) -> NDArray[np.bool_]:
     return mask
 
 
-def _lag(phi: FloatArray, dt: float, tau: float, rising: bool | None) -> FloatArray:
-    """First-order lag on samples held between instants (exact for a zero-order-held input);
-    ``rising`` True: lags only while the input is above the state, False: below, None: both."""
-    a = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
+@njit(cache=True)
+def _lag_kernel(phi, a, mode):  # type: ignore[no-untyped-def]
+    """The lag's recursion (compiled: the estimator runs it for every trial value)."""
     out = np.empty_like(phi)
     s = phi[0]
-    for i, x in enumerate(phi):
-        if not np.isfinite(x):
+    for i in range(phi.size):
+        x = phi[i]
+        if not (np.isfinite(x) and np.isfinite(s)):
             s = x
-        elif not np.isfinite(s):
-            s = x
-        elif rising is None or (x > s) == rising:
+        elif mode == 0 or (x > s) == (mode > 0):
             s = s + a * (x - s)
         else:
             s = x
         out[i] = s
+    return out
+
+
+def _lag(phi: FloatArray, dt: float, tau: float, rising: bool | None) -> FloatArray:
+    """First-order lag on samples held between instants (exact for a zero-order-held input);
+    ``rising`` True: lags only while the input is above the state, False: below, None: both."""
+    a = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
+    mode = 0 if rising is None else (1 if rising else -1)
+    out: FloatArray = _lag_kernel(np.ascontiguousarray(phi, dtype=np.float64), float(a), mode)
     return out
 
 
