@@ -142,7 +142,8 @@ def _layout(lines: list[str], delimiter: str) -> _Layout:
     - ``#`` and ``;`` comment lines before the header.
     """
     for i, ln in enumerate(lines[:200]):
-        if _cells(ln, delimiter)[:1] and _cells(ln, delimiter)[0].strip() == "TimeStamp":
+        lead = _cells(ln, delimiter)[:1]
+        if lead and lead[0].strip() == "TimeStamp":
             info = [c.strip(" ,;") for c in lines[:i]]
             info = [c for c in info if c.strip("#=- ")]
             me7 = next((c for c in info if "me7" in c.lower() and "logger" in c.lower()),

@@ -95,13 +95,14 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
            for a, p in zip(analyses, paths, strict=True)]
     codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
                           [d["verdict"] for d in out])
+    if records is not None:
+        records.mkdir(parents=True, exist_ok=True)
     loggers = list(meta.get("loggers") or [])
     for a, d, code in zip(analyses, out, codes, strict=True):
         d["dtc"] = code
         d["channel_map"] = map_note
         d["warnings"] = trip_warnings(d, cal)
         if records is not None:
-            records.mkdir(parents=True, exist_ok=True)
             d["record"] = save_trip_record(a, records / record_name(a)).name
         if loggers and a.logger and a.logger not in loggers:
             d["notes"].append(f"logged with {a.logger}, the model was trained on logs of "

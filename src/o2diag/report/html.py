@@ -279,10 +279,9 @@ def _diagnoses(workdir: Path) -> list[dict[str, Any]]:
         raise FileFormatError(f"{diag}: not a readable result file ({exc})") from None
 
 
-def _summary(workdir: Path, meta: dict[str, Any] | None) -> str:
+def _summary(diagnoses: list[dict[str, Any]], meta: dict[str, Any] | None) -> str:
     """The verdicts as ``diagnose`` gave them (never recomputed), and what is weak, first in
     the report."""
-    diagnoses = _diagnoses(workdir)
     out = _h2("Summary: diagnosed trips")
     warnings = list((meta or {}).get("warnings") or [])
     warnings += list((meta or {}).get("calibration_warnings") or [])
@@ -323,7 +322,8 @@ def _summary(workdir: Path, meta: dict[str, Any] | None) -> str:
                         rows, left=7)
 
 
-def _monitor_sections(workdir: Path, cal: Any, tmp: Path) -> str:
+def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, tmp: Path
+                      ) -> str:
     """Residuals, decision planes and trips, drawn from the trip records ``diagnose --workdir``
     wrote, with the verdicts it gave: nothing is analysed or decided again."""
     from o2diag.monitor.records import load_trip_record
@@ -334,7 +334,7 @@ def _monitor_sections(workdir: Path, cal: Any, tmp: Path) -> str:
         plot_trip_timeline,
     )
 
-    diagnoses = [d for d in _diagnoses(workdir) if d.get("record")][:_MAX_TRIPS]
+    diagnoses = [d for d in diagnoses if d.get("record")][:_MAX_TRIPS]
     if not diagnoses:
         return _missing("trip records", "o2diag diagnose MODEL TRIP... --workdir WORKDIR")
     analyses = [load_trip_record(workdir / "trips" / str(d["record"])) for d in diagnoses]
@@ -425,7 +425,8 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                 cal = Calibration.from_dict(meta["monitor"])
             if channel_map is None:
                 channel_map = stored_channel_map(meta.get("channel_map"))
-        parts.append(_summary(workdir, meta))
+        diagnoses = _diagnoses(workdir)  # read once: the summary and the trips show it
+        parts.append(_summary(diagnoses, meta))
         # data overview
         parts.append(_h2("Data"))
         training = [workdir / f for f in (meta or {}).get("training_files", [])
@@ -523,7 +524,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         parts.append(_h2("Monitor calibration"))
         if cal is not None:
             parts.append(_calibration(cal))
-            parts.append(_monitor_sections(workdir, cal, tmp))
+            parts.append(_monitor_sections(workdir, diagnoses, cal, tmp))
         else:
             parts.append(_missing("a calibrated monitor", "o2diag calibrate MODEL HEALTHY... "
                                   "-o WORKDIR/model.o2m"))
