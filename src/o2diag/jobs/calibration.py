@@ -90,8 +90,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
             "pieces with --trip-length SECONDS")
     notes = [f"channel map: {map_note}", *_cut_off_notes(good)]
     if trips.length is not None:
-        notes.append(f"drives cut into pieces of at most {trips.length:g} s "
-                     "(--trip-length): pieces are not OBD driving cycles")
+        notes.append(f"drives cut into pieces of at most {trips.length:g} s (the map's "
+                     "trip_length or --trip-length): pieces are not OBD driving cycles")
     cal = calibrate(good, config, bad)
     if cal.thresholds[config.rule]["values"] is None or (
             config.rule != "transitions"
