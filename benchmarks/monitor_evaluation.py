@@ -3,10 +3,14 @@ calibration never saw: at least 100 healthy and aged-within-specification trips,
 pattern at must-detect severity, non-sensor faults, over a mix of trip types.
 
     python benchmarks/monitor_evaluation.py [--healthy 70] [--workers 2] [--out result.json]
+        [--no-fuel-cut] [--decision m_of_n|sequential] [--train-trips 7]
 
-Trains Model 28 on a simulated steady-state map and sweep (as ``o2diag demo``), calibrates
-on a healthy simulated fleet (from healthy trips alone), then evaluates every rule; prints
-each rate with its count and 95 % Clopper–Pearson interval.
+Trains Model 28 on a simulated steady-state map and sweep (as ``o2diag demo``; with
+``--train-trips N`` on N healthy trips of the fleet's kind instead, as a user trains on their
+own car's logs), calibrates on a healthy simulated fleet (from healthy trips alone), then
+evaluates every rule; prints each rate with its count and 95 % Clopper–Pearson interval.
+``--no-fuel-cut``: every car of the calibration and evaluation fleets has its overrun fuel
+cut-off disabled (issue 16's fleet); ``--decision``: how the fuel cut-off rule decides.
 """
 
 from __future__ import annotations
@@ -27,16 +31,33 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--no-fuel-cut", action="store_true")
+    parser.add_argument("--decision", default="sequential", choices=("m_of_n", "sequential"))
+    parser.add_argument("--train-trips", type=int, default=0,
+                        help="train on this many healthy fleet trips instead of map + sweep")
     args = parser.parse_args()
+    fuel_cut = not args.no_fuel_cut
 
     from o2diag.io import write_recording
-    from o2diag.jobs import calibrate_fleet, evaluate_fleet, simulated_specs, train_model
+    from o2diag.jobs import (
+        calibrate_fleet,
+        evaluate_fleet,
+        simulate_spec,
+        simulated_specs,
+        train_model,
+    )
+    from o2diag.monitor import MonitorConfig
     from o2diag.sim import simulate
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         files = []
-        for i, cycle in enumerate(("steady_map", "sweep")):
+        if args.train_trips:
+            for spec in simulated_specs(args.train_trips, args.seed + 50, n_aged=0,
+                                        per_pattern=0, non_sensor=0, fuel_cut=fuel_cut):
+                rec, _ = simulate_spec(spec, raster=0.02)
+                files.append(write_recording(rec, Path(tmp) / f"{spec['name']}.mf4"))
+        for i, cycle in enumerate(() if args.train_trips else ("steady_map", "sweep")):
             path = Path(tmp) / f"{cycle}.mf4"
             write_recording(simulate(cycle, raster=0.01, random_state=args.seed + i), path)
             files.append(path)
@@ -46,18 +67,20 @@ def main() -> None:
         model, meta = load(Path(tmp) / "model.o2m")
     t_train = time.perf_counter() - t0
     cal_specs = simulated_specs(args.calibration, args.seed + 100, n_aged=0, per_pattern=0,
-                                non_sensor=0)
+                                non_sensor=0, fuel_cut=fuel_cut)
     t0 = time.perf_counter()
-    cal = calibrate_fleet(model, meta, cal_specs, workers=args.workers)
+    cal = calibrate_fleet(model, meta, cal_specs, MonitorConfig(decision=args.decision),
+                          workers=args.workers)
     t_cal = time.perf_counter() - t0
     specs = simulated_specs(args.healthy, args.seed + 200, per_pattern=args.per_pattern,
-                            non_sensor=max(2, args.healthy // 14))
+                            non_sensor=max(2, args.healthy // 14), fuel_cut=fuel_cut)
     t0 = time.perf_counter()
     result = evaluate_fleet(model, meta, cal, specs, workers=args.workers)
     t_eval = time.perf_counter() - t0
     print(f"train {t_train:.0f} s, calibrate on {len(cal_specs)} trips {t_cal:.0f} s, "
           f"evaluate {len(specs)} trips {t_eval:.0f} s ({t_eval / len(specs):.2f} s per trip)")
-    print("thresholds:", json.dumps(cal.thresholds["transitions"]["values"]))
+    print("thresholds:", json.dumps({r: cal.thresholds[r]["values"]
+                                     for r in ("transitions", "model")}))
     print("held-out healthy calibration trips:", json.dumps(cal.held_out))
     for rule, r in result["rules"].items():
         print(f"\n== rule {rule}{' (default)' if rule == result['default_rule'] else ''}")

@@ -69,8 +69,10 @@ def test_scudderfish_msl(shared_dir, name):
 def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
     """A model trained on the first part of the MX-5 log, calibrated on the first two parts
     (healthy, unlabelled), judges the last part: only false alarms can be measured. The log
-    has no fuel cut-off (DFCO never active), so the default rule cannot decide there and says
-    why; the residual rules give verdicts."""
+    has no fuel cut-off (DFCO never active), so the fuel cut-off rule cannot decide there and
+    says why; this small model's closed-loop fit is too weak for model-based estimates, so
+    the default falls back to residual_events and says why; the residual rules give
+    verdicts."""
     from o2diag.io import write_recording
     from o2diag.jobs import calibrate_model, diagnose_files, train_model
     from o2diag.prep import derive_from_map
@@ -86,14 +88,16 @@ def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
         files.append(write_recording(part, tmp_path / f"part{i}.mf4"))
     trained = train_model(files[:1], tmp_path / "m.o2m", epochs=60, training="closed")
     assert trained["inputs"] == ["air_mass", "lambda_controller"]  # what the log has
+    assert trained["closed_loop_fit_percent_test"] < 50
     cal = calibrate_model(tmp_path / "m.o2m", files[:2], output=tmp_path / "c.o2m")
     assert cal["thresholds"]["transitions"]["values"] is None
-    # no cut-off answer in the healthy trips: the default falls back to residual_events
+    assert cal["thresholds"]["model"]["values"] is None
+    assert "closed-loop fit" in cal["thresholds"]["model"]["notes"][0]
     assert cal["rule"] == "residual_events"
     assert any(n.startswith("default rule residual_events") for n in cal["notes"])
-    (default,) = diagnose_files(tmp_path / "c.o2m", files[2:], rule="transitions")
-    assert default["verdict"] == "not_evaluated"
-    assert "no evaluable fuel cut-off" in default["reason"]
+    (cut,) = diagnose_files(tmp_path / "c.o2m", files[2:], rule="transitions")
+    assert cut["verdict"] == "not_evaluated"
+    assert "no evaluable fuel cut-off" in cut["reason"]
     with pytest.raises(ParameterError, match="rule transitions cannot be calibrated"):
         calibrate_model(tmp_path / "m.o2m", files[:2], output=tmp_path / "d.o2m",
                         rule="transitions")

@@ -152,15 +152,28 @@ def calibrated(small_model):
     return calibrate(healthy, MonitorConfig())
 
 
-def test_calibration_holds_thresholds_above_the_must_pass_sensor(calibrated):
-    th = calibrated.thresholds["transitions"]
+def test_calibration_holds_thresholds_above_the_must_pass_sensor(small_model, calibrated):
+    healthy = [_trip(small_model, s)[1] for s in (11, 12, 13, 14)]
+    m_of_n = calibrate(healthy, MonitorConfig(decision="m_of_n"))
+    th = m_of_n.thresholds["transitions"]
     for d in (RICH_TO_LEAN, LEAN_TO_RICH):
         assert 0.175 <= th["values"][d]["extra_delay_s"] < 0.3
         assert 2.12 <= th["values"][d]["tau_factor"] < 3.0
     assert 0 < th["window_failure_probability"] < 0.5
     assert th["trip_false_alarm_must_pass"] <= 1e-3
+    assert m_of_n.held_out["transitions"]["false_alarm_trips"]["count"] == 0
+    assert m_of_n.reference.n_events[RICH_TO_LEAN] >= 40
+    # the sequential default: per direction and statistic the fault boundary lies between
+    # the must-pass and the must-detect levels, its z from the false-alarm target
+    seq = calibrated.thresholds["transitions"]
+    for d in (RICH_TO_LEAN, LEAN_TO_RICH):
+        for key, (passing, detect) in (("extra_delay_s", (0.05, 0.3)),
+                                       ("tau_factor", (1.5, 3.0))):
+            test = seq["sequential"][d][key]
+            assert test["mu1"] - test["mu0"] == pytest.approx(detect - passing)
+            assert test["mu0"] < seq["values"][d][key] < test["mu1"]
+            assert test["z_fail"] > 3.5
     assert calibrated.held_out["transitions"]["false_alarm_trips"]["count"] == 0
-    assert calibrated.reference.n_events[RICH_TO_LEAN] >= 40
 
 
 @pytest.mark.parametrize(("fault", "expected"), [
@@ -303,7 +316,7 @@ def test_trip_record_round_trip_is_exact_and_decides_the_same(small_model, calib
         if f.name == "trace":
             for name in ("time", "segment", "measured", "predicted", "residual", "in_range"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-        elif f.name == "transitions":  # NaN where not evaluable: compare as written
+        elif f.name in ("transitions", "model_estimates"):  # NaN: compare as written
             assert [repr(t) for t in a] == [repr(t) for t in b]
         else:
             assert a == b, f.name
@@ -354,8 +367,15 @@ def test_trips_without_fuel_cut_off(small_model, calibrated):
     rec, _ = simulate_spec(specs[0], raster=0.02)
     assert rec["fuel_cut"].max() == 0  # DFCO off: the engine fuels through every overrun
     model, meta = small_model
-    d = diagnose(analyse_recording("nocut", rec, model, meta, MonitorConfig()), calibrated)
+    trip = analyse_recording("nocut", rec, model, meta, MonitorConfig())
+    d = diagnose(trip, calibrated, "transitions")
     assert d["verdict"] == "not_evaluated" and "no fuel cut-off in the trip" in d["reason"]
+    # the default (combined) decides such a trip by its model-based estimates
+    d = diagnose(trip, calibrated)
+    assert d["rule"] == "combined" and trip.model_estimates
+    assert {v["source"] for v in d["directions"].values()} == {"model"}
+    assert d["verdict"] in ("ok", "not_evaluated"), d["reason"]
+    assert d["verdict"] != "fault"
 
 
 @pytest.fixture(scope="module")

@@ -250,3 +250,29 @@ def test_a_committee_trains_calibrates_and_diagnoses_like_one_network(trips, tmp
     assert main(["diagnose", str(cal), str(trips / "faulty_delay.csv"), "--json"]) == 0
     verdict = json.loads(capsys.readouterr().out)
     assert verdict["verdict"] == "fault" and verdict["pattern"] == "lean_to_rich_delay"
+
+
+def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_path, capsys):
+    """`calibrate --inject`: copies of the healthy trips with the six must-detect faults
+    place the cut-off rule's thresholds between the healthy answers and theirs, and the
+    calibrated model still passes the healthy trip and finds both faults."""
+    trips, cmap, _, _ = chain
+    target = tmp_path / "injected.o2m"
+    assert main(["calibrate", str(trips / "model.o2m"),
+                 *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,
+                 "--inject", "-o", str(target), "--json"]) == 0
+    cal = json.loads(capsys.readouterr().out)
+    assert cal["trips"]["faulty"] == 3 * 6  # three healthy trips, six patterns each
+    assert any("injected copies" in n for n in cal["notes"])
+    th = cal["thresholds"]["transitions"]
+    bounds = {b for d in th["bound_by"].values() for b in d.values()}
+    assert "between healthy and injected" in bounds
+    assert "grey-zone middle" not in bounds
+    for d, levels in th["injected_levels"].items():
+        for key, level in levels.items():  # each threshold lies below what the copies show
+            assert th["values"][d][key] < level
+    assert main(["diagnose", str(target), str(trips / "healthy0.csv"),
+                 str(trips / "faulty_slow.csv"), str(trips / "faulty_delay.csv"),
+                 "--channels", cmap, "--json"]) == 0
+    verdicts = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    assert [v["verdict"] for v in verdicts] == ["ok", "fault", "fault"]

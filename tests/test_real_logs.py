@@ -410,11 +410,12 @@ def test_bad_logs_give_one_line(small_model, tmp_path, mode):
                            "--rule", "transitions", "-o", str(target), *json_flag])
     assert code == 2 and err.count("\n") == 1 and "cannot be calibrated" in err, err
     assert not target.exists()
-    # the default falls back to a residual rule and says why; diagnose then gives verdicts
+    # two trips cannot show how trips scatter: the default falls back to a residual rule
+    # and says why
     code, out, err = _run(["calibrate", str(model), str(no_cut), str(no_cut), "-o",
                            str(target), *json_flag])
     assert code == 0, err
-    assert ("default rule residual_events" in out)
+    assert "default rule residual_events" in out
     code, out, err = _run(["diagnose", str(target), str(no_cut), "--rule", "transitions",
                            *json_flag])
     assert code == 0, err

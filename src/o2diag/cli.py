@@ -519,11 +519,20 @@ def calibrate(
     false_alarm: Annotated[float, typer.Option(help="Per-trip false-alarm probability.")]
     = 1e-3,
     rule: Annotated[str | None, typer.Option(
-        help="Default decision rule: transitions, thesis or residual_events (default: "
-             "transitions, or residual_events where no healthy trip has a fuel cut-off "
-             "answer).")] = None,
+        help="Default decision rule: combined (per direction, the fuel cut-off answers "
+             "where they decide, the model-based estimates elsewhere), transitions, model, "
+             "thesis or residual_events (default: combined; residual_events where neither "
+             "of its parts can be calibrated).")] = None,
     window: Annotated[str, typer.Option(help="Residual window N: samples of T_s (50) or "
                                              "seconds (5s).")] = "50",
+    decision: Annotated[str, typer.Option(
+        help="How the fuel cut-off rule decides a direction: m_of_n (3 of the last 4 "
+             "answers fail) or sequential (a sequential test of the answers' running "
+             "median: two clear answers decide).")] = "sequential",
+    inject: Annotated[bool, typer.Option(
+        "--inject", help="Threshold parts from the healthy logs: copies of every healthy trip "
+                         "with each of the six patterns injected at the must-detect severity "
+                         "place the thresholds.")] = False,
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Calibrated model; "
                                                 "default: replace MODEL atomically.")] = None,
     channels: ChannelsOpt = None,
@@ -546,10 +555,10 @@ def calibrate(
     if output is not None:
         _check_output(output, (".o2m",), "a model file")
     _make_folders(workdir)
-    config = MonitorConfig(false_alarm=false_alarm)
+    config = MonitorConfig(false_alarm=false_alarm, decision=decision)
     result = calibrate_model(model, healthy, faulty or [], output, channels, config,
                              workers, scheduler, _bar("analysing logs", json_out), window,
-                             trip_pause, trip_length, rule)
+                             trip_pause, trip_length, rule, inject)
     if workdir is not None:
         write_json(workdir / "calibration.json", result)
     if json_out:
@@ -559,14 +568,16 @@ def calibrate(
     typer.echo(f"wrote {result['model']} (rule {result['rule']}, false alarm "
                f"{false_alarm:g} per trip; {trips['healthy']} healthy and {trips['faulty']} "
                f"faulty trips from {trips['files']} file(s))")
-    th = result["thresholds"]["transitions"]["values"]
-    if th is None:
-        typer.echo("  transitions: not calibrated ("
-                   + "; ".join(result["thresholds"]["transitions"].get("notes", [])) + ")")
-    else:
+    for rule_name, what in (("transitions", "fuel cut-off answers"),
+                            ("model", "model-based estimates")):
+        th = result["thresholds"][rule_name]["values"]
+        if th is None:
+            typer.echo(f"  {rule_name}: not calibrated ("
+                       + "; ".join(result["thresholds"][rule_name].get("notes", [])) + ")")
+            continue
         for d, v in th.items():
-            typer.echo(f"  {d.replace('_', '-')}: fault when extra dead time ≥ "
-                       f"{v['extra_delay_s']:.3f} s or time-constant factor ≥ "
+            typer.echo(f"  {rule_name} ({what}), {d.replace('_', '-')}: fault when extra "
+                       f"dead time ≥ {v['extra_delay_s']:.3f} s or time-constant factor ≥ "
                        f"{v['tau_factor']:.2f}")
     for rule_name in ("thesis", "residual_events"):
         v = result["thresholds"][rule_name]["values"]

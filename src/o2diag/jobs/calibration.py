@@ -35,7 +35,7 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
                     workers: int | None = None, scheduler: str | None = None,
                     progress: Progress | None = None, window: str | int | None = None,
                     trip_pause: float | None = None, trip_length: float | None = None,
-                    rule: str | None = None) -> dict[str, Any]:
+                    rule: str | None = None, inject: bool = False) -> dict[str, Any]:
     """Calibrate the monitor on trips and write the thresholds into a model file.
 
     Every trip of every file counts (:mod:`o2diag.prep.trips`). Nothing is written unless the
@@ -67,6 +67,11 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
         The default decision rule; overrides ``config``'s. None: ``config``'s rule, or
         ``residual_events`` when no healthy trip shows a fuel cut-off answer (said in the
         notes).
+    inject : bool
+        Also make threshold parts from the healthy logs: copies of every healthy trip with
+        each of the six patterns injected at the must-detect severity
+        (:func:`o2diag.jobs.injection.injected_analyses`); the directional thresholds then
+        sit between the healthy answers and the copies' instead of at the grey zone's middle.
     """
     from o2diag.narx import load, save
 
@@ -88,23 +93,42 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
             f"{len(healthy)} file(s) (a trip ends where the engine is off or the log pauses "
             f"for more than {trips.pause:g} s); give more logs, or cut a long drive into "
             "pieces with --trip-length SECONDS")
+    if inject:
+        from o2diag.jobs.injection import injected_analyses, must_detect_faults
+
+        faults = must_detect_faults(config)
+        copies = injected_analyses(healthy, model, meta, config, faults, cmap, trips, workers,
+                                   scheduler, progress)
+        bad = [*bad, *copies]
+        injected_note = (f"{len(copies)} injected copies of the healthy trips (six patterns at "
+                         f"ΔT {config.must_detect_delay:g} s / k "
+                         f"{config.must_detect_factor:g}, on φ = 1/λ at the log's raster) "
+                         "place the directional thresholds")
     notes = [f"channel map: {map_note}", *_cut_off_notes(good)]
+    if inject:
+        notes.append(injected_note)
     if trips.length is not None:
         notes.append(f"drives cut into pieces of at most {trips.length:g} s (the map's "
                      "trip_length or --trip-length): pieces are not OBD driving cycles")
-    cal = calibrate(good, config, bad)
-    if cal.thresholds[config.rule]["values"] is None or (
-            config.rule != "transitions"
-            and cal.thresholds[config.rule]["values"]["J_mu"] is None):
-        why = "; ".join(cal.thresholds[config.rule].get("notes", []))
-        if rule is None and config.rule == "transitions" and \
-                cal.thresholds["residual_events"]["values"]["J_mu"] is not None:
-            config = replace(config, rule="residual_events")
+    cal = calibrate(good, config, bad, model_fit=meta.get("closed_loop_fit_percent_test"))
+    if not cal.rule(config.rule).calibrated:
+        why = "; ".join(cal.thresholds[config.rule].get("notes", [])) or "; ".join(
+            cal.thresholds["transitions"].get("notes", []) + cal.thresholds["model"].get(
+                "notes", []))
+        fallback = next((r for r in ("model", "residual_events") if cal.rule(r).calibrated),
+                        None)
+        if rule is None and config.rule in ("transitions", "combined") and \
+                fallback is not None:
+            config = replace(config, rule=fallback)
             cal = replace(cal, config=config)
-            notes.append(f"default rule residual_events: {why}")
+            notes.append(f"default rule {fallback}: {why}")
         else:
             raise ParameterError(f"rule {config.rule} cannot be calibrated on these "
                                  f"{len(good)} healthy trips: {why}")
+    elif config.rule == "combined" and not cal.rule("transitions").calibrated:
+        notes.append("no fuel cut-off answers to calibrate on ("
+                     + "; ".join(cal.thresholds["transitions"].get("notes", []))
+                     + "): the combined rule decides by the model-based estimates alone")
     warnings = calibration_warnings(cal, len(good))
     meta = dict(meta)
     meta["monitor"] = cal.to_dict()
@@ -149,19 +173,21 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
     """
     out = []
     cfg = cal.config
-    values = cal.thresholds["transitions"]["values"]
-    for d, v in (values or {}).items():
-        if v["extra_delay_s"] >= cfg.must_detect_delay:
-            out.append(f"transitions, {d.replace('_', '-')}: the extra-dead-time threshold "
-                       f"{v['extra_delay_s']:.3f} s is at or above the must-detect ΔT "
-                       f"{cfg.must_detect_delay:g} s: a must-detect delay can pass")
-        if v["tau_factor"] >= cfg.must_detect_factor:
-            out.append(f"transitions, {d.replace('_', '-')}: the time-constant threshold "
-                       f"{v['tau_factor']:.2f} is at or above the must-detect k "
-                       f"{cfg.must_detect_factor:g}: a must-detect slow sensor can pass")
+    for name in ("transitions", "model"):
+        values = cal.thresholds[name]["values"]
+        for d, v in (values or {}).items():
+            if v["extra_delay_s"] >= cfg.must_detect_delay:
+                out.append(f"{name}, {d.replace('_', '-')}: the extra-dead-time threshold "
+                           f"{v['extra_delay_s']:.3f} s is at or above the must-detect ΔT "
+                           f"{cfg.must_detect_delay:g} s: a must-detect delay can pass")
+            if v["tau_factor"] >= cfg.must_detect_factor:
+                out.append(f"{name}, {d.replace('_', '-')}: the time-constant threshold "
+                           f"{v['tau_factor']:.2f} is at or above the must-detect k "
+                           f"{cfg.must_detect_factor:g}: a must-detect slow sensor can pass")
     for rule in ("thesis", "residual_events"):
         v = cal.thresholds[rule]["values"]
-        if v["J_mu"] is not None and max(v["J_mu"], v["J_sigma"]) > WIDE_RESIDUAL_THRESHOLD:
+        if v and v["J_mu"] is not None and \
+                max(v["J_mu"], v["J_sigma"]) > WIDE_RESIDUAL_THRESHOLD:
             out.append(f"{rule}: J_mu {v['J_mu']:.3f} / J_sigma {v['J_sigma']:.3f} λ are wider "
                        f"than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on these "
                        "trips is that large, and few faults will cross them")

@@ -232,4 +232,5 @@ def calibrate_fleet(model: Any, meta: dict[str, Any], healthy: Sequence[dict[str
                      scheduler, progress)
     if any(lab.fault for _, lab in done):
         raise ParameterError("calibration trips must have a healthy sensor")
-    return calibrate([a for a, _ in done], config)
+    return calibrate([a for a, _ in done], config,
+                     model_fit=meta.get("closed_loop_fit_percent_test"))

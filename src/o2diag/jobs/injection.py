@@ -12,9 +12,11 @@ from typing import Any
 
 from o2diag._files import write_text
 from o2diag.exceptions import ParameterError
+from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.config import MonitorConfig
 from o2diag.prep.trips import TripRule
 
-__all__ = ["inject_files"]
+__all__ = ["inject_files", "injected_analyses", "must_detect_faults"]
 
 _log = logging.getLogger(__name__)
 
@@ -88,3 +90,76 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
             "notes": ["injected on φ = 1/λ as a fault-simulation box; it cannot show the "
                       "ECU's closed-loop reaction to a faulty reading (exact at fuel cut-off "
                       "answers, where the controller is frozen)"]}
+
+
+def must_detect_faults(config: MonitorConfig) -> list[Any]:
+    """The six patterns at the configuration's must-detect severities (ΔT, k), from the start
+    of each trip: the threshold parts ``calibrate --inject`` makes.
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Its ``must_detect_delay`` and ``must_detect_factor``.
+    """
+    from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+    from o2diag.sim.params import Fault
+
+    return [Fault(p, config.must_detect_delay if p in DELAY_PATTERNS
+                  else config.must_detect_factor) for p in FAULT_PATTERNS]
+
+
+def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
+                   channel_map: Any, trips: TripRule | None, faults: Sequence[Any]
+                   ) -> list[TripAnalysis]:
+    from o2diag.monitor.analysis import analyse_recording
+    from o2diag.prep.inject import inject_fault
+    from o2diag.prep.trips import load_trips, trip_name
+
+    raster = _log_raster(path, channel_map)
+    parts = load_trips(path, channel_map, (raster,), trips)
+    file = Path(path).name
+    out = []
+    for trip, (rec,) in parts:
+        for fault in faults:
+            faulted = inject_fault(rec, fault, config.tau_nominal)
+            faulted.metadata["file"] = f"{file} + {fault.pattern}:{fault.severity:g}"
+            name = f"{trip_name(file, trip, len(parts))} + {fault.pattern}:{fault.severity:g}"
+            out.append(analyse_recording(name, faulted, model, meta, config))
+    return out
+
+
+def injected_analyses(files: Sequence[str | Path], model: Any, meta: dict[str, Any],
+                      config: MonitorConfig, faults: Sequence[Any], channel_map: Any = None,
+                      trips: TripRule | None = None, workers: int | None = None,
+                      scheduler: str | None = None, progress: Any = None
+                      ) -> list[TripAnalysis]:
+    """Analyses of injected copies of every trip of the healthy logs, held in memory (the
+    injected parts of ``calibrate --inject`` and ``evaluate --inject``).
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        Logs of a healthy sensor.
+    model : NARX
+        The healthy-sensor model.
+    meta : dict
+        Its metadata.
+    config : MonitorConfig
+        The monitor's configuration (its ``tau_nominal`` scales the slow faults).
+    faults : sequence of Fault
+        What to inject into each trip.
+    channel_map : ChannelMap, optional
+        The logs' channel map.
+    trips : TripRule, optional
+        How logs split into trips.
+    workers, scheduler : optional
+        Parallel analysis, one file per task.
+    progress : callable, optional
+        Wraps the iteration over finished files.
+    """
+    from o2diag._parallel import map_tasks
+
+    done = map_tasks(_injected_task, [str(Path(f).resolve()) for f in files],
+                     (model, meta, config, channel_map, trips, list(faults)), workers,
+                     scheduler, progress)
+    return [a for part in done for a in part]

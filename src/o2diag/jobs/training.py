@@ -67,6 +67,29 @@ def training_data(recordings: Sequence[Any], inputs: Sequence[str], output: str,
     return us, ys, ranges
 
 
+#: Conditions that are no model input but shape the mixture the model learned (a cold wall
+#: film lags the fuel): the model-based estimates are made only where they were covered.
+OPERATING_CHANNELS = ("coolant_temperature",)
+
+
+def operating_ranges(recordings: Sequence[Any]) -> dict[str, list[float]]:
+    """[min, max] of :data:`OPERATING_CHANNELS` over the training recordings, where logged.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        The training data.
+    """
+    out = {}
+    for c in OPERATING_CHANNELS:
+        values = [seg.data[c] for r in recordings if c in r.channels for seg in r.segments]
+        finite = np.concatenate(values) if values else np.zeros(0)
+        finite = finite[np.isfinite(finite)]
+        if finite.size:
+            out[c] = [float(finite.min()), float(finite.max())]
+    return out
+
+
 def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any = None,
                 raster: float = 0.1, inputs: Sequence[str] | None = None,
                 output: str = "lambda_sensor", delays: int | str = 5,
@@ -195,7 +218,8 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         "loggers": sorted({str(r.metadata["logger"]) for r in recs
                            if r.metadata.get("logger")}),
         "inputs": present, "output": output, "training_files": [Path(f).name for f in files],
-        "training_ranges": ranges, "closed_loop_fit_percent_train": fit_sim,
+        "training_ranges": ranges, "operating_ranges": operating_ranges(recs),
+        "closed_loop_fit_percent_train": fit_sim,
         "closed_loop_fit_percent_test": fit_test,
         "closed_loop_stability": stability,
         "preprocessing": {"scaling": "min-max (eq. 4.5) on the training blocks",

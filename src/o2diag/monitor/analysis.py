@@ -16,7 +16,9 @@ import numpy as np
 
 from o2diag.io.fallbacks import fuel_cut_source
 from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.estimation import stretch_estimates
 from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
+from o2diag.monitor.reference import ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace, generate_residuals
 from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions
 from o2diag.monitor.windows import ResidualWindow, event_windows, lambda_steps, steady_windows
@@ -47,6 +49,9 @@ class TripAnalysis:
     fuel_cut_source : where the cut-off flag came from (``"flag"``, a fuel channel,
         ``"lambda_setpoint"``), None where the log shows no cut-off
     logger : the logger and its version, where the log's header says
+    model_estimates : ΔT̂ and k̂ per stretch and direction through the healthy-sensor model
+    injected : the fault pattern injected into this copy of a recorded trip
+        (:func:`o2diag.prep.inject.inject_fault`), None for a trip as logged
     """
 
     name: str
@@ -64,6 +69,8 @@ class TripAnalysis:
     trip_stop: float | None = None
     fuel_cut_source: str | None = "flag"
     logger: str | None = None
+    model_estimates: list[ModelEstimate] = field(default_factory=list)
+    injected: str | None = None
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -89,6 +96,8 @@ def _enable(transitions: list[Transition], recording: Recording, config: Monitor
     return out
 
 
+#: How much colder than the training data the model-based estimates still run [°C].
+_COOLANT_MARGIN = 5.0
 #: Share of a trip's closed-loop samples on which a reading must sit far from its set point,
 #: with the controller neutral, to be one the loop cannot make [-].
 _OFF_SHARE = 0.9
@@ -188,6 +197,20 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
     events += lambda_steps(trace, recording.raster)
     ev_windows = event_windows(trace, events, config.window)
     bias = float(np.median([w.mean for w in steady])) if steady else None
+    speed = (np.concatenate([seg.data["engine_speed"] for seg in recording.segments])
+             if "engine_speed" in recording.channels else None)
+    enabled = np.ones(trace.time.size, dtype=bool)
+    if "coolant_temperature" in recording.channels:
+        # warm, and at least as warm as the training data (a colder wall film lags the fuel
+        # in a way the model never saw)
+        trained = (metadata.get("operating_ranges") or {}).get("coolant_temperature")
+        floor = max(config.coolant_min, float(trained[0]) - _COOLANT_MARGIN if trained
+                    else config.coolant_min)
+        enabled &= np.concatenate([seg.data["coolant_temperature"]
+                                   for seg in recording.segments]) >= floor
+    if "sensor_ready" in recording.channels:
+        enabled &= np.concatenate([seg.data["sensor_ready"]
+                                   for seg in recording.segments]) >= 0.5
     trip = dict(recording.metadata.get("trip") or {})
     return TripAnalysis(
         name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
@@ -196,7 +219,11 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         mixture_bias=bias, iumpr=iumpr_denominator(recording, iumpr),
         file=str(recording.metadata.get("file") or name), trip=int(trip.get("index", 1)),
         trip_start=trip.get("start"), trip_stop=trip.get("stop"),
-        fuel_cut_source=fuel_cut_source(fine), logger=recording.metadata.get("logger"))
+        fuel_cut_source=fuel_cut_source(fine), logger=recording.metadata.get("logger"),
+        model_estimates=stretch_estimates(trace, recording.raster, config.model_stretch,
+                                          config.model_min_samples, config.tau_nominal,
+                                          config.model_detrend, speed, enabled),
+        injected=(recording.metadata.get("injected") or {}).get("pattern"))
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,

@@ -11,13 +11,21 @@ from typing import Any
 
 from o2diag.exceptions import ParameterError
 
-__all__ = ["RULES", "MonitorConfig", "window_samples"]
+__all__ = ["DECISIONS", "RULES", "MonitorConfig", "window_samples"]
 
-#: Decision rules: ``transitions`` (default: the sensor's dead time and time constant at each
+#: Decision rules: ``transitions`` (the sensor's dead time and time constant at each
 #: fuel cut-off entry and exit, per direction), ``thesis`` (eq. 5.4 on windows of steady
 #: closed-loop operation, as the thesis wrote it), ``residual_events`` (eq. 5.4 on residual
-#: windows that follow each λ event).
-RULES = ("transitions", "thesis", "residual_events")
+#: windows that follow each λ event), ``model`` (the fault parameters ΔT and k estimated through
+#: the healthy-sensor model on every stretch of the trip, per direction), ``combined`` (per
+#: direction, the fuel cut-off answers where they decide, the model-based estimates elsewhere;
+#: the default).
+RULES = ("transitions", "thesis", "residual_events", "model", "combined")
+#: How the ``transitions`` rule turns a trip's answers into a decision per direction:
+#: ``m_of_n`` (``maturation_failing`` of the last ``maturation_last`` answers fail) or
+#: ``sequential`` (a sequential test of the running median of the answers, as the ``model``
+#: rule decides: a trip with two clear answers decides, one with ten ambiguous ones does not).
+DECISIONS = ("m_of_n", "sequential")
 
 
 @dataclass(frozen=True)
@@ -27,6 +35,7 @@ class MonitorConfig:
     Attributes
     ----------
     rule : one of :data:`RULES`
+    decision : one of :data:`DECISIONS`, for the ``transitions`` rule
     window : residual window length N in samples of T_s (thesis: 50) [samples]
     event_raster : raster on which fuel cut-off answers are timed [s]
     event_window : longest answer looked for after a fuel cut-off edge [s]
@@ -40,6 +49,8 @@ class MonitorConfig:
     must_pass_delay, must_pass_factor : aged within specification, ΔT and k [s], [-]
     must_detect_delay, must_detect_factor : threshold parts, ΔT and k [s], [-]
     false_alarm : per-trip false-alarm probability the thresholds are set for [-]
+    miss_probability : per direction, the probability that a sequential test (``model``
+        rule) passes a must-detect sensor [-]
     range_margin : relative margin on the training data's ranges [-]
     mixture_bias_limit : median residual above which a mixture fault (injector, MAF, leak:
         not the sensor) is noted [-]
@@ -48,11 +59,19 @@ class MonitorConfig:
         point is logged), on most of a trip's closed-loop samples while the λ controller makes
         no correction, is one the loop cannot make: implausible [-]
     neutral_band : a λ controller factor within 1 ± this makes no correction [-]
+    model_stretch : length of the stretches the ``model`` rule estimates ΔT and k on [s]
+    model_min_samples : fewest informative samples behind a stretch's estimate [-]
+    model_min_stretches : fewest stretches per direction before the ``model`` rule decides [-]
+    model_min_fit : the ``model`` rule decides only with a model whose closed-loop fit on its
+        held-out test blocks reaches this [%]
+    model_detrend : the moving mean of λ − λ̂ over this long is removed before ΔT and k are
+        estimated (the model's slow mixture error, which no sensor dynamics explain) [s]
     bootstrap : resamples behind the isolation confidence [-]
     random_state : seed of the bootstrap
     """
 
-    rule: str = "transitions"
+    rule: str = "combined"
+    decision: str = "sequential"
     window: int = 50
     event_raster: float = 0.02
     event_window: float = 5.0
@@ -67,11 +86,17 @@ class MonitorConfig:
     must_detect_delay: float = 0.30
     must_detect_factor: float = 3.0
     false_alarm: float = 1e-3
+    miss_probability: float = 0.05
     range_margin: float = 0.05
     mixture_bias_limit: float = 0.03
     stuck_std: float = 1e-4
     implausible_offset: float = 0.15
     neutral_band: float = 0.02
+    model_stretch: float = 120.0
+    model_min_samples: int = 20
+    model_min_stretches: int = 2
+    model_detrend: float = 5.0
+    model_min_fit: float = 50.0
     bootstrap: int = 200
     random_state: int = 0
 
@@ -79,11 +104,17 @@ class MonitorConfig:
         if self.rule not in RULES:
             raise ParameterError(f"monitor rule {self.rule!r}; expected one of "
                                  f"{', '.join(RULES)}")
+        if self.decision not in DECISIONS:
+            raise ParameterError(f"decision {self.decision!r}; expected one of "
+                                 f"{', '.join(DECISIONS)}")
         if self.window < 5:
             raise ParameterError(f"window {self.window} samples must be at least 5")
         if not 1 <= self.maturation_failing <= self.maturation_last <= 16:
             raise ParameterError(f"maturation {self.maturation_failing} of "
                                  f"{self.maturation_last}: need 1 ≤ m ≤ n ≤ 16")
+        if not 0 < self.miss_probability < 0.5:
+            raise ParameterError(f"miss probability {self.miss_probability} must be within "
+                                 "(0, 0.5)")
         if not 0 < self.false_alarm < 0.5:
             raise ParameterError(f"false-alarm probability {self.false_alarm} must be "
                                  "within (0, 0.5)")
@@ -92,7 +123,7 @@ class MonitorConfig:
         if not (self.must_pass_delay < self.must_detect_delay
                 and 1 <= self.must_pass_factor < self.must_detect_factor):
             raise ParameterError("must-pass severities must lie below the must-detect ones")
-        for name in ("event_raster", "event_window", "min_cut", "tau_nominal"):
+        for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
 

@@ -5,19 +5,23 @@
 - :func:`trip_false_alarm`: the probability that the rule fires on a trip of ``W`` windows,
   each failing with probability ``p`` (exact, by dynamic programming over the last ``n``
   outcomes): window quantiles are not trip rates (DESIGN.md §2.7).
+- :func:`sequential`: per direction, repeated tests on the running medians of a trip's window
+  statistics (:class:`SequentialTest`): a trip with a few clear windows decides, one with many
+  ambiguous ones does not (the ``model`` rule).
 - :func:`trouble_codes`: a pending code after one failing trip, confirmed after two
   consecutive ones (DESIGN.md §1).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["DTC", "Maturity", "mature", "trip_false_alarm", "trouble_codes"]
+__all__ = ["DTC", "Maturity", "SequentialTest", "mature", "sequential", "trip_false_alarm",
+           "trouble_codes"]
 
 #: SAE J2012 codes, bank 1 sensor 1 (DESIGN.md §1).
 DTC = {"symmetric_slow": ("P0133",), "lean_to_rich_slow": ("P014D",),
@@ -160,3 +164,114 @@ def trouble_codes(patterns: Sequence[str | None], verdicts: Sequence[str] | None
         out.append({"codes": sorted(confirmed | waiting), "confirmed": sorted(confirmed),
                     "pending": sorted(waiting), "status": status})
     return out
+
+
+@dataclass(frozen=True)
+class SequentialTest:
+    """A repeated test on the running median of one statistic over a trip's windows, against
+    a must-pass level μ0 and a must-detect level μ1, with the healthy windows' spread split
+    into a within-trip part σ_w (shrinks as windows accumulate) and a trip-to-trip part σ_b
+    (does not): after k windows the median's standard deviation is √(π/2 · σ_w²/k + σ_b²).
+    The median, not the mean: a stretch where the model itself is poor gives a wild estimate,
+    and a few of them must not decide a trip.
+
+    Attributes
+    ----------
+    mu0, mu1 : must-pass and must-detect levels of the statistic
+    sigma_within, sigma_between : σ_w and σ_b
+    z_fail : the median fails when (median − μ0)/sd ≥ z_fail (the false-alarm probability,
+        shared out over the statistics, directions and looks)
+    z_pass : the median passes when (μ1 − median)/sd ≥ z_pass (the miss probability)
+    """
+
+    mu0: float
+    mu1: float
+    sigma_within: float
+    sigma_between: float
+    z_fail: float
+    z_pass: float
+
+    def boundary(self, k: int) -> float:
+        """The running median at or above which the k-th look fails.
+
+        Parameters
+        ----------
+        k : int
+            Windows so far (≥ 1).
+        """
+        return self.mu0 + self.z_fail * self._sd(k)
+
+    def _sd(self, k: int) -> float:
+        return float(np.sqrt(0.5 * np.pi * self.sigma_within ** 2 / max(k, 1)
+                             + self.sigma_between ** 2))
+
+    def run(self, values: Sequence[float], first: int = 1) -> tuple[str, int | None]:
+        """``("fault", i)``, ``("pass", i)`` at the first look that decides (i: the index of
+        its last window), or ``("pending", None)``.
+
+        Parameters
+        ----------
+        values : sequence of float
+            The statistic of each window, in time order.
+        first : int
+            The first look comes after this many windows.
+        """
+        seq = np.asarray(values, dtype=np.float64)
+        for k in range(max(first, 1), seq.size + 1):
+            mid, sd = float(np.median(seq[:k])), self._sd(k)
+            if mid >= self.mu0 + self.z_fail * sd:
+                return "fault", k - 1
+            if self.mu1 - mid >= self.z_pass * sd:
+                return "pass", k - 1
+        return "pending", None
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-friendly form."""
+        return {"mu0": self.mu0, "mu1": self.mu1, "sigma_within": self.sigma_within,
+                "sigma_between": self.sigma_between, "z_fail": self.z_fail,
+                "z_pass": self.z_pass}
+
+
+def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, SequentialTest],
+               min_windows: int = 1) -> Maturity:
+    """One direction's decision by sequential tests on several statistics of the same
+    windows: a fault as soon as one statistic fails, a pass once every statistic has passed
+    (each after at least ``min_windows`` windows), pending otherwise.
+
+    Parameters
+    ----------
+    values : mapping of str to sequence of float
+        Per statistic, its value in each window (all the same length, time order).
+    tests : mapping of str to SequentialTest
+        Per statistic, its test.
+    min_windows : int
+        Fewest windows before any decision.
+
+    Examples
+    --------
+    >>> t = SequentialTest(0.05, 0.3, 0.05, 0.0, 3.0, 1.64)
+    >>> sequential({"e": [0.3, 0.32, 0.29]}, {"e": t}).state
+    'fault'
+    >>> sequential({"e": [0.0, 0.02, 0.01]}, {"e": t}).state
+    'pass'
+    """
+    n = min(len(v) for v in values.values()) if values else 0
+    failing = [False] * n
+    if n < min_windows:
+        return Maturity("pending", None, n, 0)
+    passed_at: list[int] = []
+    first_fault: int | None = None
+    for name, test in tests.items():
+        seq = list(values[name])
+        mid = 0.5 * (test.mu0 + test.mu1)
+        failing = [f or v >= mid for f, v in zip(failing, seq, strict=False)]
+        state, at = test.run(seq, min_windows)
+        if state == "fault" and at is not None:
+            first_fault = at if first_fault is None else min(first_fault, at)
+        elif state == "pass" and at is not None:
+            passed_at.append(at)
+    if first_fault is not None:
+        return Maturity("fault", first_fault, n, int(sum(failing)))
+    if len(passed_at) == len(tests):
+        return Maturity("pass", max(passed_at), n, int(sum(failing)))
+    return Maturity("pending", None, n, int(sum(failing)))

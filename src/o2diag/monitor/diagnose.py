@@ -10,6 +10,7 @@ import numpy as np
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
 from o2diag.monitor.isolation import estimates, isolate
+from o2diag.monitor.rules import Decision
 
 __all__ = ["VERDICTS", "diagnose"]
 
@@ -32,18 +33,19 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     calibration : Calibration
         Reference and thresholds.
     rule : str, optional
-        Decision rule; default the configuration's (``transitions``).
+        Decision rule; default the configuration's (``combined``).
     """
     config = calibration.config
     rule = rule or config.rule
-    decided = calibration.decide(analysis, rule)
-    windows = calibration.transition_windows(analysis)
+    decision = calibration.decide(analysis, rule)
+    decided = decision.directions
+    windows, iso = _isolation_inputs(analysis, calibration, decision)
     est = estimates(windows)
     th = calibration.thresholds[rule]
-    evaluated = sum(len(w) for w, _, _ in decided.values())
-    failed = sum(sum(f) for _, f, _ in decided.values())
-    faults = {d: mat for d, (_, _, mat) in decided.items() if mat.state == "fault"}
-    passes = {d: mat for d, (_, _, mat) in decided.items() if mat.state == "pass"}
+    evaluated = sum(len(v.windows) for v in decided.values())
+    failed = sum(sum(v.failed) for v in decided.values())
+    faults = decision.faults
+    passes = {d: v.maturity for d, v in decided.items() if v.maturity.state == "pass"}
     deciding: list[dict[str, Any]] = []
     pattern: str | None = None
     confidence: float | None = None
@@ -52,55 +54,88 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         verdict, reason = "implausible", analysis.implausible
     elif faults:
         verdict = "fault"
-        trans = calibration.thresholds["transitions"]
-        iso = trans.get("isolation_values") or trans["values"]
         if iso is not None:
             pattern, confidence = isolate(windows, iso, config)
         m, n = config.maturation_failing, config.maturation_last
         parts = []
-        for d, mat in faults.items():
-            wins, fails, _ = decided[d]
-            at = int(mat.decided_at)  # type: ignore[arg-type]
-            span = range(max(0, at - n + 1), at + 1)
-            deciding += [{"direction": d, "window": i, "time": float(wins[i].start if
-                                                                    rule != "transitions"
-                                                                    else wins[i].time),
-                          "failed": bool(fails[i])} for i in span]
+        for d, dd in faults.items():
+            at = int(dd.maturity.decided_at)  # type: ignore[arg-type]
+            span = range(0 if dd.method == "sequential" else max(0, at - n + 1), at + 1)
+            deciding += [{"direction": d, "window": i, "source": dd.source,
+                          "time": float(dd.windows[i].time if hasattr(dd.windows[i], "time")
+                                        else dd.windows[i].start),
+                          "failed": bool(dd.failed[i])} for i in span]
             t = deciding[-1]["time"]
             detected_at = t if detected_at is None else min(detected_at, t)
-            parts.append(f"{m} of the last {n} {'' if d == 'all' else _label(d) + ' '}"
-                         f"windows failed (window {at}, t = {t:.1f} s)")
+            what = "" if d == "all" else _label(d) + " "
+            via = "" if dd.source == rule else f" ({_SOURCE[dd.source]})"
+            if dd.method == "sequential":
+                unit = "stretches" if dd.source == "model" else "answers"
+                parts.append(f"the running median of {at + 1} {what}{unit}{via} crossed the "
+                             f"sequential test's boundary (t = {t:.1f} s)")
+            else:
+                parts.append(f"{m} of the last {n} {what}windows{via} failed (window {at}, "
+                             f"t = {t:.1f} s)")
         reason = "; ".join(parts)
         if pattern is None:
-            reason += "; the fuel cut-off answers do not name a pattern"
+            reason += "; the answers do not name a pattern"
     elif len(passes) == len(decided) and decided:
         verdict = "ok"
-        reason = ", ".join(f"{mat.evaluated} {'' if d == 'all' else _label(d) + ' '}windows "
-                           f"evaluated, {mat.failed} failed" for d, mat in passes.items())
+        reason = ", ".join(
+            f"{mat.evaluated} {'' if d == 'all' else _label(d) + ' '}windows"
+            f"{'' if decided[d].source == rule else ' (' + _SOURCE[decided[d].source] + ')'} "
+            f"evaluated, {mat.failed} failed" for d, mat in passes.items())
     else:
         verdict = "not_evaluated"
         need = config.maturation_last
-        if rule == "transitions" and calibration.reference is None:
+        model_part = calibration.rules["model"]
+        # the combined rule fell back on the cut-off answers alone: say why they did not decide
+        cut_off = rule == "transitions" or (rule == "combined" and (
+            not model_part.calibrated or not model_part.answers(analysis)))  # type: ignore[attr-defined]
+        if rule in ("model", "combined") and not calibration.rule(rule).calibrated:
+            reason = ("the calibration trips gave too few model-based estimates, so the "
+                      f"{rule} rule cannot decide; " + "; ".join(th.get("notes", [])))
+        elif rule == "model" and not analysis.model_estimates:
+            reason = ("no stretch of the trip has enough informative samples for a "
+                      "model-based estimate (λ̂ must move, inside the training ranges)")
+        elif cut_off and calibration.reference is None:
             reason = ("the calibration trips had no evaluable fuel cut-off answers, so the "
                       "transitions rule cannot decide; diagnose with --rule thesis or "
                       "residual_events")
-        elif rule == "transitions" and analysis.fuel_cut_source is None:
+        elif cut_off and analysis.fuel_cut_source is None:
             reason = ("the log shows no fuel cut-off (no cut-off flag, injection time, fuel "
                       "mass or flow, or λ target is mapped): the sensor's answer cannot be "
                       "timed")
-        elif rule == "transitions" and not analysis.transitions:
+        elif cut_off and not analysis.transitions:
             reason = "no fuel cut-off in the trip: the sensor's answer cannot be timed"
-        elif rule == "transitions" and not any(np.isfinite(t.engine_speed)
-                                               and t.engine_speed > 0
-                                               for t in analysis.transitions):
+        elif cut_off and not any(np.isfinite(t.engine_speed) and t.engine_speed > 0
+                                 for t in analysis.transitions):
             reason = (f"{len(analysis.transitions)} fuel cut-off edges, but no engine_speed "
                       "in the log: the answers cannot be compared with the healthy reference, "
                       "which depends on engine speed")
         else:
-            reason = ("too few windows to mature: " + ", ".join(
-                f"{w[2].evaluated} {'' if d == 'all' else _label(d) + ' '}of {need}"
-                for d, w in decided.items()))
-    directions = {d: {**est[d], "state": decided[d][2].state if d in decided else None}
+            parts = []
+            for d, v in decided.items():
+                what = "" if d == "all" else _label(d) + " "
+                if v.method == "sequential":
+                    unit = "stretches" if v.source == "model" else "answers"
+                    least = config.model_min_stretches if v.source == "model" else 1
+                    bias = analysis.mixture_bias
+                    if v.source == "model" and bias is not None and \
+                            abs(bias) > config.mixture_bias_limit:
+                        parts.append(f"{what}{unit} not judged (the model and the engine "
+                                     f"disagree on the mixture, median residual {bias:+.3f})")
+                    elif v.maturity.evaluated < least:
+                        parts.append(f"{v.maturity.evaluated} {what}{unit} of {least}")
+                    else:
+                        parts.append(f"{what}undecided after {v.maturity.evaluated} {unit} "
+                                     "(the running median lies between the pass and fault "
+                                     "boundaries)")
+                else:
+                    parts.append(f"{v.maturity.evaluated} {what}of {need}")
+            reason = "too few windows to mature: " + ", ".join(parts)
+    directions = {d: {**est[d], "state": decided[d].maturity.state if d in decided else None,
+                      "source": decided[d].source if d in decided else None}
                   for d in DIRECTIONS}
     notes = []
     if analysis.mixture_bias is not None and abs(analysis.mixture_bias) > \
@@ -129,6 +164,44 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         "outside_training_range": outside,
         "iumpr": {"numerator": bool(numerator), "denominator": analysis.iumpr["denominator"],
                   "conditions": analysis.iumpr},
-        "transitions": {"found": len(analysis.transitions), "evaluated": len(windows),
+        "transitions": {"found": len(analysis.transitions),
+                        "evaluated": len(calibration.transition_windows(analysis)),
                         "fuel_cut_source": analysis.fuel_cut_source},
+        "model_estimates": _model_summary(analysis, calibration),
     }
+
+
+#: How a reason names the source of a direction's windows.
+_SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates"}
+
+
+def _isolation_inputs(analysis: TripAnalysis, calibration: Calibration, decision: Decision
+                      ) -> tuple[list[Any], dict[str, Any] | None]:
+    """The answers that name the pattern and the limits they are judged by: per direction,
+    those of the rule that decided it (the fuel cut-off answers for the residual rules)."""
+    windows: list[Any] = []
+    iso: dict[str, Any] = {}
+    for d in DIRECTIONS:
+        dd = decision.directions.get(d)
+        source = dd.source if dd is not None and dd.windows else "transitions"
+        rule = calibration.rules[source]
+        limits = rule.isolation_values()  # type: ignore[attr-defined]
+        if limits is None:
+            continue
+        windows += [w for w in rule.answers(analysis)  # type: ignore[attr-defined]
+                    if w.direction == d]
+        iso[d] = limits[d]
+    return windows, (iso or None)
+
+
+def _model_summary(analysis: TripAnalysis, calibration: Calibration) -> dict[str, Any]:
+    """Per direction, the trip's model-based ΔT̂ and k̂ against the healthy bias (medians of
+    its stretches) and the stretches they came from."""
+    rule = calibration.rules["model"]
+    wins = rule.answers(analysis)  # type: ignore[attr-defined]
+    est = estimates(wins)
+    stretches = {d: [[e.start, e.stop] for e in analysis.model_estimates if e.direction == d]
+                 for d in DIRECTIONS}
+    return {"calibrated": rule.calibrated, "stretches": len({e.index for e in
+                                                             analysis.model_estimates}),
+            "directions": {d: {**est[d], "spans_s": stretches[d]} for d in DIRECTIONS}}

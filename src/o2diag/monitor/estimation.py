@@ -18,14 +18,20 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import uniform_filter1d
 
+from o2diag.monitor.reference import ModelEstimate
+from o2diag.monitor.residuals import ResidualTrace
 from o2diag.prep.inject import faulted_phi
 from o2diag.prep.segments import mask_runs
 
-__all__ = ["DELAY_GRID", "FACTOR_GRID", "estimate_fault_parameters", "informative_samples"]
+__all__ = ["DELAY_GRID", "FACTOR_GRID", "MOVING_QUANTILE", "estimate_fault_parameters",
+           "informative_samples", "stretch_estimates"]
 
 FloatArray = NDArray[np.float64]
 
+#: Share of a stretch's samples whose |dλ̂/dt| is below a move (the default ``min_rate``) [-].
+MOVING_QUANTILE = 0.75
 #: Extra dead times tried [s].
 DELAY_GRID: FloatArray = np.round(np.arange(0.0, 1.0001, 0.02), 4).astype(np.float64)
 #: Time-constant factors tried [-].
@@ -61,14 +67,25 @@ def informative_samples(predicted: FloatArray, raster: float, direction: str,
     return out & np.isfinite(predicted)
 
 
+def _without_trend(diff: FloatArray, width: int) -> FloatArray:
+    """``diff`` less its moving mean over ``width`` samples (NaN samples carry no weight): the
+    model's slow mixture error, which no sensor dynamics explain."""
+    if width < 3:
+        return diff
+    ok = np.isfinite(diff)
+    num = uniform_filter1d(np.where(ok, diff, 0.0), width, mode="nearest")
+    den = uniform_filter1d(ok.astype(np.float64), width, mode="nearest")
+    return diff - num / np.maximum(den, 1e-12)
+
+
 def _profile(measured: FloatArray, phi_hat: FloatArray, time: FloatArray, raster: float,
              pattern: str, grid: FloatArray, mask: NDArray[np.bool_],
-             tau_nominal: float) -> FloatArray:
+             tau_nominal: float, trend_width: int = 0) -> FloatArray:
     sse = np.empty(grid.size)
     for i, value in enumerate(grid):
         phi_f = faulted_phi(phi_hat, time, raster, pattern, float(value), tau_nominal)
         lam_f = np.where(phi_f > 0, 1.0 / np.where(phi_f > 0, phi_f, 1.0), np.nan)
-        d = (measured - lam_f)[mask]
+        d = _without_trend(measured - lam_f, trend_width)[mask]
         sse[i] = float(np.nansum(d * d))
     return sse
 
@@ -87,7 +104,8 @@ def _best(grid: FloatArray, sse: FloatArray, n: int) -> tuple[float, float]:
 
 def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raster: float,
                               mask: NDArray[np.bool_] | None = None,
-                              tau_nominal: float = 0.075) -> dict[str, dict[str, Any]]:
+                              tau_nominal: float = 0.075, min_rate: float | None = None,
+                              detrend: float | None = None) -> dict[str, dict[str, Any]]:
     """ΔT and k per direction that map λ̂ onto the measured λ.
 
     Parameters
@@ -103,6 +121,13 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
         every finite one. Each direction then keeps those of :func:`informative_samples`.
     tau_nominal : float
         τ_nom, the scale of k. [s]
+    min_rate : float, optional
+        Smallest |dλ̂/dt| that makes a move (:func:`informative_samples`); default from the
+        data: the :data:`MOVING_QUANTILE` quantile of |dλ̂/dt| on the usable samples, so a
+        car whose λ swings little (no fuel cut-off, a tight controller) still has moves. [1/s]
+    detrend : float, optional
+        Remove the moving mean of λ − λ̂ over this many seconds before the least squares:
+        the model's slow mixture error, which no delay or lag explains. None: keep it. [s]
 
     Returns
     -------
@@ -121,9 +146,13 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
     if mask is not None:
         valid &= np.asarray(mask, dtype=bool)
     phi_hat = np.where(hat > 0, 1.0 / np.where(hat > 0, hat, 1.0), np.nan)
+    if min_rate is None:
+        slope = np.abs(np.gradient(np.nan_to_num(hat, nan=1.0), raster))[valid]
+        min_rate = float(np.quantile(slope, MOVING_QUANTILE)) if slope.size else 0.5
+    width = 0 if detrend is None else round(detrend / raster)
     out: dict[str, dict[str, Any]] = {}
     for direction in ("rich_to_lean", "lean_to_rich"):
-        use = valid & informative_samples(hat, raster, direction)
+        use = valid & informative_samples(hat, raster, direction, min_rate)
         n = int(use.sum())
         stretches = [(float(time[a]), float(time[b - 1])) for a, b in mask_runs(use)]
         if n < 3:
@@ -134,9 +163,9 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
                               "stretches": stretches}
             continue
         sse_delay = _profile(lam, phi_hat, time, raster, f"{direction}_delay", DELAY_GRID,
-                             use, tau_nominal)
+                             use, tau_nominal, width)
         sse_slow = _profile(lam, phi_hat, time, raster, f"{direction}_slow", FACTOR_GRID, use,
-                            tau_nominal)
+                            tau_nominal, width)
         delay, delay_sd = _best(DELAY_GRID, sse_delay, n)
         k, k_sd = _best(FACTOR_GRID, sse_slow, n)
         out[direction] = {"extra_delay_s": delay, "extra_delay_s_uncertainty": delay_sd,
@@ -144,4 +173,71 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
                           "loss_healthy": float(sse_delay[0]) / n,
                           "loss_delay": float(sse_delay.min()) / n,
                           "loss_slow": float(sse_slow.min()) / n, "stretches": stretches}
+    return out
+
+
+def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.0,
+                      min_samples: int = 20, tau_nominal: float = 0.075,
+                      detrend: float | None = 5.0,
+                      engine_speed: FloatArray | None = None,
+                      enabled: NDArray[np.bool_] | None = None) -> list[ModelEstimate]:
+    """Fault-parameter estimates of a trip, stretch by stretch: each segment of the residual
+    trace is cut into stretches of ``stretch`` seconds (a last one shorter than half that
+    joins the one before), and each stretch gives one estimate per direction from its samples
+    with a residual (off the clamp, inside the training ranges).
+
+    Parameters
+    ----------
+    trace : ResidualTrace
+        λ and λ̂ of the trip on the model raster.
+    raster : float
+        The model raster T_s. [s]
+    stretch : float
+        Length of a stretch. [s]
+    min_samples : int
+        Fewest informative samples for an estimate in a direction. [-]
+    tau_nominal : float
+        τ_nom, the scale of k. [s]
+    detrend : float, optional
+        As :func:`estimate_fault_parameters`. [s]
+    engine_speed : array, optional
+        Engine speed on the trace's samples: each stretch records its median (the healthy
+        reference follows it). [rpm]
+    enabled : bool array, optional
+        The enable conditions on the trace's samples (warm engine, sensor ready): other
+        samples take no part.
+    """
+    out: list[ModelEstimate] = []
+    size = max(10, round(stretch / raster))
+    index = 0
+    for seg in np.unique(trace.segment):
+        where = np.flatnonzero(trace.segment == seg)
+        if where.size < size // 2:
+            continue
+        cuts = list(range(0, where.size, size))
+        if len(cuts) > 1 and where.size - cuts[-1] < size // 2:
+            cuts.pop()
+        for j, a in enumerate(cuts):
+            b = cuts[j + 1] if j + 1 < len(cuts) else where.size
+            part = where[a:b]
+            mask = np.isfinite(trace.residual[part])
+            if enabled is not None:
+                mask &= enabled[part]
+            if mask.sum() < min_samples:
+                continue
+            est = estimate_fault_parameters(trace.measured[part], trace.predicted[part],
+                                            raster, mask, tau_nominal, detrend=detrend)
+            start, stop = float(trace.time[part[0]]), float(trace.time[part[-1]])
+            speed = float("nan")
+            if engine_speed is not None and np.isfinite(engine_speed[part]).any():
+                speed = float(np.nanmedian(engine_speed[part]))
+            for direction, e in est.items():
+                if e["n"] < min_samples or not np.isfinite(e["extra_delay_s"]):
+                    continue
+                out.append(ModelEstimate(index, direction, start, stop, e["extra_delay_s"],
+                                         e["tau_factor"], e["extra_delay_s_uncertainty"],
+                                         e["tau_factor_uncertainty"], int(e["n"]),
+                                         e["loss_healthy"], e["loss_delay"], e["loss_slow"],
+                                         speed))
+            index += 1
     return out

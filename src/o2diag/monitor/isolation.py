@@ -1,7 +1,7 @@
 """Which of the six patterns (DESIGN.md §1), with a confidence and per-direction estimates.
 
 Per direction, the trip's median extra dead time and time-constant factor of its fuel
-cut-off answers (:class:`~o2diag.monitor.calibration.TransitionWindow`) estimate the sensor's
+cut-off answers (:class:`~o2diag.monitor.reference.AnswerWindow`) estimate the sensor's
 ΔT and k in that direction. Once a trip is detected, a direction is affected when its median
 crosses the data-calibrated limit above the must-pass sensor (the detection thresholds may sit
 higher, at the middle of the grey zone), or when it carries at least half the severity of the
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from o2diag.monitor.calibration import DIRECTIONS, TransitionWindow
 from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.reference import DIRECTIONS, TransitionWindow
 
 __all__ = ["estimates", "isolate"]
 

@@ -4,7 +4,8 @@ exactly what ``diagnose`` judged, without reading the log again.
 A record is one ``.npz`` archive (written atomically, read with ``allow_pickle=False``): the
 residual trace on the model raster (``time``, ``segment``, ``measured``, ``predicted``,
 ``residual``, ``in_range``) and one JSON text (``record``) with the trip's identity, its fuel
-cut-off answers, its residual windows, plausibility and IUMPR conditions.
+cut-off answers, its model-based estimates, its residual windows, plausibility and IUMPR
+conditions.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 from o2diag._files import atomic_path
 from o2diag.exceptions import FileFormatError
 from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.reference import ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
 from o2diag.monitor.transitions import Transition
 from o2diag.monitor.windows import ResidualWindow
@@ -30,6 +32,7 @@ __all__ = ["RECORD_VERSION", "load_trip_record", "record_name", "save_trip_recor
 #: Layout version of a trip record.
 RECORD_VERSION = 1
 _TRACE = ("time", "segment", "measured", "predicted", "residual", "in_range")
+_LISTS = ("transitions", "trace", "steady", "events", "model_estimates")
 
 
 def record_name(analysis: TripAnalysis) -> str:
@@ -67,8 +70,9 @@ def save_trip_record(analysis: TripAnalysis, path: str | os.PathLike[str]) -> Pa
     tr = analysis.trace
     doc = {"kind": "trip_record", "version": RECORD_VERSION,
            **{f.name: getattr(analysis, f.name) for f in fields(TripAnalysis)
-              if f.name not in ("transitions", "trace", "steady", "events")},
+              if f.name not in _LISTS},
            "transitions": [asdict(t) for t in analysis.transitions],
+           "model_estimates": [asdict(e) for e in analysis.model_estimates],
            "steady": [asdict(w) for w in analysis.steady],
            "events": [asdict(w) for w in analysis.events]}
     arrays: dict[str, Any] = {name: np.asarray(getattr(tr, name)) for name in _TRACE}
@@ -108,9 +112,10 @@ def load_trip_record(path: str | os.PathLike[str]) -> TripAnalysis:
         steady = [ResidualWindow(**w) for w in doc["steady"]]
         events = [ResidualWindow(**w) for w in doc["events"]]
         rest = {f.name: doc[f.name] for f in fields(TripAnalysis)
-                if f.name not in ("transitions", "trace", "steady", "events")
-                and f.name in doc}
+                if f.name not in _LISTS and f.name in doc}
+        model = [ModelEstimate(**{k: nan(v) for k, v in e.items()})
+                 for e in doc.get("model_estimates", [])]
         return TripAnalysis(transitions=transitions, trace=trace, steady=steady,
-                            events=events, **rest)
+                            events=events, model_estimates=model, **rest)
     except (KeyError, TypeError) as exc:
         raise FileFormatError(f"{path}: malformed trip record ({exc})") from None

@@ -175,6 +175,19 @@ def _calibration(cal: Any) -> str:
                 f"{th['transitions']['maturation'][1]} windows.</p>")
     for note in th["transitions"].get("notes", []):
         out += f"<p class='note'>{_esc(note)}</p>"
+    seq_rows = [(name, d.replace("_", "-"), key, t["mu0"], t["mu1"], t["sigma_within"],
+                 t["sigma_between"], t["z_fail"], t["z_pass"])
+                for name in ("transitions", "model")
+                for d, tests in ((th.get(name) or {}).get("sequential") or {}).items()
+                for key, t in tests.items()]
+    if seq_rows:
+        out += ("<p>Sequential tests: per rule, direction and statistic, the trip's running "
+                "median of its windows fails above μ0 + z_fail·sd and passes below "
+                "μ1 − z_pass·sd, sd = √(π/2·σ_w²/k + σ_b²) after k windows.</p>")
+        out += _table(["rule", "direction", "statistic", "μ0 (must pass)", "μ1 (must detect)",
+                       "σ_w", "σ_b", "z_fail", "z_pass"], seq_rows)
+    for note in (th.get("model") or {}).get("notes", []):
+        out += f"<p class='note'>model: {_esc(note)}</p>"
     out += _table(["rule", "J_μ", "J_σ"],
                   [(r, th[r]["values"]["J_mu"], th[r]["values"]["J_sigma"])
                    for r in ("thesis", "residual_events")])
@@ -375,6 +388,25 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
                      est["lean_to_rich"]["extra_delay_s"], est["lean_to_rich"]["tau_factor"]))
     out += _table(["trip", "truth", "verdict", "pattern", "reason", "confidence",
                    "R→L ΔT̂ [s]", "R→L k̂", "L→R ΔT̂ [s]", "L→R k̂"], rows, left=5)
+    model_rows = []
+    for a, d in zip(analyses, diagnoses, strict=True):
+        me = d.get("model_estimates") or {}
+        if not me.get("stretches"):
+            continue
+        md = me["directions"]
+        model_rows.append((a.name, me["stretches"],
+                           md["rich_to_lean"]["extra_delay_s"], md["rich_to_lean"]["tau_factor"],
+                           md["rich_to_lean"]["n"],
+                           md["lean_to_rich"]["extra_delay_s"], md["lean_to_rich"]["tau_factor"],
+                           md["lean_to_rich"]["n"]))
+    if model_rows:
+        out += ("<p>Model-based estimates: per direction, the median over the trip's "
+                "stretches of the extra dead time and time-constant factor that map the "
+                "healthy-sensor model's λ̂ onto the measured λ, against the healthy trips' "
+                "own bias (the rules <code>model</code> and <code>combined</code> decide "
+                "on them).</p>")
+        out += _table(["trip", "stretches", "R→L ΔT̂ [s]", "R→L k̂", "R→L n",
+                       "L→R ΔT̂ [s]", "L→R k̂", "L→R n"], model_rows, left=1)
     for a, d in zip(analyses, diagnoses, strict=True):
         img = plot_trip_timeline(a, d, cal.transition_windows(a),
                                  cal.thresholds["transitions"]["values"],

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from o2diag.monitor.analysis import TripAnalysis
-from o2diag.monitor.calibration import DIRECTIONS, TransitionWindow
+from o2diag.monitor.reference import DIRECTIONS, TransitionWindow
 from o2diag.monitor.windows import ResidualWindow
 from o2diag.recording import Recording
 from o2diag.report.figures import _canvas, _save

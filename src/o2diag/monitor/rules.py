@@ -1,0 +1,611 @@
+"""Decision rules as units (DESIGN.md §2.7): each rule is fitted on healthy trips and then
+decides a trip, one registry by name.
+
+A rule follows the :class:`Rule` protocol: ``fit(healthy, faulty=()) -> self`` (the
+thresholds, from :mod:`o2diag.monitor.thresholds`), ``decide(analysis) -> Decision`` (the
+windows, their failures and the maturation per direction, from
+:mod:`o2diag.monitor.decision`), ``to_dict`` / ``from_dict`` (the model file's entry).
+
+- ``transitions``: the sensor's dead time and time constant at each fuel cut-off entry and
+  exit, against the healthy reference in engine speed.
+- ``model``: ΔT̂ and k̂ through the healthy-sensor model on each stretch of the trip
+  (:func:`~o2diag.monitor.estimation.stretch_estimates`), against the healthy trips' own bias.
+- ``combined``: per direction, the fuel cut-off answers where they decide (pass or fault),
+  the model-based estimates where they do not (too few or no cut-offs).
+- ``thesis`` and ``residual_events``: eq. 5.4 on steady or event windows of the residual (not
+  directional).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+from o2diag.exceptions import ParameterError
+from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.config import RULES, MonitorConfig
+from o2diag.monitor.decision import Maturity, SequentialTest, mature, sequential
+from o2diag.monitor.reference import (
+    DIRECTIONS,
+    AnswerWindow,
+    ModelReference,
+    TransitionReference,
+)
+from o2diag.monitor.thresholds import (
+    directional_thresholds,
+    residual_thresholds,
+    sequential_thresholds,
+    window_failures,
+)
+
+__all__ = ["Decision", "DirectionDecision", "DirectionThresholds", "ResidualThresholds",
+           "Rule", "make_rule", "rule_from_dict"]
+
+
+@dataclass(frozen=True)
+class DirectionThresholds:
+    """A directional rule's thresholds in one direction.
+
+    Attributes
+    ----------
+    extra_delay_s : J_delay on e [s]
+    tau_factor : J_factor on f [-]
+    """
+
+    extra_delay_s: float
+    tau_factor: float
+
+
+@dataclass(frozen=True)
+class ResidualThresholds:
+    """Eq. 5.4's thresholds.
+
+    Attributes
+    ----------
+    J_mu : on |μ_r| [-]
+    J_sigma : on σ_r [-]
+    """
+
+    J_mu: float
+    J_sigma: float
+
+
+@dataclass(frozen=True)
+class DirectionDecision:
+    """One direction of a trip's decision (``"all"`` for the residual rules).
+
+    Attributes
+    ----------
+    windows : the evaluated windows in time order (AnswerWindow or ResidualWindow)
+    failed : whether each failed
+    maturity : the maturation
+    source : the rule whose windows these are (``combined`` takes them from two)
+    method : ``"m_of_n"`` or ``"sequential"``
+    """
+
+    windows: list[Any]
+    failed: list[bool]
+    maturity: Maturity
+    source: str
+    method: str = "m_of_n"
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A rule's decision on one trip.
+
+    Attributes
+    ----------
+    rule : the rule's name
+    directions : per direction
+    """
+
+    rule: str
+    directions: dict[str, DirectionDecision]
+
+    @property
+    def faults(self) -> dict[str, DirectionDecision]:
+        """The directions that matured to a fault."""
+        return {d: v for d, v in self.directions.items() if v.maturity.state == "fault"}
+
+
+class Rule(Protocol):
+    """What every decision rule offers."""
+
+    config: MonitorConfig
+
+    @property
+    def name(self) -> str:
+        """The rule's name in :data:`~o2diag.monitor.config.RULES`."""
+        ...
+
+    @property
+    def directional(self) -> bool:
+        """Whether it decides per direction (rich-to-lean, lean-to-rich)."""
+        ...
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the rule has thresholds and can decide."""
+        ...
+
+    @property
+    def record(self) -> dict[str, Any]:
+        """The thresholds and the figures behind them (JSON-friendly; ``values`` None when
+        not calibrated)."""
+        ...
+
+    def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
+            ) -> Rule:
+        """Calibrate on healthy trips.
+
+        Parameters
+        ----------
+        healthy : sequence of TripAnalysis
+            Trips with a sensor within specification.
+        faulty : sequence of TripAnalysis, optional
+            Trips with a known or injected fault: they split the false-alarm budget.
+        """
+        ...
+
+    def decide(self, analysis: TripAnalysis) -> Decision:
+        """Windows, failures and maturation of one trip.
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip, analysed with the rule's configuration.
+        """
+        ...
+
+    def to_dict(self) -> dict[str, Any]:
+        """The model file's entry."""
+        ...
+
+
+def _directional_decision(name: str, windows: Sequence[AnswerWindow],
+                          values: dict[str, DirectionThresholds] | None,
+                          config: MonitorConfig) -> Decision:
+    m, n = config.maturation_failing, config.maturation_last
+    out = {}
+    plain = {d: {"extra_delay_s": v.extra_delay_s, "tau_factor": v.tau_factor}
+             for d, v in (values or {}).items()}
+    for d in DIRECTIONS:
+        mine = [w for w in windows if w.direction == d] if values is not None else []
+        fails = window_failures(mine, plain)
+        out[d] = DirectionDecision(mine, fails, mature(fails, m, n), name)
+    return Decision(name, out)
+
+
+def _sequential_decision(name: str, windows: Sequence[AnswerWindow],
+                         tests: dict[str, dict[str, SequentialTest]] | None,
+                         config: MonitorConfig, min_windows: int) -> Decision:
+    """Per direction, the sequential tests of the running medians of e and f
+    (:func:`~o2diag.monitor.decision.sequential`); a window counts as failing (for display)
+    when it lies beyond the middle of μ0 and μ1 in either statistic."""
+    out = {}
+    for d in DIRECTIONS:
+        mine = [w for w in windows if w.direction == d]
+        if not mine or tests is None:
+            out[d] = DirectionDecision(mine, [False] * len(mine),
+                                       Maturity("pending", None, len(mine), 0), name,
+                                       "sequential")
+            continue
+        mine_tests = tests[d]
+        stats = {"extra_delay_s": [w.extra_delay for w in mine],
+                 "tau_factor": [w.tau_factor for w in mine]}
+        mat = sequential(stats, mine_tests, min_windows)
+        e, f = mine_tests["extra_delay_s"], mine_tests["tau_factor"]
+        fails = [w.extra_delay >= 0.5 * (e.mu0 + e.mu1) or w.tau_factor >= 0.5 * (f.mu0 + f.mu1)
+                 for w in mine]
+        out[d] = DirectionDecision(mine, fails, mat, name, "sequential")
+    return Decision(name, out)
+
+
+def _tests(record: dict[str, Any]) -> dict[str, dict[str, SequentialTest]] | None:
+    seq = record.get("sequential")
+    if not seq:
+        return None
+    return {d: {k: SequentialTest(**{n: float(x) for n, x in t.items()})
+                for k, t in v.items()} for d, v in seq.items()}
+
+
+def _typed(values: dict[str, dict[str, float]] | None) -> dict[str, DirectionThresholds] | None:
+    if values is None:
+        return None
+    return {d: DirectionThresholds(float(v["extra_delay_s"]), float(v["tau_factor"]))
+            for d, v in values.items()}
+
+
+def _uncalibrated(name: str, why: str) -> dict[str, Any]:
+    return {"rule": name, "values": None, "notes": [why]}
+
+
+class _DirectionalRule:
+    """What the directional rules share: thresholds per direction on e and f (m of n), or
+    sequential tests of their running medians, and the limits that name a pattern."""
+
+    name: ClassVar[str] = ""
+    directional: ClassVar[bool] = True
+
+    def __init__(self, config: MonitorConfig) -> None:
+        self.config = config
+        self.values: dict[str, DirectionThresholds] | None = None
+        self.tests: dict[str, dict[str, SequentialTest]] | None = None
+        self._record: dict[str, Any] = _uncalibrated(self.name, "not calibrated")
+
+    @property
+    def calibrated(self) -> bool:
+        return self.values is not None
+
+    @property
+    def record(self) -> dict[str, Any]:
+        return self._record
+
+    def _load(self, record: dict[str, Any] | None) -> None:
+        """Thresholds and tests from a record (None: not calibrated)."""
+        if record is None:
+            self.values, self.tests = None, None
+            return
+        self._record = record
+        self.tests = _tests(record)
+        self.values = _typed(record.get("values"))
+
+    def isolation_values(self) -> dict[str, dict[str, float]] | None:
+        """The data-calibrated limits above the must-pass sensor that name a pattern."""
+        return self._record.get("isolation_values") or self._record.get("values")
+
+    def to_dict(self) -> dict[str, Any]:
+        return self._record
+
+
+class TransitionsRule(_DirectionalRule):
+    """The answers to fuel cut-offs against the healthy reference in engine speed.
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Specification, maturation, false-alarm target.
+    """
+
+    name: ClassVar[str] = "transitions"
+
+    def __init__(self, config: MonitorConfig) -> None:
+        super().__init__(config)
+        self.reference: TransitionReference | None = None
+
+    def answers(self, analysis: TripAnalysis) -> list[AnswerWindow]:
+        """The trip's evaluated answers to fuel cut-offs (none without a reference).
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        """
+        if self.reference is None:
+            return []
+        return self.reference.windows(analysis.transitions, self.config.tau_nominal)
+
+    def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
+            ) -> TransitionsRule:
+        try:
+            self.reference = TransitionReference.fit([t for a in healthy
+                                                      for t in a.transitions])
+        except ParameterError as exc:
+            self.reference = None
+            self._load(None)
+            self._record = _uncalibrated(self.name, f"{exc}: the rule cannot decide; the "
+                                         "model and residual rules still can")
+            return self
+        per_trip = [self.answers(a) for a in healthy]
+        bad = [self.answers(a) for a in faulty]
+        patterns = [a.injected for a in faulty]
+        record = directional_thresholds(self.name, per_trip, self.config, bad,
+                                        within_trip=True, faulty_patterns=patterns)
+        if self.config.decision == "sequential":
+            try:
+                seq = sequential_thresholds(self.name, per_trip, self.config, bad, patterns)
+            except ParameterError as exc:
+                record["notes"].append(f"{exc}: the answers decide by "
+                                       f"{self.config.maturation_failing} of the last "
+                                       f"{self.config.maturation_last} instead")
+            else:
+                record.update(values=seq["values"], isolation_values=seq["isolation_values"],
+                              sequential=seq["sequential"], looks=seq["looks"],
+                              notes=record["notes"] + seq["notes"])
+        self._load(record)
+        return self
+
+    def decide(self, analysis: TripAnalysis) -> Decision:
+        if self.tests is not None:
+            return _sequential_decision(self.name, self.answers(analysis), self.tests,
+                                        self.config, 1)
+        return _directional_decision(self.name, self.answers(analysis), self.values,
+                                     self.config)
+
+    @classmethod
+    def from_dict(cls, config: MonitorConfig, data: dict[str, Any],
+                  reference: dict[str, Any] | None = None) -> TransitionsRule:
+        """Inverse of :meth:`to_dict` (the reference is stored beside it).
+
+        Parameters
+        ----------
+        config : MonitorConfig
+            The calibration's configuration.
+        data : dict
+            The rule's entry.
+        reference : dict, optional
+            :meth:`TransitionReference.to_dict`.
+        """
+        rule = cls(config)
+        rule._record = dict(data)
+        rule.reference = None if reference is None else TransitionReference.from_dict(reference)
+        rule._load(rule._record if rule.reference is not None else None)
+        return rule
+
+
+class ModelRule(_DirectionalRule):
+    """ΔT̂ and k̂ through the healthy-sensor model, stretch by stretch, against the healthy
+    trips' bias, decided by sequential tests of their running medians per direction (a trip
+    with a few clear stretches decides, one with many ambiguous ones does not).
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Specification, maturation, false-alarm target.
+    """
+
+    name: ClassVar[str] = "model"
+
+    def __init__(self, config: MonitorConfig) -> None:
+        super().__init__(config)
+        self.reference: ModelReference | None = None
+
+    def answers(self, analysis: TripAnalysis) -> list[AnswerWindow]:
+        """The trip's stretches as statistics against the healthy bias.
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        """
+        if self.reference is None:
+            return []
+        return self.reference.windows(analysis.model_estimates)
+
+    def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
+            ) -> ModelRule:
+        try:
+            self.reference = ModelReference.fit([e for a in healthy
+                                                 for e in a.model_estimates])
+            record = sequential_thresholds(
+                self.name, [self.answers(a) for a in healthy], self.config,
+                [self.answers(a) for a in faulty], [a.injected for a in faulty])
+        except ParameterError as exc:
+            self.reference = None
+            self._load(None)
+            self._record = _uncalibrated(self.name, f"{exc}: the rule cannot decide")
+            return self
+        record["reference"] = self.reference.to_dict()
+        self._load(record)
+        return self
+
+    def decide(self, analysis: TripAnalysis) -> Decision:
+        """Per direction, the sequential tests of the running medians of e and f over the
+        trip's stretches (:func:`~o2diag.monitor.decision.sequential`).
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        """
+        bias = analysis.mixture_bias
+        if bias is not None and abs(bias) > self.config.mixture_bias_limit:
+            # the model and the engine disagree on the mixture: λ̂ is not what a healthy
+            # sensor would read on this trip, so its estimates do not decide
+            return _sequential_decision(self.name, self.answers(analysis), None, self.config,
+                                        self.config.model_min_stretches)
+        return _sequential_decision(self.name, self.answers(analysis), self.tests,
+                                    self.config, self.config.model_min_stretches)
+
+    @classmethod
+    def from_dict(cls, config: MonitorConfig, data: dict[str, Any]) -> ModelRule:
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        config : MonitorConfig
+            The calibration's configuration.
+        data : dict
+            The rule's entry.
+        """
+        rule = cls(config)
+        rule._record = dict(data)
+        ref = data.get("reference")
+        rule.reference = None if ref is None else ModelReference.from_dict(ref)
+        rule._load(rule._record if rule.reference is not None else None)
+        return rule
+
+
+class CombinedRule:
+    """Per direction, the fuel cut-off answers where they decide, the model-based estimates
+    where they do not.
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Specification, maturation, false-alarm target.
+    """
+
+    name: ClassVar[str] = "combined"
+    directional: ClassVar[bool] = True
+
+    def __init__(self, config: MonitorConfig) -> None:
+        self.config = config
+        self.transitions = TransitionsRule(config)
+        self.model = ModelRule(config)
+
+    @property
+    def calibrated(self) -> bool:
+        return self.transitions.calibrated or self.model.calibrated
+
+    @property
+    def record(self) -> dict[str, Any]:
+        values = None
+        if self.calibrated:
+            values = {"transitions": self.transitions.record.get("values"),
+                      "model": self.model.record.get("values")}
+        return {"rule": self.name, "values": values,
+                "notes": ["per direction: the fuel cut-off answers where they decide, the "
+                          "model-based estimates where they do not"]}
+
+    def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
+            ) -> CombinedRule:
+        self.transitions.fit(healthy, faulty)
+        self.model.fit(healthy, faulty)
+        return self
+
+    def parts(self, transitions: TransitionsRule, model: ModelRule) -> CombinedRule:
+        """Use rules already fitted on the same trips (the calibration fits each once).
+
+        Parameters
+        ----------
+        transitions, model : the fitted rules
+        """
+        self.transitions, self.model = transitions, model
+        return self
+
+    def decide(self, analysis: TripAnalysis) -> Decision:
+        first = self.transitions.decide(analysis).directions
+        second = self.model.decide(analysis).directions
+        out = {d: (first[d] if first[d].maturity.state != "pending" or not
+                   self.model.calibrated else second[d]) for d in DIRECTIONS}
+        return Decision(self.name, out)
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.record
+
+
+class ResidualRule:
+    """Eq. 5.4 on residual windows: ``thesis`` (steady closed loop, as the thesis wrote it) or
+    ``residual_events`` (the windows after each λ event).
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Maturation and false-alarm target.
+    name : str
+        ``"thesis"`` or ``"residual_events"``.
+    """
+
+    directional: ClassVar[bool] = False
+
+    def __init__(self, config: MonitorConfig, name: str = "thesis") -> None:
+        if name not in ("thesis", "residual_events"):
+            raise ParameterError(f"residual rule {name!r}; expected thesis or residual_events")
+        self.config = config
+        self.name = name
+        self.values: ResidualThresholds | None = None
+        self._record: dict[str, Any] = _uncalibrated(name, "not calibrated")
+
+    @property
+    def calibrated(self) -> bool:
+        return self.values is not None
+
+    @property
+    def record(self) -> dict[str, Any]:
+        return self._record
+
+    def _windows(self, analysis: TripAnalysis) -> list[Any]:
+        return list(analysis.steady if self.name == "thesis" else analysis.events)
+
+    def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
+            ) -> ResidualRule:
+        self._record = residual_thresholds(self.name, [self._windows(a) for a in healthy],
+                                           self.config)
+        v = self._record["values"]
+        self.values = (None if v is None or v.get("J_mu") is None
+                       else ResidualThresholds(float(v["J_mu"]), float(v["J_sigma"])))
+        return self
+
+    def decide(self, analysis: TripAnalysis) -> Decision:
+        m, n = self.config.maturation_failing, self.config.maturation_last
+        wins = self._windows(analysis)
+        th = self.values
+        fails = [th is not None and abs(w.mean) >= th.J_mu and w.std >= th.J_sigma
+                 for w in wins]
+        return Decision(self.name, {"all": DirectionDecision(wins, fails,
+                                                             mature(fails, m, n), self.name)})
+
+    def to_dict(self) -> dict[str, Any]:
+        return self._record
+
+    @classmethod
+    def from_dict(cls, config: MonitorConfig, data: dict[str, Any]) -> ResidualRule:
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        config : MonitorConfig
+            The calibration's configuration.
+        data : dict
+            The rule's entry.
+        """
+        rule = cls(config, str(data.get("rule", "thesis")))
+        rule._record = dict(data)
+        v = data.get("values")
+        rule.values = (None if not v or v.get("J_mu") is None
+                       else ResidualThresholds(float(v["J_mu"]), float(v["J_sigma"])))
+        return rule
+
+
+def make_rule(name: str, config: MonitorConfig) -> Rule:
+    """A new, unfitted rule by name (one of :data:`~o2diag.monitor.config.RULES`).
+
+    Parameters
+    ----------
+    name : str
+        The rule.
+    config : MonitorConfig
+        Its configuration.
+    """
+    if name == "transitions":
+        return TransitionsRule(config)
+    if name == "model":
+        return ModelRule(config)
+    if name == "combined":
+        return CombinedRule(config)
+    if name in ("thesis", "residual_events"):
+        return ResidualRule(config, name)
+    raise ParameterError(f"rule {name!r}; expected one of {', '.join(RULES)}")
+
+
+def rule_from_dict(name: str, config: MonitorConfig, data: dict[str, Any] | None,
+                   reference: dict[str, Any] | None = None) -> Rule:
+    """A fitted rule from the model file (an unfitted one, with a note, where the file was
+    calibrated before the rule existed).
+
+    Parameters
+    ----------
+    name : str
+        The rule.
+    config : MonitorConfig
+        The calibration's configuration.
+    data : dict or None
+        The rule's entry.
+    reference : dict, optional
+        The fuel cut-off reference (for ``transitions``).
+    """
+    if data is None and name != "combined":
+        rule = make_rule(name, config)
+        rule.record.update(_uncalibrated(name, "this model file was calibrated before the "
+                                         f"{name} rule existed; calibrate it again"))
+        return rule
+    if name == "transitions":
+        return TransitionsRule.from_dict(config, data or {}, reference)
+    if name == "model":
+        return ModelRule.from_dict(config, data or {})
+    if name in ("thesis", "residual_events"):
+        return ResidualRule.from_dict(config, data or {})
+    raise ParameterError(f"rule {name!r}; expected one of {', '.join(RULES)}")

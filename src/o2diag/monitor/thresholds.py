@@ -1,0 +1,419 @@
+"""Thresholds for a stated per-trip false-alarm probability (DESIGN.md §2.7): the calibrating
+half of each rule (:mod:`o2diag.monitor.rules`); deciding lives in
+:mod:`o2diag.monitor.decision`.
+
+Directional rules (``transitions``, ``model``)
+    Each answer gives the extra dead time e and the time-constant factor f against the
+    healthy reference (:mod:`o2diag.monitor.reference`). A window fails when e ≥ J_delay or
+    f ≥ J_factor. The thresholds sit above the *must-pass* sensor (aged within specification:
+    ΔT_pass, k_pass) by z times the healthy spread (within each trip for the fuel cut-off
+    answers, whose reference already follows engine speed; pooled over trips for the
+    model-based estimates, whose bias varies from trip to trip), so the stated false-alarm
+    probability holds for every sensor within specification, not only for new ones.
+Residual rules (``thesis``, ``residual_events``)
+    Eq. 5.4, J_μ ≤ |μ_r| and J_σ ≤ σ_r; J_μ and J_σ at equal marginal quantiles of the
+    healthy windows (the tie-break of DESIGN.md §2.7).
+
+Window quantiles are not trip rates: the per-window failure probability p (a normal tail
+fitted robustly, or the empirical exceedance where that is larger) goes through the
+maturation rule (``m`` of the last ``n``) and the number of windows of the longest healthy
+trip (:func:`~o2diag.monitor.decision.trip_false_alarm`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import norm
+
+from o2diag.exceptions import ParameterError
+from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.decision import SequentialTest, mature, trip_false_alarm
+from o2diag.monitor.reference import DIRECTIONS, AnswerWindow
+
+__all__ = ["MIN_SEQUENTIAL_TRIPS", "directional_thresholds", "residual_thresholds",
+           "sequential_thresholds", "window_failures"]
+
+Values = dict[str, dict[str, float]]
+
+#: Fewest healthy trips (with windows in each direction) a sequential test is set from: the
+#: trip-to-trip spread σ_b needs a few trips to be seen at all.
+MIN_SEQUENTIAL_TRIPS = 3
+
+
+def window_failures(windows: Sequence[AnswerWindow], values: Values) -> list[bool]:
+    """Whether each answer fails: e ≥ J_delay or f ≥ J_factor of its direction.
+
+    Parameters
+    ----------
+    windows : sequence of AnswerWindow
+        Answers of one direction (or both).
+    values : dict
+        Per direction ``{"extra_delay_s": J, "tau_factor": J}``.
+    """
+    return [w.extra_delay >= values[w.direction]["extra_delay_s"]
+            or w.tau_factor >= values[w.direction]["tau_factor"] for w in windows]
+
+
+class _Tail:
+    """Exceedance probability of a statistic: a robust normal tail, or the empirical
+    exceedance where that is larger (so heavy tails are not hidden)."""
+
+    def __init__(self, deviations: NDArray[np.float64], floor: float) -> None:
+        dev = np.asarray(deviations, dtype=np.float64)
+        self.center = float(np.median(dev)) if dev.size else 0.0
+        mad = float(np.median(np.abs(dev - self.center))) if dev.size else 0.0
+        self.scale = max(1.4826 * mad, floor)
+        self.sorted = np.sort(dev)
+
+    def probability(self, threshold: float) -> float:
+        z = (threshold - self.center) / self.scale
+        emp = (float(self.sorted.size - np.searchsorted(self.sorted, threshold, "left"))
+               / max(self.sorted.size, 1))
+        return max(float(norm.sf(z)), emp)
+
+    def threshold(self, p: float) -> float:
+        """Smallest threshold with exceedance ≤ p (bisection)."""
+        lo = self.center
+        hi = max(self.center + 12 * self.scale,
+                 float(self.sorted[-1]) + self.scale if self.sorted.size else lo + 1.0)
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if self.probability(mid) > p:
+                lo = mid
+            else:
+                hi = mid
+        return hi
+
+
+def _solve_window_probability(alpha: float, windows: dict[str, int], m: int, n: int) -> float:
+    """Per-window failure probability that makes the per-trip false alarm ``alpha``."""
+    def trip(p: float) -> float:
+        keep = 1.0
+        for w in windows.values():
+            keep *= 1.0 - trip_false_alarm(p, w, m, n)
+        return 1.0 - keep
+
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if trip(mid) > alpha:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+def _within_trip(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Deviations of each trip's windows from that trip's median, pooled."""
+    parts = [v - np.median(v) for v in values if v.size >= 2]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _pooled(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Every trip's windows, pooled (their centre is the reference's)."""
+    parts = [v for v in values if v.size]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
+                           config: MonitorConfig,
+                           faulty: Sequence[Sequence[AnswerWindow]] = (),
+                           within_trip: bool = True,
+                           faulty_patterns: Sequence[str | None] | None = None
+                           ) -> dict[str, Any]:
+    """Per-direction thresholds on e and f from healthy trips' answers.
+
+    Parameters
+    ----------
+    rule : str
+        The rule's name, recorded.
+    per_trip : sequence of sequences of AnswerWindow
+        Each healthy trip's answers.
+    config : MonitorConfig
+        Specification, maturation, false-alarm target.
+    faulty : sequence of sequences of AnswerWindow, optional
+        Faulty (or injected must-detect) trips' answers: they choose how the false-alarm
+        budget is split between e and f.
+    within_trip : bool
+        The spread within each trip (True) or pooled over trips (False).
+    faulty_patterns : sequence of str or None, optional
+        Per faulty trip, the pattern injected into a copy of a healthy trip (None for a trip
+        logged with a faulty sensor). With injected must-detect copies the thresholds sit
+        midway between the healthy bound and what the copies show (their lower quartile of
+        trip medians, per direction and statistic) instead of at the grey zone's middle.
+
+    Returns
+    -------
+    dict
+        ``values`` (per direction ``extra_delay_s`` and ``tau_factor``), what bound them, the
+        figures behind them and notes.
+    """
+    m, n = config.maturation_failing, config.maturation_last
+    spread_of = _within_trip if within_trip else _pooled
+    tails: dict[str, tuple[_Tail, _Tail]] = {}
+    counts: dict[str, int] = {}
+    spread: dict[str, dict[str, list[float]]] = {}
+    for d in DIRECTIONS:
+        e = [np.array([w.extra_delay for w in ws if w.direction == d]) for ws in per_trip]
+        f = [np.array([w.tau_factor for w in ws if w.direction == d]) for ws in per_trip]
+        tails[d] = (_Tail(spread_of(e), 0.005), _Tail(spread_of(f), 0.02))
+        counts[d] = max(max((v.size for v in e), default=0), 2 * n)
+        meds_e = [float(np.median(v)) for v in e if v.size]
+        meds_f = [float(np.median(v)) for v in f if v.size]
+        spread[d] = {"extra_delay_s_trip_medians": [min(meds_e, default=0.0),
+                                                    max(meds_e, default=0.0)],
+                     "tau_factor_trip_medians": [min(meds_f, default=1.0),
+                                                 max(meds_f, default=1.0)]}
+    p_total = _solve_window_probability(config.false_alarm, counts, m, n)
+
+    floor_delay = 0.5 * (config.must_pass_delay + config.must_detect_delay)
+    floor_factor = float(np.sqrt(config.must_pass_factor * config.must_detect_factor))
+    parts = _injected_levels(faulty, faulty_patterns)
+
+    def data_values(share: float) -> dict[str, dict[str, float]]:
+        out = {}
+        for d, (te, tf) in tails.items():
+            je = te.threshold(share * p_total) - te.center
+            jf = (tf.threshold((1 - share) * p_total) - tf.center) * config.must_pass_factor
+            out[d] = {"extra_delay_s": config.must_pass_delay + je,
+                      "tau_factor": config.must_pass_factor + jf}
+        return out
+
+    def placed(d: str, key: str, value: float) -> tuple[float, str]:
+        level = parts.get(d, {}).get(key)
+        if level is not None:
+            if level > value:
+                return 0.5 * (value + level), "between healthy and injected"
+            return value, "data (injected parts do not separate)"
+        floor = floor_delay if key == "extra_delay_s" else floor_factor
+        return (value, "data") if value >= floor else (floor, "grey-zone middle")
+
+    def values(share: float) -> dict[str, dict[str, float]]:
+        return {d: {k: placed(d, k, x)[0] for k, x in v.items()}
+                for d, v in data_values(share).items()}
+
+    share, notes = 0.5, ["equal marginal quantiles of the two statistics (no faulty trips)"]
+    if faulty:
+        share, note = _best_share(faulty, config, values)
+        notes = [note]
+    vals, from_data = values(share), data_values(share)
+    bound = {d: {k: placed(d, k, x)[1] for k, x in v.items()} for d, v in from_data.items()}
+    # what the final thresholds give for a sensor at the must-pass limit
+    p_final = {d: min(1.0, te.probability(te.center + vals[d]["extra_delay_s"]
+                                          - config.must_pass_delay)
+                      + tf.probability(tf.center + (vals[d]["tau_factor"]
+                                                    - config.must_pass_factor)
+                                       / config.must_pass_factor))
+               for d, (te, tf) in tails.items()}
+    trip_final = 1.0 - float(np.prod([1.0 - trip_false_alarm(p_final[d], counts[d], m, n)
+                                      for d in DIRECTIONS]))
+    spread_name = "within-trip" if within_trip else "trip-to-trip"
+    if parts:
+        notes.append(f"thresholds above the must-pass sensor (ΔT {config.must_pass_delay:g} "
+                     f"s, k {config.must_pass_factor:g}) by the healthy {spread_name} "
+                     "spread, then midway to what the injected must-detect copies of the "
+                     "same trips show (their lower quartile of trip medians)")
+    else:
+        notes.append(f"thresholds above the must-pass sensor (ΔT {config.must_pass_delay:g} "
+                     f"s, k {config.must_pass_factor:g}) by the healthy {spread_name} "
+                     f"spread, and at least the middle of the grey zone (ΔT "
+                     f"{floor_delay:.3g} s, k {floor_factor:.3g}): without injected parts "
+                     "the apparent k and ΔT of an answer are not known to be the sensor's, so "
+                     "a part in specification keeps a margin")
+    return {"rule": rule, "values": vals, "bound_by": bound,
+            "isolation_values": from_data,
+            "trip_false_alarm_must_pass": trip_final,
+            "window_failure_probability": p_total,
+            "share_extra_delay": share, "windows_per_trip": counts,
+            "maturation": [m, n], "false_alarm_target": config.false_alarm,
+            "noise_scale": {d: {"extra_delay_s": te.scale, "tau_factor": tf.scale}
+                            for d, (te, tf) in tails.items()},
+            "healthy_trips": spread, "injected_levels": parts, "notes": notes}
+
+
+def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
+                     patterns: Sequence[str | None] | None) -> dict[str, dict[str, float]]:
+    """Per direction and statistic, the lower quartile of the trip medians of the injected
+    copies whose pattern acts there (delay patterns on e, slow ones on f)."""
+    if not patterns:
+        return {}
+    out: dict[str, dict[str, float]] = {}
+    for d in DIRECTIONS:
+        for key, kind in (("extra_delay_s", "delay"), ("tau_factor", "slow")):
+            meds = []
+            for ws, pattern in zip(faulty, patterns, strict=True):
+                if pattern is None or not pattern.endswith(kind) or not (
+                        pattern.startswith("symmetric") or pattern.startswith(d)):
+                    continue
+                v = [w.extra_delay if key == "extra_delay_s" else w.tau_factor
+                     for w in ws if w.direction == d]
+                if v:
+                    meds.append(float(np.median(v)))
+            if len(meds) >= 2:
+                out.setdefault(d, {})[key] = float(np.quantile(meds, 0.25))
+    return out
+
+
+def _best_share(per_trip: Sequence[Sequence[AnswerWindow]], config: MonitorConfig,
+                values: Callable[[float], Values]) -> tuple[float, str]:
+    """The split of the false-alarm budget between the statistics that detects the most
+    faulty trips, then separates them most (the smallest failing share is largest)."""
+    m, n = config.maturation_failing, config.maturation_last
+    best: tuple[tuple[int, float], float] | None = None
+    for share in np.linspace(0.1, 0.9, 17):
+        th = values(float(share))
+        detected, margin = 0, np.inf
+        for ws in per_trip:
+            hit = False
+            score = 0.0
+            for d in DIRECTIONS:
+                mine = [w for w in ws if w.direction == d]
+                fails = window_failures(mine, th)
+                hit |= mature(fails, m, n).state == "fault"
+                score = max(score, float(np.mean(fails)) if fails else 0.0)
+            detected += hit
+            margin = min(margin, score)
+        key = (detected, margin)
+        if best is None or key > best[0]:
+            best = (key, float(share))
+    assert best is not None
+    return best[1], (f"budget split {best[1]:.2f} / {1 - best[1]:.2f} (extra delay / "
+                     f"time-constant factor) detects {best[0][0]} of {len(per_trip)} faulty "
+                     "trips with the largest separation")
+
+
+def residual_thresholds(rule: str, wins: Sequence[Sequence[Any]], config: MonitorConfig
+                        ) -> dict[str, Any]:
+    """J_μ and J_σ of eq. 5.4 from healthy trips' residual windows.
+
+    Parameters
+    ----------
+    rule : str
+        The rule's name, recorded.
+    wins : sequence of sequences of ResidualWindow
+        Each healthy trip's windows.
+    config : MonitorConfig
+        Maturation and false-alarm target.
+    """
+    m, n = config.maturation_failing, config.maturation_last
+    mu = np.array([abs(w.mean) for ws in wins for w in ws])
+    sd = np.array([w.std for ws in wins for w in ws])
+    if mu.size < 2 * n:
+        return {"rule": rule, "values": {"J_mu": None, "J_sigma": None},
+                "notes": [f"only {mu.size} healthy windows: the rule cannot be calibrated"]}
+    count = max(max(len(ws) for ws in wins), 2 * n)
+    p = _solve_window_probability(config.false_alarm, {"all": count}, m, n)
+    # equal marginal quantiles: each statistic alone exceeds its threshold with p, so
+    # the AND (eq. 5.4) fails a window with at most p
+    signed = np.r_[mu, -mu]  # |μ| as a symmetric tail around 0
+    j_mu = _Tail(signed, 1e-4).threshold(p / 2)
+    log_sd = np.log(np.maximum(sd, 1e-9))
+    j_sigma = float(np.exp(_Tail(log_sd, 0.02).threshold(p)))
+    return {"rule": rule, "values": {"J_mu": float(j_mu), "J_sigma": j_sigma},
+            "window_failure_probability": p, "windows_per_trip": {"all": count},
+            "maturation": [m, n], "false_alarm_target": config.false_alarm,
+            "healthy_windows": int(mu.size),
+            "notes": ["equal marginal quantiles of |μ_r| and σ_r on the healthy windows; the "
+                      "AND of eq. 5.4 fails a window with at most the marginal probability"]}
+
+
+def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
+                          config: MonitorConfig,
+                          faulty: Sequence[Sequence[AnswerWindow]] = (),
+                          faulty_patterns: Sequence[str | None] | None = None
+                          ) -> dict[str, Any]:
+    """Per direction and statistic, the sequential test of a trip's running median
+    (:class:`~o2diag.monitor.decision.SequentialTest`) from healthy trips' windows.
+
+    μ0 is the must-pass sensor (the healthy centre plus ΔT_pass, or k_pass − 1); μ1 what the
+    injected must-detect copies show (their lower quartile of trip medians) where they are
+    given and lie above μ0, else the centre plus the must-detect severity. σ_w is the healthy
+    spread within a trip (robust: 1.4826 MAD, floored at half the estimator's grid step), σ_b
+    what the trip medians scatter beyond it (a standard deviation). The false-alarm
+    probability is shared over the two directions, the two statistics and the looks (the
+    windows of the longest healthy trip, Bonferroni), the miss probability gives z_pass.
+
+    Parameters
+    ----------
+    rule : str
+        The rule's name, recorded.
+    per_trip : sequence of sequences of AnswerWindow
+        Each healthy trip's windows.
+    config : MonitorConfig
+        Specification, false-alarm and miss probabilities.
+    faulty : sequence of sequences of AnswerWindow, optional
+        Faulty or injected trips' windows.
+    faulty_patterns : sequence of str or None, optional
+        Per faulty trip, the injected pattern (None for a logged fault).
+    """
+    for d in DIRECTIONS:
+        trips_with = sum(any(w.direction == d for w in ws) for ws in per_trip)
+        if trips_with < MIN_SEQUENTIAL_TRIPS:
+            raise ParameterError(
+                f"{trips_with} healthy trips with {d.replace('_', '-')} windows: a sequential "
+                f"test needs at least {MIN_SEQUENTIAL_TRIPS} to learn how much trips scatter "
+                "beyond their own windows")
+    looks = max(config.maturation_last,
+                max((sum(w.direction == d for w in ws) for ws in per_trip
+                     for d in DIRECTIONS), default=0))
+    z_fail = float(norm.isf(config.false_alarm / (4 * looks)))
+    z_pass = float(norm.isf(config.miss_probability))
+    levels = _injected_levels(faulty, faulty_patterns)
+    tests: dict[str, dict[str, dict[str, float]]] = {}
+    values: dict[str, dict[str, float]] = {}
+    iso: dict[str, dict[str, float]] = {}
+    notes = []
+    # floors: half the estimator's grid step
+    specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay, 0.01),
+             "tau_factor": (config.must_pass_factor - 1.0, config.must_detect_factor - 1.0,
+                            0.05)}
+    for d in DIRECTIONS:
+        tests[d], values[d], iso[d] = {}, {}, {}
+        for key, (passing, detect, floor) in specs.items():
+            trips = [np.array([w.extra_delay if key == "extra_delay_s" else w.tau_factor
+                               for w in ws if w.direction == d]) for ws in per_trip]
+            trips = [v for v in trips if v.size]
+            within = _within_trip(trips)
+            sigma_w = max(1.4826 * float(np.median(np.abs(within))) if within.size else 0.0,
+                          floor)
+            medians = np.array([float(np.median(v)) for v in trips if v.size >= 2])
+            center = float(np.median(medians)) if medians.size else 0.0
+            sigma_b = 0.0
+            if medians.size >= 3:  # a standard deviation: one odd trip widens, never narrows
+                sizes = np.array([v.size for v in trips if v.size >= 2], dtype=float)
+                sigma_b = float(np.sqrt(max(0.0, float(np.var(medians, ddof=1))
+                                            - float(np.mean(0.5 * np.pi * sigma_w ** 2
+                                                            / sizes)))))
+            # f is centred at 1 by its reference, e at 0: the centre carries that offset
+            mu0 = center + passing
+            mu1 = center + detect
+            level = levels.get(d, {}).get(key)
+            if level is not None:
+                if level > mu0:
+                    mu1 = level
+                else:
+                    notes.append(f"{d.replace('_', '-')} {key}: the injected copies read "
+                                 f"{level:.3g}, within the must-pass level: this statistic "
+                                 "does not see the fault there; the specification's "
+                                 "must-detect level is used")
+            test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass)
+            tests[d][key] = test.to_dict()
+            values[d][key] = test.boundary(looks)
+            iso[d][key] = 0.5 * (test.mu0 + test.mu1)
+    notes.append(f"sequential test of each trip's running median per direction and statistic: "
+                 f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
+                 f"deviations (false alarm {config.false_alarm:g} per trip shared over 2 "
+                 f"directions, 2 statistics and {looks} looks), pass when it lies z = "
+                 f"{z_pass:.2f} below the must-detect level (miss "
+                 f"{config.miss_probability:g}); the values shown are the boundary after "
+                 f"{looks} windows")
+    if levels:
+        notes.append("must-detect levels from the injected copies of the healthy trips")
+    return {"rule": rule, "values": values, "isolation_values": iso, "sequential": tests,
+            "looks": looks, "false_alarm_target": config.false_alarm,
+            "miss_probability": config.miss_probability, "injected_levels": levels,
+            "notes": notes}

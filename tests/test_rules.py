@@ -1,0 +1,156 @@
+"""Decision rules as units: the registry, the sequential test, the model-based rule and the
+combined one on analyses whose statistics are known, thresholds placed by injected copies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from o2diag.exceptions import ParameterError
+from o2diag.monitor import RULES, Calibration, MonitorConfig, TripAnalysis, calibrate, diagnose
+from o2diag.monitor.decision import SequentialTest, sequential
+from o2diag.monitor.reference import AnswerWindow, ModelEstimate, ModelReference
+from o2diag.monitor.residuals import ResidualTrace
+from o2diag.monitor.rules import ModelRule, make_rule
+from o2diag.monitor.thresholds import directional_thresholds
+
+DIRS = ("rich_to_lean", "lean_to_rich")
+
+
+def _trace() -> ResidualTrace:
+    t = np.arange(0.0, 10.0, 0.1)
+    z = np.zeros(t.size)
+    return ResidualTrace(t, z.astype(np.int64), z + 1, z + 1, z, np.ones(t.size, bool))
+
+
+def _trip(name: str, delays: dict[str, list[float]], factors: dict[str, list[float]] | None
+          = None, speed: float = 1500.0, injected: str | None = None) -> TripAnalysis:
+    """A trip without fuel cut-offs whose model-based stretches read the given ΔT̂ and k̂."""
+    est = []
+    for d in DIRS:
+        for i, e in enumerate(delays[d]):
+            k = (factors or {}).get(d, [1.0] * len(delays[d]))[i]
+            est.append(ModelEstimate(i, d, 120.0 * i, 120.0 * (i + 1), e, k, 0.01, 0.1, 500,
+                                     1e-4, 1e-4, 1e-4, speed))
+    return TripAnalysis(name=name, duration=1200.0, transitions=[], trace=_trace(),
+                        steady=[], events=[], implausible=None, mixture_bias=None,
+                        iumpr={"denominator": True}, fuel_cut_source=None,
+                        model_estimates=est, injected=injected)
+
+
+def _healthy(n: int, seed: int = 0, stretches: int = 8) -> list[TripAnalysis]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        bias = rng.normal(0.0, 0.01)  # the model's trip-to-trip bias
+        out.append(_trip(f"h{i}", {d: list(bias + rng.normal(0.0, 0.02, stretches))
+                                   for d in DIRS},
+                         {d: list(1.0 + np.abs(rng.normal(0.0, 0.1, stretches)))
+                          for d in DIRS}))
+    return out
+
+
+def test_registry_builds_every_rule_and_refuses_others():
+    config = MonitorConfig()
+    for name in RULES:
+        assert make_rule(name, config).name == name
+    with pytest.raises(ParameterError, match="expected one of"):
+        make_rule("nonsense", config)
+
+
+def test_sequential_test_decides_on_few_clear_windows_and_not_on_ambiguous_ones():
+    test = SequentialTest(mu0=0.05, mu1=0.30, sigma_within=0.05, sigma_between=0.0,
+                          z_fail=3.0, z_pass=1.64)
+    assert sequential({"e": [0.32, 0.31]}, {"e": test}, 2).state == "fault"
+    assert sequential({"e": [0.0, 0.01]}, {"e": test}, 2).state == "pass"
+    # ten windows midway between the levels, with a wide spread: neither
+    broad = SequentialTest(0.05, 0.30, 0.2, 0.0, 3.0, 1.64)
+    mid = sequential({"e": [0.175] * 10}, {"e": broad}, 2)
+    assert mid.state == "pending" and mid.evaluated == 10
+    # a trip-to-trip part that does not shrink keeps a midway trip pending for ever
+    wide = SequentialTest(0.05, 0.30, 0.05, 0.1, 3.0, 1.64)
+    assert wide.boundary(1000) == pytest.approx(0.05 + 3.0 * np.sqrt(0.5 * np.pi * 0.05 ** 2
+                                                                     / 1000 + 0.01))
+    # a few wild windows do not move the running median
+    assert sequential({"e": [0.0, 0.0, 0.9, 0.0, 0.0]}, {"e": test}, 2).state == "pass"
+
+
+def test_model_reference_follows_engine_speed():
+    ests = []
+    for i, n in enumerate(np.linspace(800, 3000, 12)):
+        for d in DIRS:
+            e = 0.02 + 0.1 * 1000 / n  # the model's bias grows at low flow
+            ests.append(ModelEstimate(i, d, 0, 1, e, 1.0, 0.01, 0.1, 100, 1, 1, 1, float(n)))
+    ref = ModelReference.fit(ests)
+    a, b = ref.extra_delay["rich_to_lean"]
+    assert a == pytest.approx(0.02, abs=1e-9) and b == pytest.approx(0.1, abs=1e-9)
+    assert max(abs(w.extra_delay) for w in ref.windows(ests)) < 1e-9
+
+
+def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
+    config = MonitorConfig()
+    healthy = _healthy(12)
+    rule = ModelRule(config).fit(healthy)
+    assert rule.calibrated
+    tests = rule.tests
+    assert tests is not None
+    # the boundary follows the stated false-alarm probability over 2 × 2 statistics × looks
+    looks = rule.record["looks"]
+    assert tests["rich_to_lean"]["extra_delay_s"].z_fail == pytest.approx(
+        norm.isf(config.false_alarm / (4 * looks)))
+    for a in _healthy(20, seed=7):
+        assert not rule.decide(a).faults
+    late = _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],
+                          "lean_to_rich": [0.0, 0.01, -0.01, 0.0, 0.02, 0.0]})
+    decision = rule.decide(late)
+    assert set(decision.faults) == {"rich_to_lean"}
+    assert decision.directions["lean_to_rich"].maturity.state == "pass"
+    # the model file's entry gives back a rule that decides the same
+    cal = calibrate(healthy, config)
+    back = Calibration.from_dict(cal.to_dict())
+    d1, d2 = diagnose(late, cal, "model"), diagnose(late, back, "model")
+    assert d1 == d2
+    assert d1["verdict"] == "fault" and d1["pattern"] == "rich_to_lean_delay"
+    assert "running median" in d1["reason"]
+    assert d1["model_estimates"]["directions"]["rich_to_lean"]["extra_delay_s"] > 0.25
+
+
+def test_combined_rule_takes_the_model_where_no_cut_off_decides():
+    healthy = _healthy(12)
+    cal = calibrate(healthy, MonitorConfig())
+    assert not cal.rule("transitions").calibrated  # no cut-offs anywhere
+    slow = _trip("slow", {d: [0.0] * 6 for d in DIRS},
+                 {"rich_to_lean": [1.0] * 6, "lean_to_rich": [3.2, 3.0, 2.9, 3.1, 3.3, 3.0]})
+    d = diagnose(slow, cal, "combined")
+    assert d["verdict"] == "fault" and d["pattern"] == "lean_to_rich_slow"
+    assert d["directions"]["lean_to_rich"]["source"] == "model"
+    assert diagnose(healthy[0], cal, "combined")["verdict"] == "ok"
+    assert diagnose(slow, cal, "transitions")["verdict"] == "not_evaluated"
+
+
+def _windows(values: dict[str, list[float]], key: str = "e") -> list[AnswerWindow]:
+    return [AnswerWindow(i, d, float(i), v if key == "e" else 0.0,
+                         v if key == "f" else 1.0) for d in DIRS
+            for i, v in enumerate(values[d])]
+
+
+def test_injected_copies_place_thresholds_between_healthy_and_faulty():
+    rng = np.random.default_rng(3)
+    config = MonitorConfig()
+    healthy = [_windows({d: list(rng.normal(0, 0.01, 8)) for d in DIRS}) for _ in range(10)]
+    plain = directional_thresholds("x", healthy, config)
+    # without injected parts the grey zone's middle floors the delay threshold
+    assert plain["values"]["rich_to_lean"]["extra_delay_s"] == pytest.approx(0.175)
+    assert plain["bound_by"]["rich_to_lean"]["extra_delay_s"] == "grey-zone middle"
+    injected = [_windows({"rich_to_lean": list(0.25 + rng.normal(0, 0.01, 8)),
+                          "lean_to_rich": list(rng.normal(0, 0.01, 8))}) for _ in range(4)]
+    placed = directional_thresholds("x", healthy, config, injected, faulty_patterns=[
+        "rich_to_lean_delay"] * 4)
+    th = placed["values"]["rich_to_lean"]["extra_delay_s"]
+    data = placed["isolation_values"]["rich_to_lean"]["extra_delay_s"]
+    level = placed["injected_levels"]["rich_to_lean"]["extra_delay_s"]
+    assert data < th < level and th == pytest.approx(0.5 * (data + level))
+    assert placed["bound_by"]["rich_to_lean"]["extra_delay_s"] == "between healthy and injected"
+    # the other direction saw no injected delay: the grey zone still floors it
+    assert placed["bound_by"]["lean_to_rich"]["extra_delay_s"] == "grey-zone middle"
