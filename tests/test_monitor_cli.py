@@ -276,3 +276,50 @@ def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_pa
                  "--channels", cmap, "--json"]) == 0
     verdicts = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
     assert [v["verdict"] for v in verdicts] == ["ok", "fault", "fault"]
+
+
+def test_evaluate_with_injected_faults_gives_the_severity_curve(chain, capsys):
+    """`evaluate --inject`: a healthy log as logged and with the six patterns at four
+    severities injected, judged by the calibrated model: no false alarm, the must-detect
+    copies found, and detection growing with severity."""
+    trips, cmap, calibrated, _ = chain
+    assert main(["evaluate", calibrated, "--inject", str(trips / "healthy0.csv"),
+                 "--channels", cmap, "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["injected"]["copies"] == 6 * 4 and res["injected"]["trips"] == 1
+    ev = res["rules"][res["default_rule"]]
+    assert ev["false_alarms"]["healthy"]["count"] == 0
+    must = ev["detection"]["must_detect"]
+    assert must["n"] == 12 and must["count"] >= 10, must
+    for rows in ev["severity_curve"].values():
+        found = [r["count"] for r in rows]  # in order of severity
+        assert found[-1] >= found[0]
+
+
+def test_calibrate_takes_a_monitor_profile(chain, tmp_path, capsys):
+    """Every constant of the monitor can come from a TOML profile; it is stored in the model,
+    and a profile with an unknown setting is refused in one line naming the file."""
+    trips, cmap, _, _ = chain
+    profile = tmp_path / "profile.toml"
+    profile.write_text("[monitor]\ntau_nominal = 0.1\nmust_detect_delay = 0.4\n"
+                       "decision = \"m_of_n\"\n", encoding="utf-8")
+    target = tmp_path / "profiled.o2m"
+    assert main(["calibrate", str(trips / "model.o2m"),
+                 *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,
+                 "--profile", str(profile), "--false-alarm", "1e-4", "-o", str(target),
+                 "--json"]) == 0
+    capsys.readouterr()
+    from o2diag.narx import load
+
+    _, meta = load(target)
+    config = meta["monitor"]["config"]
+    assert (config["tau_nominal"], config["must_detect_delay"], config["decision"],
+            config["false_alarm"]) == (0.1, 0.4, "m_of_n", 1e-4)
+    assert "sequential" not in meta["monitor"]["thresholds"]["transitions"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[monitor]\ntau_nominl = 0.1\n", encoding="utf-8")
+    assert main(["calibrate", str(trips / "model.o2m"), str(trips / "healthy1.csv"),
+                 "--profile", str(bad), "-o", str(tmp_path / "x.o2m")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bad.toml" in err and "tau_nominl" in err
+    assert not (tmp_path / "x.o2m").exists()

@@ -516,8 +516,12 @@ def calibrate(
     healthy: Annotated[list[Path], typer.Argument(help="Trips with a healthy sensor.")],
     faulty: Annotated[list[Path] | None, typer.Option(
         "--faulty", help="A trip with a known sensor fault (repeatable).")] = None,
-    false_alarm: Annotated[float, typer.Option(help="Per-trip false-alarm probability.")]
-    = 1e-3,
+    false_alarm: Annotated[float | None, typer.Option(
+        help="Per-trip false-alarm probability (default: the profile's, 1e-3).")] = None,
+    profile: Annotated[Path | None, typer.Option(
+        help="Monitor profile (TOML, a [monitor] table of settings: tau_nominal, "
+             "must_pass_delay, must_detect_factor, coolant_min, …); stored in the model.")]
+    = None,
     rule: Annotated[str | None, typer.Option(
         help="Default decision rule: combined (per direction, the fuel cut-off answers "
              "where they decide, the model-based estimates elsewhere), transitions, model, "
@@ -525,10 +529,11 @@ def calibrate(
              "of its parts can be calibrated).")] = None,
     window: Annotated[str, typer.Option(help="Residual window N: samples of T_s (50) or "
                                              "seconds (5s).")] = "50",
-    decision: Annotated[str, typer.Option(
+    decision: Annotated[str | None, typer.Option(
         help="How the fuel cut-off rule decides a direction: m_of_n (3 of the last 4 "
              "answers fail) or sequential (a sequential test of the answers' running "
-             "median: two clear answers decide).")] = "sequential",
+             "median: two clear answers decide; default: the profile's, "
+             "sequential).")] = None,
     inject: Annotated[bool, typer.Option(
         "--inject", help="Threshold parts from the healthy logs: copies of every healthy trip "
                          "with each of the six patterns injected at the must-detect severity "
@@ -555,7 +560,15 @@ def calibrate(
     if output is not None:
         _check_output(output, (".o2m",), "a model file")
     _make_folders(workdir)
-    config = MonitorConfig(false_alarm=false_alarm, decision=decision)
+    from dataclasses import replace
+
+    from o2diag.monitor.config import load_profile
+
+    config = load_profile(profile) if profile is not None else MonitorConfig()
+    if false_alarm is not None:
+        config = replace(config, false_alarm=false_alarm)
+    if decision is not None:
+        config = replace(config, decision=decision)
     result = calibrate_model(model, healthy, faulty or [], output, channels, config,
                              workers, scheduler, _bar("analysing logs", json_out), window,
                              trip_pause, trip_length, rule, inject)
@@ -566,7 +579,7 @@ def calibrate(
         return
     trips = result["trips"]
     typer.echo(f"wrote {result['model']} (rule {result['rule']}, false alarm "
-               f"{false_alarm:g} per trip; {trips['healthy']} healthy and {trips['faulty']} "
+               f"{config.false_alarm:g} per trip; {trips['healthy']} healthy and {trips['faulty']} "
                f"faulty trips from {trips['files']} file(s))")
     for rule_name, what in (("transitions", "fuel cut-off answers"),
                             ("model", "model-based estimates")):
@@ -693,6 +706,10 @@ def evaluate(
     fuel_cut: Annotated[bool, typer.Option(
         "--fuel-cut/--no-fuel-cut", help="With --simulate: the fleet's cars cut the fuel in "
                                           "overrun (--no-fuel-cut: DFCO off).")] = True,
+    inject: Annotated[list[Path] | None, typer.Option(
+        "--inject", help="A log of a healthy sensor (repeatable): its trips as logged and "
+                         "with each of the six patterns injected at four severities give the "
+                         "severity curve on your own car.")] = None,
     channels: ChannelsOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
@@ -702,13 +719,17 @@ def evaluate(
     """Detection, false alarms, isolation, time to detection and IUMPR, with intervals."""
     from o2diag._files import write_json
     from o2diag.jobs import evaluate_labels, evaluate_simulated
+    from o2diag.jobs.evaluation import evaluate_injected
 
     _parallel(workers, scheduler)
-    if (labels is None) == (simulate_n is None):
-        raise ParameterError("give --labels FILE or --simulate N")
+    if sum(x is not None for x in (labels, simulate_n, inject or None)) != 1:
+        raise ParameterError("give one of --labels FILE, --simulate N or --inject LOG")
     _make_folders(workdir)
     bar = _bar("evaluating", json_out)
-    if labels is not None:
+    if inject:
+        result = evaluate_injected(model, list(inject), None, channels, workers, scheduler,
+                                   bar)
+    elif labels is not None:
         result = evaluate_labels(model, labels, channels, workers, scheduler, bar)
     else:
         assert simulate_n is not None

@@ -1,5 +1,6 @@
-"""``o2diag evaluate --labels``: detection, false alarms, isolation and IUMPR of a calibrated
-model on labelled logs, under every rule."""
+"""``o2diag evaluate --labels`` and ``--inject``: detection, false alarms, isolation and IUMPR
+of a calibrated model on labelled logs, or on the user's healthy logs with faults injected,
+under every rule."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import TripLabel, evaluate_diagnoses, read_labels
 from o2diag.prep.trips import TripRule
 
-__all__ = ["evaluate_labels"]
+__all__ = ["INJECTED_SEVERITIES", "evaluate_injected", "evaluate_labels"]
 
 def _evaluate(diagnoses_by_rule: dict[str, list[dict[str, Any]]], labels: list[TripLabel],
               cal: Calibration) -> dict[str, Any]:
@@ -58,4 +59,62 @@ def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map
     by_rule = {rule: [diagnose(a, cal, rule) for a in analyses] for rule in RULES}
     result = _evaluate(by_rule, labels, cal)
     result["diagnoses"] = by_rule[cal.config.rule]
+    return result
+
+
+#: Severities ``evaluate --inject`` adds to the user's healthy trips: two in the grey zone, the
+#: must-detect one and one above (as the simulated fleets).
+INJECTED_SEVERITIES = {"delay": (0.1, 0.2, 0.3, 0.5), "slow": (2.0, 2.5, 3.0, 5.0)}
+
+
+def evaluate_injected(model_path: str | Path, files: list[str | Path],
+                      severities: dict[str, tuple[float, ...]] | None = None,
+                      channel_map: Any = None, workers: int | None = None,
+                      scheduler: str | None = None, progress: Progress | None = None
+                      ) -> dict[str, Any]:
+    """The severity curve on the user's own logs: every trip of the healthy logs as logged
+    (false alarms) and with each of the six patterns injected at each severity
+    (:func:`o2diag.jobs.injection.injected_analyses`), judged under every rule.
+
+    Parameters
+    ----------
+    model_path : path-like
+        A calibrated model.
+    files : list of path-like
+        Logs of a healthy sensor, best not those the model was calibrated on.
+    severities : dict, optional
+        ``{"delay": (ΔT, …), "slow": (k, …)}``; default :data:`INJECTED_SEVERITIES`.
+    channel_map : ChannelMap or path-like, optional
+        The logs' channel map; default the model's.
+    workers, scheduler : optional
+        Parallel analysis.
+    progress : callable, optional
+        Wraps the iteration over analysed files.
+    """
+    from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+    from o2diag.jobs.injection import injected_analyses
+    from o2diag.sim.params import Fault
+
+    sev = severities or INJECTED_SEVERITIES
+    model, meta, cal = load_calibrated(model_path)
+    cmap, _ = resolve_channel_map(meta, channel_map, model_path)
+    trips = TripRule.from_model(meta, cmap)
+    healthy = _flatten(_analyse_files(files, model, meta, cal.config, cmap, workers,
+                                      scheduler, progress, trips))
+    faults = [Fault(p, s) for p in FAULT_PATTERNS
+              for s in sev["delay" if p in DELAY_PATTERNS else "slow"]]
+    copies = injected_analyses(files, model, meta, cal.config, faults, cmap, trips, workers,
+                               scheduler, progress)
+    severity = {a.name: float(a.name.rsplit(":", 1)[1]) for a in copies}
+    analyses = [*healthy, *copies]
+    labels = [TripLabel(None, None, False, 0.0, "logged") for _ in healthy]
+    labels += [TripLabel(a.injected, severity[a.name], False, 0.0, "injected") for a in copies]
+    by_rule = {rule: [diagnose(a, cal, rule) for a in analyses] for rule in RULES}
+    result = _evaluate(by_rule, labels, cal)
+    result["diagnoses"] = by_rule[cal.config.rule]
+    result["injected"] = {"files": [Path(f).name for f in files], "trips": len(healthy),
+                          "copies": len(copies), "severities": sev,
+                          "notes": ["injected on φ = 1/λ at the log's raster as a "
+                                    "fault-simulation box; it cannot show the ECU's "
+                                    "closed-loop reaction to a faulty reading"]}
     return result

@@ -11,7 +11,7 @@ from typing import Any
 
 from o2diag.exceptions import ParameterError
 
-__all__ = ["DECISIONS", "RULES", "MonitorConfig", "window_samples"]
+__all__ = ["DECISIONS", "RULES", "MonitorConfig", "load_profile", "window_samples"]
 
 #: Decision rules: ``transitions`` (the sensor's dead time and time constant at each
 #: fuel cut-off entry and exit, per direction), ``thesis`` (eq. 5.4 on windows of steady
@@ -150,6 +150,44 @@ class MonitorConfig:
         if "levels" in d:
             d["levels"] = tuple(float(x) for x in d["levels"])
         return cls(**d)
+
+
+def load_profile(path: Any) -> MonitorConfig:
+    """A monitor profile from TOML: the ``[monitor]`` table (or the file's top level) holds
+    any :class:`MonitorConfig` field; the others keep their defaults (an LSU-class sensor on a
+    gasoline engine: τ_nom 0.075 s, the OBD grey zone ΔT 0.05–0.30 s and k 1.5–3).
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML file.
+
+    Examples
+    --------
+    A profile for a slower sensor and a stricter false-alarm target::
+
+        [monitor]
+        tau_nominal = 0.12
+        false_alarm = 1e-4
+    """
+    import tomllib
+    from pathlib import Path
+
+    file = Path(path)
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ParameterError(f"{file}: cannot read the monitor profile ({exc.strerror})"
+                             ) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{file}: not TOML ({exc})") from None
+    table = data.get("monitor", data)
+    if not isinstance(table, dict):
+        raise ParameterError(f"{file}: [monitor] must be a table of settings")
+    try:
+        return MonitorConfig.from_dict(table)
+    except (TypeError, ValueError, ParameterError) as exc:
+        raise ParameterError(f"{file}: {exc}") from None
 
 
 def window_samples(text: str | int, raster: float) -> int:
