@@ -61,7 +61,8 @@ class MonitorConfig:
     neutral_band : a λ controller factor within 1 ± this makes no correction [-]
     model_stretch : length of the stretches the ``model`` rule estimates ΔT and k on [s]
     model_min_samples : fewest informative samples behind a stretch's estimate [-]
-    model_min_stretches : fewest stretches per direction before the ``model`` rule decides [-]
+    sequential_min_windows : fewest windows (answers, stretches) per direction before a
+        sequential test decides [-]
     model_min_fit : the ``model`` rule decides only with a model whose closed-loop fit on its
         held-out test blocks reaches this [%]
     model_detrend : the moving mean of λ − λ̂ over this long is removed before ΔT and k are
@@ -94,7 +95,7 @@ class MonitorConfig:
     neutral_band: float = 0.02
     model_stretch: float = 120.0
     model_min_samples: int = 20
-    model_min_stretches: int = 2
+    sequential_min_windows: int = 2
     model_detrend: float = 5.0
     model_min_fit: float = 50.0
     bootstrap: int = 200

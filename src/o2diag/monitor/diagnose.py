@@ -119,7 +119,7 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                 what = "" if d == "all" else _label(d) + " "
                 if v.method == "sequential":
                     unit = "stretches" if v.source == "model" else "answers"
-                    least = config.model_min_stretches if v.source == "model" else 1
+                    least = config.sequential_min_windows
                     bias = analysis.mixture_bias
                     if v.source == "model" and bias is not None and \
                             abs(bias) > config.mixture_bias_limit:

@@ -320,7 +320,7 @@ class TransitionsRule(_DirectionalRule):
     def decide(self, analysis: TripAnalysis) -> Decision:
         if self.tests is not None:
             return _sequential_decision(self.name, self.answers(analysis), self.tests,
-                                        self.config, 1)
+                                        self.config, self.config.sequential_min_windows)
         return _directional_decision(self.name, self.answers(analysis), self.values,
                                      self.config)
 
@@ -405,9 +405,9 @@ class ModelRule(_DirectionalRule):
             # the model and the engine disagree on the mixture: λ̂ is not what a healthy
             # sensor would read on this trip, so its estimates do not decide
             return _sequential_decision(self.name, self.answers(analysis), None, self.config,
-                                        self.config.model_min_stretches)
+                                        self.config.sequential_min_windows)
         return _sequential_decision(self.name, self.answers(analysis), self.tests,
-                                    self.config, self.config.model_min_stretches)
+                                    self.config, self.config.sequential_min_windows)
 
     @classmethod
     def from_dict(cls, config: MonitorConfig, data: dict[str, Any]) -> ModelRule:

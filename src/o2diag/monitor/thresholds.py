@@ -332,8 +332,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     μ0 is the must-pass sensor (the healthy centre plus ΔT_pass, or k_pass − 1); μ1 what the
     injected must-detect copies show (their lower quartile of trip medians) where they are
     given and lie above μ0, else the centre plus the must-detect severity. σ_w is the healthy
-    spread within a trip (robust: 1.4826 MAD, floored at half the estimator's grid step), σ_b
-    what the trip medians scatter beyond it (a standard deviation). The false-alarm
+    spread within a trip (a standard deviation, floored at half the estimator's grid step), σ_b
+    what the trip medians scatter beyond it (also a standard deviation). The false-alarm
     probability is shared over the two directions, the two statistics and the looks (the
     windows of the longest healthy trip, Bonferroni), the miss probability gives z_pass.
 
@@ -378,8 +378,9 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                                for w in ws if w.direction == d]) for ws in per_trip]
             trips = [v for v in trips if v.size]
             within = _within_trip(trips)
-            sigma_w = max(1.4826 * float(np.median(np.abs(within))) if within.size else 0.0,
-                          floor)
+            # a standard deviation, not a MAD: the occasional wild answer is what a test
+            # that may decide on two windows must allow for
+            sigma_w = max(float(np.std(within, ddof=1)) if within.size > 2 else 0.0, floor)
             medians = np.array([float(np.median(v)) for v in trips if v.size >= 2])
             center = float(np.median(medians)) if medians.size else 0.0
             sigma_b = 0.0
