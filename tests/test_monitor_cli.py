@@ -204,7 +204,7 @@ def test_monitor_commands_refuse_bad_input(trips, tmp_path, capsys):
     assert main(["calibrate", str(uncalibrated), str(bad), str(bad), "--channels", cmap]) == 2
     assert "broken.csv" in capsys.readouterr().err
     assert main(["evaluate", str(uncalibrated)]) == 2
-    assert "--labels FILE or --simulate N" in capsys.readouterr().err
+    assert "--labels FILE, --simulate N or --inject LOG" in capsys.readouterr().err
     labels = tmp_path / "labels.csv"
     labels.write_text("file,fault\nx.csv,slow_sensor\n")
     with pytest.raises(FileFormatError, match="line 2: fault 'slow_sensor'"):

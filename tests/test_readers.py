@@ -131,6 +131,10 @@ def test_non_numeric_and_empty_files(tmp_path):
     empty.write_text("")
     with pytest.raises(FileFormatError, match="empty file"):
         load_measurement(empty)
+    comments = tmp_path / "comments.csv"
+    comments.write_text("; exported by a logger\n# nothing else\n")
+    with pytest.raises(FileFormatError, match=r"comments\.csv: only comment lines"):
+        load_measurement(comments)
     head = tmp_path / "head.csv"
     head.write_text("time,x\n")
     with pytest.raises(FileFormatError, match="no data rows"):

@@ -219,6 +219,8 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     if not any(ln.strip() for ln in lines):
         raise FileFormatError(f"{path}: empty file, expected a header row")
     probe = [ln for ln in lines[:200] if ln.strip() and not ln.lstrip().startswith(("#", ";"))]
+    if not probe:
+        raise FileFormatError(f"{path}: only comment lines (# or ;), expected a header row")
     first = next((ln for ln in probe if any(d in ln for d in _DELIMITERS)), probe[0])
     delimiter, decimal = _sniff(first, probe[1:50], delimiter, decimal)
     layout = _layout(lines, delimiter)
