@@ -275,7 +275,7 @@ def test_gaps_reinitialize_the_model_and_windows_never_span_them(small_model, ca
     for w in steady_windows(trace, coarse, 50, 60.0):
         assert not (w.start < 305 and w.stop > 300)
     d = diagnose(analyse_recording("holed", holed, model, meta, MonitorConfig()), calibrated)
-    assert d["verdict"] in ("ok", "not_evaluated")
+    assert d["verdict"] == "ok", d["reason"]  # a healthy sensor, the hole notwithstanding
 
 
 def test_a_reading_pinned_at_its_clamp_is_implausible(small_model, calibrated):
@@ -374,8 +374,7 @@ def test_trips_without_fuel_cut_off(small_model, calibrated):
     d = diagnose(trip, calibrated)
     assert d["rule"] == "combined" and trip.model_estimates
     assert {v["source"] for v in d["directions"].values()} == {"model"}
-    assert d["verdict"] in ("ok", "not_evaluated"), d["reason"]
-    assert d["verdict"] != "fault"
+    assert d["verdict"] == "ok", d["reason"]
 
 
 @pytest.fixture(scope="module")

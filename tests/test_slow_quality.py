@@ -91,5 +91,8 @@ def test_demo_runs_every_stage_and_faults_raise_the_residual(tmp_path):
         assert must["n"] - matured["n"] <= 2  # short trips may not mature: not_evaluated
         assert ev["isolation"]["accuracy"]["count"] == ev["isolation"]["accuracy"]["n"]
         assert ev["false_isolation_non_sensor"]["count"] == 0
-    thesis = result["evaluation"]["fleet"]["rules"]["thesis"]["detection"]["must_detect"]
-    assert thesis["count"] < thesis["n"]  # the literal rule on steady windows misses faults
+    # the thesis's literal rule ships too: whatever it detects, it must not alarm on healthy
+    # or aged sensors either
+    thesis = result["evaluation"]["fleet"]["rules"]["thesis"]
+    assert thesis["false_alarms"]["healthy"]["count"] == 0
+    assert thesis["false_alarms"]["aged"]["count"] == 0

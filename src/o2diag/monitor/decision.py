@@ -182,6 +182,10 @@ class SequentialTest:
     z_fail : the median fails when (median − μ0)/sd ≥ z_fail (the false-alarm probability,
         shared out over the statistics, directions and looks)
     z_pass : the median passes when (μ1 − median)/sd ≥ z_pass (the miss probability)
+
+    The fault boundary never lies below the middle of μ0 and μ1: the apparent statistic of
+    an answer is not exactly the sensor's, and a part at the must-pass limit keeps a margin
+    however tight the healthy spread.
     """
 
     mu0: float
@@ -199,7 +203,7 @@ class SequentialTest:
         k : int
             Windows so far (≥ 1).
         """
-        return self.mu0 + self.z_fail * self._sd(k)
+        return max(self.mu0 + self.z_fail * self._sd(k), 0.5 * (self.mu0 + self.mu1))
 
     def _sd(self, k: int) -> float:
         return float(np.sqrt(0.5 * np.pi * self.sigma_within ** 2 / max(k, 1)
@@ -218,10 +222,10 @@ class SequentialTest:
         """
         seq = np.asarray(values, dtype=np.float64)
         for k in range(max(first, 1), seq.size + 1):
-            mid, sd = float(np.median(seq[:k])), self._sd(k)
-            if mid >= self.mu0 + self.z_fail * sd:
+            mid = float(np.median(seq[:k]))
+            if mid >= self.boundary(k):
                 return "fault", k - 1
-            if self.mu1 - mid >= self.z_pass * sd:
+            if self.mu1 - mid >= self.z_pass * self._sd(k):
                 return "pass", k - 1
         return "pending", None
 
