@@ -56,8 +56,13 @@ def main() -> None:
             print(f"  {rule}: {json.dumps(res['thresholds'][rule]['values'])}")
         for note in res["notes"]:
             print("  note:", note)
+        for rule in ("transitions", "model"):
+            for note in res["thresholds"][rule].get("notes", []):
+                print(f"  {rule}: {note}")
+        print("  reference answers:", res["data"].get("transitions"))
         healthy = diagnose_files(out / "cal.o2m", test_files)
-        print("healthy pieces:", [d["verdict"] for d in healthy])
+        for d in healthy:
+            print(f"  {d['name']}: {d['verdict']} — {d['reason']}")
         inj = inject_files(test_files, must_detect_faults(config), out / "inj")
         faulty = diagnose_files(out / "cal.o2m", [out / "inj" / f["file"] for f in inj["files"]])
         by: dict[str, list[tuple[str, str | None]]] = {}
