@@ -613,8 +613,9 @@ def calibrate(
 def diagnose(
     model: Annotated[Path, typer.Argument(help="Calibrated model (.o2m).")],
     trips: Annotated[list[Path], typer.Argument(help="Trips, in driving order.")],
-    rule: Annotated[str | None, typer.Option(help="Decision rule (default: the "
-                                                  "calibration's).")] = None,
+    rule: Annotated[str | None, typer.Option(help="Decision rule: combined, transitions, "
+                                                  "model, thesis or residual_events "
+                                                  "(default: the calibration's).")] = None,
     channels: ChannelsOpt = None,
     trip_pause: TripPauseOpt = None,
     trip_length: TripLengthOpt = None,
