@@ -25,14 +25,17 @@ def _trace() -> ResidualTrace:
 
 
 def _trip(name: str, delays: dict[str, list[float]], factors: dict[str, list[float]] | None
-          = None, speed: float = 1500.0, injected: str | None = None) -> TripAnalysis:
-    """A trip without fuel cut-offs whose model-based stretches read the given ΔT̂ and k̂."""
+          = None, speed: float = 1500.0, injected: str | None = None,
+          form: str | None = None) -> TripAnalysis:
+    """A trip without fuel cut-offs whose model-based stretches read the given ΔT̂ and k̂;
+    ``form`` (delay or slow) is the fit that leaves the smaller error."""
+    loss = {None: (1e-4, 1e-4), "delay": (0.5e-4, 0.8e-4), "slow": (0.8e-4, 0.5e-4)}[form]
     est = []
     for d in DIRS:
         for i, e in enumerate(delays[d]):
             k = (factors or {}).get(d, [1.0] * len(delays[d]))[i]
             est.append(ModelEstimate(i, d, 120.0 * i, 120.0 * (i + 1), e, k, 0.01, 0.1, 500,
-                                     1e-4, 1e-4, 1e-4, speed))
+                                     1e-4, *loss, speed))
     return TripAnalysis(name=name, duration=1200.0, transitions=[], trace=_trace(),
                         steady=[], events=[], implausible=None, mixture_bias=None,
                         iumpr={"denominator": True}, fuel_cut_source=None,
@@ -102,7 +105,7 @@ def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
     for a in _healthy(20, seed=7):
         assert not rule.decide(a).faults
     late = _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],
-                          "lean_to_rich": [0.0, 0.01, -0.01, 0.0, 0.02, 0.0]})
+                          "lean_to_rich": [0.0, 0.01, -0.01, 0.0, 0.02, 0.0]}, form="delay")
     decision = rule.decide(late)
     assert set(decision.faults) == {"rich_to_lean"}
     assert decision.directions["lean_to_rich"].maturity.state == "pass"
@@ -121,12 +124,18 @@ def test_combined_rule_takes_the_model_where_no_cut_off_decides():
     cal = calibrate(healthy, MonitorConfig())
     assert not cal.rule("transitions").calibrated  # no cut-offs anywhere
     slow = _trip("slow", {d: [0.0] * 6 for d in DIRS},
-                 {"rich_to_lean": [1.0] * 6, "lean_to_rich": [3.2, 3.0, 2.9, 3.1, 3.3, 3.0]})
+                 {"rich_to_lean": [1.0] * 6, "lean_to_rich": [3.2, 3.0, 2.9, 3.1, 3.3, 3.0]},
+                 form="slow")
     d = diagnose(slow, cal, "combined")
     assert d["verdict"] == "fault" and d["pattern"] == "lean_to_rich_slow"
     assert d["directions"]["lean_to_rich"]["source"] == "model"
     assert diagnose(healthy[0], cal, "combined")["verdict"] == "ok"
     assert diagnose(slow, cal, "transitions")["verdict"] == "not_evaluated"
+    # the form comes from which fit explains the reading better, not from the sizes
+    as_delay = _trip("slow_as_delay", {d: [0.0] * 6 for d in DIRS},
+                     {"rich_to_lean": [1.0] * 6,
+                      "lean_to_rich": [3.2, 3.0, 2.9, 3.1, 3.3, 3.0]}, form="delay")
+    assert diagnose(as_delay, cal, "combined")["pattern"] == "lean_to_rich_delay"
 
 
 def _windows(values: dict[str, list[float]], key: str = "e") -> list[AnswerWindow]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
-from o2diag.monitor.isolation import estimates, isolate
+from o2diag.monitor.isolation import estimates, isolate, model_form
 from o2diag.monitor.rules import Decision
 
 __all__ = ["VERDICTS", "diagnose"]
@@ -56,6 +56,12 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         verdict = "fault"
         if iso is not None:
             pattern, confidence = isolate(windows, iso, config)
+        if pattern is not None and all(dd.source == "model" for dd in faults.values()):
+            # the model-based estimates name the form by which of the two fits explains the
+            # reading better, not by the sizes of ΔT̂ and k̂
+            form = model_form(analysis.model_estimates, list(faults))
+            if form is not None:
+                pattern = f"{pattern.rsplit('_', 1)[0]}_{form}"
         m, n = config.maturation_failing, config.maturation_last
         parts = []
         for d, dd in faults.items():

@@ -27,7 +27,7 @@ import numpy as np
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, TransitionWindow
 
-__all__ = ["estimates", "isolate"]
+__all__ = ["estimates", "isolate", "model_form"]
 
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any],
@@ -114,3 +114,25 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
                 draw[d] = nan2
         same += _pattern(draw, thresholds, config) == pattern
     return pattern, same / config.bootstrap
+
+
+def model_form(estimates: Sequence[Any], directions: Sequence[str]) -> str | None:
+    """Delay or slow, from the model-based estimates' own fits: the form whose best fit left
+    the smaller error, summed over the trip's stretches in ``directions``. A delay and a lag
+    both raise ΔT̂ and k̂ when each is fitted alone, so their sizes cannot tell them apart;
+    which one explains the reading better can.
+
+    Parameters
+    ----------
+    estimates : sequence of ModelEstimate
+        The trip's stretches (:attr:`TripAnalysis.model_estimates`).
+    directions : sequence of str
+        The directions that decided the fault.
+    """
+    mine = [e for e in estimates if e.direction in directions
+            and np.isfinite(e.loss_delay) and np.isfinite(e.loss_slow)]
+    if not mine:
+        return None
+    delay = sum(e.loss_delay * e.samples for e in mine)
+    slow = sum(e.loss_slow * e.samples for e in mine)
+    return "delay" if delay <= slow else "slow"
