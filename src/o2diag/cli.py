@@ -588,8 +588,11 @@ def calibrate(
             typer.echo(f"  {rule_name}: not calibrated ("
                        + "; ".join(result["thresholds"][rule_name].get("notes", [])) + ")")
             continue
+        looks = result["thresholds"][rule_name].get("looks")
+        how = (f"fault when the running median of {looks} windows has" if looks
+               else "fault when")
         for d, v in th.items():
-            typer.echo(f"  {rule_name} ({what}), {d.replace('_', '-')}: fault when extra "
+            typer.echo(f"  {rule_name} ({what}), {d.replace('_', '-')}: {how} extra "
                        f"dead time ≥ {v['extra_delay_s']:.3f} s or time-constant factor ≥ "
                        f"{v['tau_factor']:.2f}")
     for rule_name in ("thesis", "residual_events"):
