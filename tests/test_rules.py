@@ -65,18 +65,18 @@ def test_registry_builds_every_rule_and_refuses_others():
 def test_sequential_test_decides_on_few_clear_windows_and_not_on_ambiguous_ones():
     test = SequentialTest(mu0=0.05, mu1=0.30, sigma_within=0.05, sigma_between=0.0,
                           z_fail=3.0, z_pass=1.64)
-    assert sequential({"e": [0.32, 0.31]}, {"e": test}, 2).state == "fault"
-    assert sequential({"e": [0.0, 0.01]}, {"e": test}, 2).state == "pass"
+    assert sequential({"e": [0.32, 0.31]}, {"e": test}, 2)[0].state == "fault"
+    assert sequential({"e": [0.0, 0.01]}, {"e": test}, 2)[0].state == "pass"
     # ten windows midway between the levels, with a wide spread: neither
     broad = SequentialTest(0.05, 0.30, 0.2, 0.0, 3.0, 1.64)
-    mid = sequential({"e": [0.175] * 10}, {"e": broad}, 2)
+    mid, _ = sequential({"e": [0.175] * 10}, {"e": broad}, 2)
     assert mid.state == "pending" and mid.evaluated == 10
     # a trip-to-trip part that does not shrink keeps a midway trip pending for ever
     wide = SequentialTest(0.05, 0.30, 0.05, 0.1, 3.0, 1.64)
     assert wide.boundary(1000) == pytest.approx(0.05 + 3.0 * np.sqrt(0.5 * np.pi * 0.05 ** 2
                                                                      / 1000 + 0.01))
     # a few wild windows do not move the running median
-    assert sequential({"e": [0.0, 0.0, 0.9, 0.0, 0.0]}, {"e": test}, 2).state == "pass"
+    assert sequential({"e": [0.0, 0.0, 0.9, 0.0, 0.0]}, {"e": test}, 2)[0].state == "pass"
 
 
 def test_model_reference_follows_engine_speed():

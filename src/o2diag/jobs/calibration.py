@@ -97,8 +97,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
         from o2diag.jobs.injection import injected_analyses, must_detect_faults
 
         faults = must_detect_faults(config)
-        copies = injected_analyses(healthy, model, meta, config, faults, cmap, trips, workers,
-                                   scheduler, progress)
+        copies = [a for a, _ in injected_analyses(healthy, model, meta, config, faults, cmap,
+                                                  trips, workers, scheduler, progress)]
         bad = [*bad, *copies]
         injected_note = (f"{len(copies)} injected copies of the healthy trips (six patterns at "
                          f"ΔT {config.must_detect_delay:g} s / k "

@@ -105,10 +105,9 @@ def evaluate_injected(model_path: str | Path, files: list[str | Path],
               for s in sev["delay" if p in DELAY_PATTERNS else "slow"]]
     copies = injected_analyses(files, model, meta, cal.config, faults, cmap, trips, workers,
                                scheduler, progress)
-    severity = {a.name: float(a.name.rsplit(":", 1)[1]) for a in copies}
-    analyses = [*healthy, *copies]
+    analyses = [*healthy, *(a for a, _ in copies)]
     labels = [TripLabel(None, None, False, 0.0, "logged") for _ in healthy]
-    labels += [TripLabel(a.injected, severity[a.name], False, 0.0, "injected") for a in copies]
+    labels += [TripLabel(f.pattern, f.severity, False, 0.0, "injected") for _, f in copies]
     by_rule = {rule: [diagnose(a, cal, rule) for a in analyses] for rule in RULES}
     result = _evaluate(by_rule, labels, cal)
     result["diagnoses"] = by_rule[cal.config.rule]

@@ -110,7 +110,7 @@ def must_detect_faults(config: MonitorConfig) -> list[Any]:
 
 def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
                    channel_map: Any, trips: TripRule | None, faults: Sequence[Any]
-                   ) -> list[TripAnalysis]:
+                   ) -> list[tuple[TripAnalysis, Any]]:
     from o2diag.monitor.analysis import analyse_recording
     from o2diag.prep.inject import inject_fault
     from o2diag.prep.trips import load_trips, trip_name
@@ -124,7 +124,7 @@ def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorC
             faulted = inject_fault(rec, fault, config.tau_nominal)
             faulted.metadata["file"] = f"{file} + {fault.pattern}:{fault.severity:g}"
             name = f"{trip_name(file, trip, len(parts))} + {fault.pattern}:{fault.severity:g}"
-            out.append(analyse_recording(name, faulted, model, meta, config))
+            out.append((analyse_recording(name, faulted, model, meta, config), fault))
     return out
 
 
@@ -132,9 +132,10 @@ def injected_analyses(files: Sequence[str | Path], model: Any, meta: dict[str, A
                       config: MonitorConfig, faults: Sequence[Any], channel_map: Any = None,
                       trips: TripRule | None = None, workers: int | None = None,
                       scheduler: str | None = None, progress: Any = None
-                      ) -> list[TripAnalysis]:
+                      ) -> list[tuple[TripAnalysis, Any]]:
     """Analyses of injected copies of every trip of the healthy logs, held in memory (the
-    injected parts of ``calibrate --inject`` and ``evaluate --inject``).
+    injected parts of ``calibrate --inject`` and ``evaluate --inject``), each with the fault
+    injected into it.
 
     Parameters
     ----------

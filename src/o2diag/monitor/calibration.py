@@ -136,17 +136,44 @@ class Calibration:
             raise ParameterError(f"rule {name!r}; expected one of {', '.join(self.rules)}")
         return self.rules[name]
 
+    def _directional(self, source: str) -> TransitionsRule | ModelRule:
+        rule = self.rules[source]
+        assert isinstance(rule, TransitionsRule | ModelRule), source
+        return rule
+
+    def answers(self, analysis: TripAnalysis, source: str = "transitions"
+                ) -> list[AnswerWindow]:
+        """The trip's evaluated answers of a directional rule against its healthy reference.
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        source : str
+            ``"transitions"`` (fuel cut-off answers) or ``"model"`` (model-based stretches).
+        """
+        return self._directional(source).answers(analysis)
+
+    def isolation_values(self, source: str = "transitions"
+                         ) -> dict[str, dict[str, float]] | None:
+        """The limits that name a pattern, of a directional rule.
+
+        Parameters
+        ----------
+        source : str
+            ``"transitions"`` or ``"model"``.
+        """
+        return self._directional(source).isolation_values()
+
     def transition_windows(self, analysis: TripAnalysis) -> list[AnswerWindow]:
-        """The trip's evaluated answers to fuel cut-offs.
+        """The trip's evaluated answers to fuel cut-offs (:meth:`answers`).
 
         Parameters
         ----------
         analysis : TripAnalysis
             The trip.
         """
-        rule = self.rules["transitions"]
-        assert isinstance(rule, TransitionsRule)
-        return rule.answers(analysis)
+        return self.answers(analysis, "transitions")
 
     def decide(self, analysis: TripAnalysis, rule: str | None = None) -> Decision:
         """The rule's decision on one trip.

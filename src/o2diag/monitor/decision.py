@@ -237,7 +237,7 @@ class SequentialTest:
 
 
 def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, SequentialTest],
-               min_windows: int = 1) -> Maturity:
+               min_windows: int = 1) -> tuple[Maturity, list[bool]]:
     """One direction's decision by sequential tests on several statistics of the same
     windows: a fault as soon as one statistic fails, a pass once every statistic has passed
     (each after at least ``min_windows`` windows), pending otherwise.
@@ -251,31 +251,40 @@ def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, Sequen
     min_windows : int
         Fewest windows before any decision.
 
+    Returns
+    -------
+    Maturity
+        The decision.
+    list of bool
+        Per window, whether it lies beyond the middle of μ0 and μ1 in any statistic (what a
+        report marks as a failing window).
+
     Examples
     --------
     >>> t = SequentialTest(0.05, 0.3, 0.05, 0.0, 3.0, 1.64)
-    >>> sequential({"e": [0.3, 0.32, 0.29]}, {"e": t}).state
+    >>> sequential({"e": [0.3, 0.32, 0.29]}, {"e": t})[0].state
     'fault'
-    >>> sequential({"e": [0.0, 0.02, 0.01]}, {"e": t}).state
-    'pass'
+    >>> sequential({"e": [0.0, 0.02, 0.01]}, {"e": t})
+    (Maturity(state='pass', decided_at=0, evaluated=3, failed=0), [False, False, False])
     """
     n = min(len(v) for v in values.values()) if values else 0
     failing = [False] * n
+    for name, test in tests.items():
+        mid = 0.5 * (test.mu0 + test.mu1)
+        failing = [f or v >= mid for f, v in zip(failing, values[name], strict=False)]
+    failed = int(sum(failing))
     if n < min_windows:
-        return Maturity("pending", None, n, 0)
+        return Maturity("pending", None, n, failed), failing
     passed_at: list[int] = []
     first_fault: int | None = None
     for name, test in tests.items():
-        seq = list(values[name])
-        mid = 0.5 * (test.mu0 + test.mu1)
-        failing = [f or v >= mid for f, v in zip(failing, seq, strict=False)]
-        state, at = test.run(seq, min_windows)
+        state, at = test.run(list(values[name]), min_windows)
         if state == "fault" and at is not None:
             first_fault = at if first_fault is None else min(first_fault, at)
         elif state == "pass" and at is not None:
             passed_at.append(at)
     if first_fault is not None:
-        return Maturity("fault", first_fault, n, int(sum(failing)))
+        return Maturity("fault", first_fault, n, failed), failing
     if len(passed_at) == len(tests):
-        return Maturity("pass", max(passed_at), n, int(sum(failing)))
-    return Maturity("pending", None, n, int(sum(failing)))
+        return Maturity("pass", max(passed_at), n, failed), failing
+    return Maturity("pending", None, n, failed), failing

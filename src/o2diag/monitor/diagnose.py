@@ -39,7 +39,9 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     rule = rule or config.rule
     decision = calibration.decide(analysis, rule)
     decided = decision.directions
-    windows, iso = _isolation_inputs(analysis, calibration, decision)
+    cut_answers = calibration.answers(analysis, "transitions")
+    model_answers = calibration.answers(analysis, "model")
+    windows, iso = _isolation_inputs(calibration, decision, cut_answers)
     est = estimates(windows)
     th = calibration.thresholds[rule]
     evaluated = sum(len(v.windows) for v in decided.values())
@@ -94,10 +96,8 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     else:
         verdict = "not_evaluated"
         need = config.maturation_last
-        model_part = calibration.rules["model"]
         # the combined rule fell back on the cut-off answers alone: say why they did not decide
-        cut_off = rule == "transitions" or (rule == "combined" and (
-            not model_part.calibrated or not model_part.answers(analysis)))  # type: ignore[attr-defined]
+        cut_off = rule == "transitions" or (rule == "combined" and not model_answers)
         if rule in ("model", "combined") and not calibration.rule(rule).calibrated:
             reason = ("the calibration trips gave too few model-based estimates, so the "
                       f"{rule} rule cannot decide; " + "; ".join(th.get("notes", [])))
@@ -171,9 +171,10 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         "iumpr": {"numerator": bool(numerator), "denominator": analysis.iumpr["denominator"],
                   "conditions": analysis.iumpr},
         "transitions": {"found": len(analysis.transitions),
-                        "evaluated": len(calibration.transition_windows(analysis)),
+                        "evaluated": len(cut_answers),
                         "fuel_cut_source": analysis.fuel_cut_source},
-        "model_estimates": _model_summary(analysis, calibration),
+        "model_estimates": _model_summary(analysis, calibration.rules["model"].calibrated,
+                                          model_answers),
     }
 
 
@@ -181,33 +182,33 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
 _SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates"}
 
 
-def _isolation_inputs(analysis: TripAnalysis, calibration: Calibration, decision: Decision
-                      ) -> tuple[list[Any], dict[str, Any] | None]:
+def _isolation_inputs(calibration: Calibration, decision: Decision,
+                      cut_answers: list[Any]) -> tuple[list[Any], dict[str, Any] | None]:
     """The answers that name the pattern and the limits they are judged by: per direction,
-    those of the rule that decided it (the fuel cut-off answers for the residual rules)."""
+    those of the rule that decided it (the fuel cut-off answers for the residual rules and
+    where a direction has no windows)."""
     windows: list[Any] = []
     iso: dict[str, Any] = {}
     for d in DIRECTIONS:
         dd = decision.directions.get(d)
-        source = dd.source if dd is not None and dd.windows else "transitions"
-        rule = calibration.rules[source]
-        limits = rule.isolation_values()  # type: ignore[attr-defined]
+        decided = dd is not None and bool(dd.windows)
+        source = dd.source if decided and dd is not None else "transitions"
+        limits = calibration.isolation_values(source)
         if limits is None:
             continue
-        windows += [w for w in rule.answers(analysis)  # type: ignore[attr-defined]
-                    if w.direction == d]
+        windows += (dd.windows if decided and dd is not None
+                    else [w for w in cut_answers if w.direction == d])
         iso[d] = limits[d]
     return windows, (iso or None)
 
 
-def _model_summary(analysis: TripAnalysis, calibration: Calibration) -> dict[str, Any]:
+def _model_summary(analysis: TripAnalysis, calibrated: bool, answers: list[Any]
+                   ) -> dict[str, Any]:
     """Per direction, the trip's model-based ΔT̂ and k̂ against the healthy bias (medians of
     its stretches) and the stretches they came from."""
-    rule = calibration.rules["model"]
-    wins = rule.answers(analysis)  # type: ignore[attr-defined]
-    est = estimates(wins)
+    est = estimates(answers)
     stretches = {d: [[e.start, e.stop] for e in analysis.model_estimates if e.direction == d]
                  for d in DIRECTIONS}
-    return {"calibrated": rule.calibrated, "stretches": len({e.index for e in
-                                                             analysis.model_estimates}),
+    return {"calibrated": calibrated, "stretches": len({e.index for e in
+                                                        analysis.model_estimates}),
             "directions": {d: {**est[d], "spans_s": stretches[d]} for d in DIRECTIONS}}

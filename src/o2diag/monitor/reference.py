@@ -256,9 +256,10 @@ class ModelReference:
         """
         mine = [e for e in estimates if np.isfinite(e.extra_delay)
                 and e.direction in self.extra_delay]
+        x = _speed_axis(mine, np.array([self.typical_speed_axis.get(e.direction, 0.0)
+                                        for e in mine]))
         out = []
-        for e in mine:
-            xi = float(_speed_axis([e], self.typical_speed_axis.get(e.direction, 0.0))[0])
+        for e, xi in zip(mine, x, strict=True):
             a, b = self.extra_delay[e.direction]
             c, d = self.tau_factor[e.direction]
             out.append(AnswerWindow(e.index, e.direction, e.stop,
@@ -287,8 +288,10 @@ class ModelReference:
                    {k: float(v) for k, v in data.get("typical_speed_axis", {}).items()})
 
 
-def _speed_axis(estimates: Sequence[ModelEstimate], missing: float) -> NDArray[np.float64]:
-    """1000 / engine speed of each stretch; ``missing`` where speed is not logged."""
+def _speed_axis(estimates: Sequence[ModelEstimate], missing: float | NDArray[np.float64]
+                ) -> NDArray[np.float64]:
+    """1000 / engine speed of each stretch; ``missing`` (per stretch or for all) where speed
+    is not logged."""
     n = np.array([e.engine_speed for e in estimates], dtype=np.float64)
     ok = np.isfinite(n) & (n > 0)
     return np.where(ok, 1000.0 / np.where(ok, n, 1.0), missing)

@@ -180,7 +180,7 @@ def _directional_decision(name: str, windows: Sequence[AnswerWindow],
 
 def _sequential_decision(name: str, windows: Sequence[AnswerWindow],
                          tests: dict[str, dict[str, SequentialTest]] | None,
-                         config: MonitorConfig, min_windows: int) -> Decision:
+                         min_windows: int) -> Decision:
     """Per direction, the sequential tests of the running medians of e and f
     (:func:`~o2diag.monitor.decision.sequential`); a window counts as failing (for display)
     when it lies beyond the middle of μ0 and μ1 in either statistic."""
@@ -192,13 +192,9 @@ def _sequential_decision(name: str, windows: Sequence[AnswerWindow],
                                        Maturity("pending", None, len(mine), 0), name,
                                        "sequential")
             continue
-        mine_tests = tests[d]
         stats = {"extra_delay_s": [w.extra_delay for w in mine],
                  "tau_factor": [w.tau_factor for w in mine]}
-        mat = sequential(stats, mine_tests, min_windows)
-        e, f = mine_tests["extra_delay_s"], mine_tests["tau_factor"]
-        fails = [w.extra_delay >= 0.5 * (e.mu0 + e.mu1) or w.tau_factor >= 0.5 * (f.mu0 + f.mu1)
-                 for w in mine]
+        mat, fails = sequential(stats, tests[d], min_windows)
         out[d] = DirectionDecision(mine, fails, mat, name, "sequential")
     return Decision(name, out)
 
@@ -320,7 +316,7 @@ class TransitionsRule(_DirectionalRule):
     def decide(self, analysis: TripAnalysis) -> Decision:
         if self.tests is not None:
             return _sequential_decision(self.name, self.answers(analysis), self.tests,
-                                        self.config, self.config.sequential_min_windows)
+                                        self.config.sequential_min_windows)
         return _directional_decision(self.name, self.answers(analysis), self.values,
                                      self.config)
 
@@ -401,13 +397,12 @@ class ModelRule(_DirectionalRule):
             The trip.
         """
         bias = analysis.mixture_bias
-        if bias is not None and abs(bias) > self.config.mixture_bias_limit:
-            # the model and the engine disagree on the mixture: λ̂ is not what a healthy
-            # sensor would read on this trip, so its estimates do not decide
-            return _sequential_decision(self.name, self.answers(analysis), None, self.config,
-                                        self.config.sequential_min_windows)
-        return _sequential_decision(self.name, self.answers(analysis), self.tests,
-                                    self.config, self.config.sequential_min_windows)
+        # where the model and the engine disagree on the mixture, λ̂ is not what a healthy
+        # sensor would read on this trip, so its estimates do not decide
+        disagree = bias is not None and abs(bias) > self.config.mixture_bias_limit
+        return _sequential_decision(self.name, self.answers(analysis),
+                                    None if disagree else self.tests,
+                                    self.config.sequential_min_windows)
 
     @classmethod
     def from_dict(cls, config: MonitorConfig, data: dict[str, Any]) -> ModelRule:
