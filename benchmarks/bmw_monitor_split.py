@@ -3,6 +3,7 @@ pieces, the monitor calibrated on every other piece (with injected threshold par
 the others as logged and with each of the six patterns injected at the must-detect severity.
 
     python benchmarks/bmw_monitor_split.py [--piece 150] [--decision sequential] [--no-inject]
+        [--timing crossings]
 
 Trains the healthy-sensor model on the whole log with ``examples/bmw_mhd.toml`` (as the user
 guide's walk-through), writes the pieces as MF4, calibrates on the odd ones, judges the even
@@ -26,6 +27,8 @@ def main() -> None:
     parser.add_argument("--piece", type=float, default=150.0, help="piece length [s]")
     parser.add_argument("--decision", default="sequential", choices=("m_of_n", "sequential"))
     parser.add_argument("--no-inject", action="store_true")
+    parser.add_argument("--timing", default="least_squares", choices=("least_squares",
+                                                                      "crossings"))
     args = parser.parse_args()
     if not LOG.exists():
         raise SystemExit(f"{LOG} is missing (the shared logs sit beside the repository)")
@@ -38,7 +41,7 @@ def main() -> None:
     from o2diag.prep.trips import TripRule, load_trips
 
     cmap = as_channel_map(ROOT / "examples" / "bmw_mhd.toml")
-    config = MonitorConfig(decision=args.decision)
+    config = MonitorConfig(decision=args.decision, answer_timing=args.timing)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)

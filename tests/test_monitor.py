@@ -70,6 +70,125 @@ def test_transitions_refuse_short_cuts_and_a_silent_reading():
                        "the reading was not lean at the exit"}
 
 
+def _logged(rec: Recording, step: float, phase: float = 0.0, refresh: int = 1,
+            quantum: float = 0.0, noise: float = 0.0, seed: int = 0,
+            interpolated: bool = False) -> Recording:
+    """``rec`` as a logger at ``step`` records it (sampled ``phase`` after the grid, λ held over
+    ``refresh`` frames and rounded to ``quantum``); ``interpolated``: back on the 20 ms event
+    raster."""
+    from o2diag.io import resample_recording
+
+    seg = rec.segments[0]
+    t = np.arange(phase, seg.time[-1] - step, step)
+    lam = np.interp(t, seg.time, seg.data["lambda_sensor"])
+    lam = lam + noise * np.random.default_rng(seed).standard_normal(t.size)
+    if refresh > 1:
+        lam = lam[(np.arange(t.size) // refresh) * refresh]
+    if quantum:
+        lam = np.round(lam / quantum) * quantum
+    cut = np.interp(t, seg.time, seg.data["fuel_cut"]) > 0.5
+    data = {"lambda_sensor": lam, "fuel_cut": cut.astype(float),
+            "engine_speed": np.full(t.size, 2000.0)}
+    logged = Recording([Segment(t, data)], dict.fromkeys(data, "-"), {}, step)
+    return resample_recording(logged, 0.02) if interpolated else logged
+
+
+@pytest.mark.parametrize("step", [0.05, 0.08])
+def test_least_squares_answers_see_a_delay_at_coarse_rasters(step):
+    # a reading delayed by ΔT reads T_d + ΔT on average over the sampling phase, within
+    # about half a logging step for each answer (the entry's visible part, λ 1 → 2, lasts
+    # 0.7 τ: less than one sample)
+    shift = []
+    for phase in np.linspace(0.0, step, 5, endpoint=False):
+        base = find_transitions(_logged(_cut_recording(0.15, 0.075, 0.25, 0.075, raster=0.001),
+                                        step, phase))
+        late = find_transitions(_logged(_cut_recording(0.45, 0.075, 0.55, 0.075, raster=0.001),
+                                        step, phase))
+        shift += [b.dead_time - a.dead_time for a, b in zip(base, late, strict=True)]
+        assert base[1].time_constant == pytest.approx(0.075, abs=0.02)
+    assert np.mean(shift) == pytest.approx(0.3, abs=0.01)
+    assert np.max(np.abs(np.array(shift) - 0.3)) < 0.6 * step
+
+
+def test_least_squares_answers_separate_a_slow_exit_through_hold_and_quantization():
+    # 12.5 Hz, refreshed every second frame, 0.115 AFR steps: the exit's τ still tells k = 3
+    taus = {}
+    for k in (1.0, 3.0):
+        taus[k] = [find_transitions(_logged(_cut_recording(0.15, 0.075 * k, 0.25, 0.075 * k,
+                                                           raster=0.001),
+                                            0.08, phase, refresh=2, quantum=0.115 / 14.7)
+                                    )[1].time_constant
+                   for phase in np.linspace(0.0, 0.08, 4, endpoint=False)]
+    assert max(taus[1.0]) < 0.16 < min(taus[3.0])
+    assert np.median(taus[3.0]) == pytest.approx(0.225, rel=0.2)
+
+
+def test_answer_uncertainty_matches_the_scatter_over_noise():
+    from o2diag.monitor.transitions import fit_answer
+
+    rng = np.random.default_rng(4)
+    t = np.arange(-1.0, 2.0, 0.02)
+    truth = np.where(t < 0.25, 0.0, 1.05 * (1.0 - np.exp(-(t - 0.25) / 0.1)))
+    fits = np.array([fit_answer(t, np.maximum(truth, 0.5) + 0.01 * rng.standard_normal(t.size),
+                                False, (0.2, 0.08, 1.0), 0.5) for _ in range(60)])
+    assert np.mean(fits[:, 0]) == pytest.approx(0.25, abs=0.005)
+    assert np.mean(fits[:, 1]) == pytest.approx(0.1, abs=0.005)
+    # the reported standard errors within 40 % of the observed scatter
+    assert np.median(fits[:, 3]) == pytest.approx(np.std(fits[:, 0]), rel=0.4)
+    assert np.median(fits[:, 4]) == pytest.approx(np.std(fits[:, 1]), rel=0.4)
+
+
+def test_a_late_answer_is_timed_not_refused():
+    # the reading stays at its lean clamp 2.5 s after the fuel returns: longer than the
+    # settling time, so its level is looked for later; a late sensor is a delay to measure
+    _, exit_ = find_transitions(_cut_recording(0.15, 0.08, 2.5, 0.11, cut=(10.0, 16.0)))
+    assert exit_.evaluable and exit_.dead_time == pytest.approx(2.5, abs=0.01)
+
+
+def test_logger_kernel_holds_and_interpolates():
+    from o2diag.monitor.transitions import logger_kernel
+
+    for step, refresh in ((0.02, 1), (0.08, 1), (0.08, 2), (0.04, 3)):
+        lags, w = logger_kernel(0.02, step, refresh)
+        assert w.sum() == pytest.approx(1.0)
+        # interpolation does not lag; the hold lags by half its length
+        assert lags @ w == pytest.approx(0.5 * (refresh - 1) * step, abs=1e-9)
+    lags, _ = logger_kernel(0.02, 0.08, 1)
+    assert lags.min() == pytest.approx(-0.08 + 0.005) and lags.max() == pytest.approx(0.075)
+
+
+def test_answer_timing_is_a_profile_setting():
+    with pytest.raises(ParameterError, match="answer timing"):
+        MonitorConfig(answer_timing="eyeball")
+    cfg = MonitorConfig(answer_timing="crossings", min_span=0.1, settle=1.5)
+    assert MonitorConfig.from_dict(cfg.to_dict()) == cfg
+    rec = _cut_recording(0.15, 0.08, 0.22, 0.11)
+    entry, _ = find_transitions(rec, timing="crossings")
+    assert np.isnan(entry.dead_time_std)
+    entry, _ = find_transitions(rec)
+    assert entry.dead_time_std < 1e-3
+
+
+def test_varied_car_is_logged_like_a_production_ecu():
+    from o2diag.jobs.fleet import simulate_spec, simulated_specs, varied_car
+
+    car = varied_car(1, raster=0.08)
+    car["logger"].update(refresh=2, quantum=0.01, flag_latency=0.16, flag_jitter=0.0)
+    car["car"]["lean_limit"] = 1.38
+    spec = simulated_specs(1, 3, n_aged=0, per_pattern=0, non_sensor=0, car=car)[0]
+    spec["cycle"] = "nedc"
+    rec, _ = simulate_spec(spec)
+    lam = rec["lambda_sensor"]
+    assert rec.raster == pytest.approx(0.08)
+    assert np.all(lam[1::2][: lam[0::2].size - 1] == lam[0::2][: lam[1::2].size][:-1]
+                  if lam.size % 2 else lam[1::2] == lam[0::2])
+    assert np.allclose(lam / 0.01, np.round(lam / 0.01)) and lam.max() <= 1.38 + 0.01
+    plain = dict(spec, logger={"raster": 0.08})
+    exact, _ = simulate_spec(plain)
+    first = np.flatnonzero(np.diff(rec["fuel_cut"]) > 0)[0]
+    assert first - np.flatnonzero(np.diff(exact["fuel_cut"]) > 0)[0] == 2  # 0.16 s late
+
+
 # --- maturation, trip rates, codes, intervals ---------------------------------------------------
 def test_trip_false_alarm_matches_monte_carlo():
     rng = np.random.default_rng(1)
@@ -158,7 +277,11 @@ def test_calibration_holds_thresholds_above_the_must_pass_sensor(small_model, ca
     th = m_of_n.thresholds["transitions"]
     for d in (RICH_TO_LEAN, LEAN_TO_RICH):
         assert 0.175 <= th["values"][d]["extra_delay_s"] < 0.3
-        assert 2.12 <= th["values"][d]["tau_factor"] < 3.0
+        # f is the ratio to the healthy answer's τ_ref (> τ_nom here: mixing, low overrun
+        # flow), so a must-detect sensor reads 1 + 2·τ_nom/τ_ref: the grey zone's middle moves
+        detect = th["must_detect_tau_factor"][d]
+        assert 1.8 < detect < 2.9
+        assert np.sqrt(1.5 * detect) - 1e-9 <= th["values"][d]["tau_factor"] < detect
     assert 0 < th["window_failure_probability"] < 0.5
     assert th["trip_false_alarm_must_pass"] <= 1e-3
     assert m_of_n.held_out["transitions"]["false_alarm_trips"]["count"] == 0
@@ -168,7 +291,8 @@ def test_calibration_holds_thresholds_above_the_must_pass_sensor(small_model, ca
     seq = calibrated.thresholds["transitions"]
     for d in (RICH_TO_LEAN, LEAN_TO_RICH):
         for key, (passing, detect) in (("extra_delay_s", (0.05, 0.3)),
-                                       ("tau_factor", (1.5, 3.0))):
+                                       ("tau_factor",
+                                        (1.5, seq["must_detect_tau_factor"][d]))):
             test = seq["sequential"][d][key]
             assert test["mu1"] - test["mu0"] == pytest.approx(detect - passing)
             assert test["mu0"] < seq["values"][d][key] < test["mu1"]
@@ -356,6 +480,28 @@ def test_readings_the_loop_cannot_make_are_implausible(small_model):
         lambda_controller=lambda s: np.full(s.n_samples, 1.2))
     assert analyse_recording("fought", fought, model, meta, MonitorConfig()).implausible \
         is None
+
+
+def test_a_reading_that_does_not_follow_the_model_is_implausible(small_model):
+    from o2diag.sim import EcuParams, Fault, simulate
+
+    model, meta = small_model
+    meta = {**meta, "closed_loop_fit_percent_test": 80.0}  # λ̂ trusted
+    no_cut = EcuParams().without_fuel_cut()  # no cut-off answers to fall back on
+    rec = simulate("nedc", raster=0.02, random_state=41, ecu=no_cut)
+    assert analyse_recording("healthy", rec, model, meta, MonitorConfig()).implausible is None
+    # a late or slow sensor still follows: a fault, never implausible
+    slow = simulate("nedc", raster=0.02, random_state=41, ecu=no_cut,
+                    fault=Fault("symmetric_slow", 5.0))
+    assert analyse_recording("slow", slow, model, meta, MonitorConfig()).implausible is None
+    rng = np.random.default_rng(1)
+    flat = _with(rec, lambda_sensor=lambda s: 1.0 + 0.02 * np.sin(s.time / 3)
+                 + 0.004 * rng.standard_normal(s.n_samples))
+    a = analyse_recording("flat", flat, model, meta, MonitorConfig())
+    assert a.implausible and "does not follow the model" in a.implausible
+    # with a model that does not reach model_min_fit the check stays silent
+    weak = {**meta, "closed_loop_fit_percent_test": 20.0}
+    assert analyse_recording("flat", flat, model, weak, MonitorConfig()).implausible is None
 
 
 def test_trips_without_fuel_cut_off(small_model, calibrated):

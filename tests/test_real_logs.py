@@ -207,9 +207,9 @@ def test_bmw_mhd_log(shared_dir, tmp_path):
     r = inspect_file(path, EXAMPLES / "bmw_mhd.toml")
     assert r["source_rate_hz"] == pytest.approx(12.7, abs=0.1)
     assert r["fuel_cut"]["source"] == "lambda_setpoint"
-    # every overrun of ≥ 1 s with the DME's target leaner than λ 1.5; SOURCES.md counts the
-    # 12 whose target passes λ 6.8 (100 AFR)
-    assert r["fuel_cut"]["at_least_1s"] == 27
+    # every overrun of ≥ 1 s with the DME's target leaner than λ 1.5 until it leaves its
+    # overrun plateau; SOURCES.md counts the 12 whose target passes λ 6.8 (100 AFR)
+    assert r["fuel_cut"]["at_least_1s"] == 22
     assert r["coolant"]["start"] == 38 and r["coolant"]["end"] > 95
     # one drive of 1458 s, cut by the example map into five pieces of at most 300 s
     assert [round(t["duration"]) for t in r["trips"]] == [292] * 5
@@ -245,6 +245,24 @@ def test_cut_off_from_the_injector_pulse_width(tmp_path, wltc_warm):
     assert len(truth) >= 5 and len(found) == len(truth)
     for a, b in zip(truth, found, strict=True):
         assert abs(a["start"] - b["start"]) <= 0.041 and abs(a["end"] - b["end"]) <= 0.041
+
+
+def test_cut_off_from_a_ramped_lambda_target_ends_where_its_ramp_begins():
+    from o2diag.io.fallbacks import add_fallbacks
+
+    # the target climbs from λ 1 to 16 over 1 s, holds, and falls back over 0.5 s
+    t = np.arange(0.0, 20.0, 0.02)
+    target = np.interp(t, [0, 5, 6, 12, 12.5, 20], [1, 1, 16, 16, 1, 1])
+    data = {"engine_speed": np.full(t.size, 2000.0), "lambda_setpoint": target,
+            "lambda_sensor": np.ones(t.size)}
+    rec = add_fallbacks(Recording([Segment(t, data)], dict.fromkeys(data, "-"), {}, 0.02))
+    cut = rec["fuel_cut"] > 0.5
+    edges = t[np.flatnonzero(np.diff(cut.astype(int)) != 0) + 1]
+    # entry where it passes λ 1.5 (its climb may begin while the engine still fires), exit
+    # just after it leaves its plateau (within 10 % of the way down to λ 1.5 until 12.05 s),
+    # not where it passes λ 1.5 again at 12.48 s
+    assert edges == pytest.approx([5.04, 12.06], abs=0.015)
+    assert "plateau" in rec.metadata["fallbacks"]["fuel_cut"]
 
 
 def test_no_cut_off_source_is_said(tmp_path):

@@ -163,3 +163,17 @@ def test_injected_copies_place_thresholds_between_healthy_and_faulty():
     assert placed["bound_by"]["rich_to_lean"]["extra_delay_s"] == "between healthy and injected"
     # the other direction saw no injected delay: the grey zone still floors it
     assert placed["bound_by"]["lean_to_rich"]["extra_delay_s"] == "grey-zone middle"
+
+
+def test_a_fault_decided_on_an_earlier_look_is_still_named():
+    from o2diag.monitor.isolation import pattern_of_directions
+
+    cfg = MonitorConfig()
+    late = [AnswerWindow(i, "rich_to_lean", float(i), 0.4, 1.1) for i in range(3)]
+    assert pattern_of_directions(late, ["rich_to_lean"], cfg) == "rich_to_lean_delay"
+    slow = [AnswerWindow(i, d, float(i), 0.02, 2.8, tau_scale=0.6)
+            for i in range(3) for d in ("rich_to_lean", "lean_to_rich")]
+    # f 2.8 where a must-detect sensor reads 1 + 2 · 0.6 = 2.2: slow, in both directions
+    assert pattern_of_directions(slow, ["rich_to_lean", "lean_to_rich"], cfg) == \
+        "symmetric_slow"
+    assert pattern_of_directions(slow, [], cfg) is None

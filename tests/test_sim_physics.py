@@ -98,6 +98,32 @@ def test_fuel_cut_reaches_lean_clamp(wltc_warm):
     assert np.min(wltc_warm["lambda_sensor"]) >= SensorParams().rich_limit
 
 
+def test_cut_off_ramp_fades_the_injection_over_cylinders():
+    ramp = simulate("nedc", ecu=EcuParams(fuel_cut_ramp=0.3), random_state=1)
+    cut = ramp["fuel_cut"] > 0.5
+    start = np.flatnonzero(np.diff(cut.astype(int)) == 1)[0] + 1
+    fuel = ramp["fuel_mass"][start - 5:start + 40]
+    # the injection falls over 0.3 s (30 samples at 10 ms), not in one step
+    assert fuel[5] > 0 and fuel[5 + 15] > 0 and np.all(fuel[5 + 31:] == 0)
+    assert np.all(np.diff(fuel[6:5 + 30]) <= 1e-12)
+    with pytest.raises(ValueError, match="lag_shape"):
+        SensorParams(lag_shape=3)
+
+
+@pytest.mark.parametrize("shape", [1, 2])
+def test_other_lag_shapes_answer_the_cut_off_differently(shape):
+    from o2diag.monitor.transitions import find_transitions
+
+    def exits(sensor):
+        rec = simulate("nedc", sensor=sensor, random_state=1)
+        return np.median([t.dead_time for t in find_transitions(rec)
+                          if t.evaluable and t.direction == "lean_to_rich"])
+
+    # a lag on λ leaves the lean clamp late (λ falls from the air's value); two lags of τ/2
+    # start slower than one of τ
+    assert exits(SensorParams(lag_shape=shape)) > exits(SensorParams()) + 0.02
+
+
 @pytest.mark.parametrize(("speed", "torque", "lo", "hi"),
                          [(780.0, 5.0, 0.25, 0.40), (1500.0, 60.0, 0.07, 0.15)])
 def test_fuel_to_lambda_delay_identified(speed, torque, lo, hi):

@@ -96,3 +96,30 @@ def test_demo_runs_every_stage_and_faults_raise_the_residual(tmp_path):
     thesis = result["evaluation"]["fleet"]["rules"]["thesis"]
     assert thesis["false_alarms"]["healthy"]["count"] == 0
     assert thesis["false_alarms"]["aged"]["count"] == 0
+
+
+@pytest.mark.parametrize("tau_nominal", [0.05, 0.1, 0.15])
+def test_time_constant_factor_reads_an_aged_sensor_within_specification(tau_nominal):
+    """Issue 17, item 2: f = τ / τ_ref keeps an aged sensor (k = 1.5) near 1.5 whatever its
+    nominal τ; the older (τ − τ_ref + τ_nom) / τ_nom read 1.62–1.79 here (the sensor is 1.3 ×
+    slower at overrun flow), a must-detect k = 3 sensor still reads far above it."""
+    from o2diag.monitor.reference import TransitionReference
+    from o2diag.monitor.transitions import find_transitions
+    from o2diag.sim import Fault, SensorParams, simulate
+
+    def answers(seed, cycle="wltc", **kw):
+        sensor = SensorParams(tau_nominal=tau_nominal, tau0=tau_nominal,
+                              aged_tau_factor=kw.pop("aged", 1.0))
+        rec = simulate(cycle, sensor=sensor, raster=0.02, random_state=seed, **kw)
+        return [t for t in find_transitions(rec) if t.evaluable]
+
+    ref = TransitionReference.fit([t for seed in range(3) for t in answers(seed)])
+
+    def medians(**kw):
+        w = ref.windows(answers(7, "nedc", **kw), tau_nominal)
+        return [float(np.median([x.tau_factor for x in w if x.direction == d]))
+                for d in ("rich_to_lean", "lean_to_rich")]
+
+    aged, slow = medians(aged=1.5), medians(fault=Fault("symmetric_slow", 3.0))
+    assert max(aged) < 1.65 and min(aged) > 1.3
+    assert min(slow) > max(aged) + 0.7

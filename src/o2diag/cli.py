@@ -219,7 +219,9 @@ def simulate(
         engine = engine.sample(seed + 104729)
     sensor = replace(sensor, lean_limit=lean_limit, disturbance_amplitude=disturbance,
                      disturbance_frequency=disturbance_frequency, aged_tau_factor=k_aged,
-                     aged_extra_delay=d_aged, **({"tau0": tau0} if tau0 is not None else {}))
+                     aged_extra_delay=d_aged)
+    if tau0 is not None:
+        sensor = replace(sensor, tau0=tau0)
     env = Environment(ambient_temperature=ambient_temperature, altitude=altitude,
                       ambient_pressure=ambient_pressure, start=start)
     ecu = EcuParams() if fuel_cut else EcuParams().without_fuel_cut()

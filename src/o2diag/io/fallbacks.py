@@ -11,7 +11,9 @@
      tip-out's small but real injection would read as a cut-off;
   3. a logged λ target (``lambda_setpoint``) above a lean limit (default 1.5, the map's
      ``cut_off_lambda_target``): no combustion target is that lean, an overrun target is
-     (MHD logs 235 AFR);
+     (MHD logs 235 AFR). An ECU ramps that target back over a second or more at the
+     cut-off's end, so the exit is moved to where the target leaves its overrun plateau
+     (:func:`_ramp_edges`);
   4. none: the recording gets no ``fuel_cut`` channel, its metadata says so, and every
      command that needs the cut-offs says so in one line.
 
@@ -68,6 +70,23 @@ def _running_level(x: NDArray[np.float64], valid: NDArray[np.bool_],
     return np.asarray(level.to_numpy(), dtype=np.float64)
 
 
+def _ramp_edges(cut: NDArray[np.bool_], target: NDArray[np.float64], limit: float
+                ) -> NDArray[np.bool_]:
+    """A cut-off read from a λ target above ``limit``, its exit moved back to where the
+    target leaves its overrun plateau (the last sample within 10 % of the way from the
+    target's largest value in the cut-off down to ``limit``): the ECU ramps the fuel back in
+    from there. The entry stays where the target passes ``limit``: its climb may begin while
+    the engine still fires (the overrun's wait before the cut)."""
+    out = cut.copy()
+    edges = np.diff(np.r_[0, cut.astype(np.int8), 0])
+    for a, b in zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True):
+        top = float(np.nanmax(target[a:b]))
+        high = np.flatnonzero(target[a:b] >= top - 0.1 * (top - limit))
+        out[a + int(high[-1]) + 1 if high.size else b:b] = False
+    return out
+
+
 def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> Recording:
     """Add the fallbacks a recording needs; recordings that have the channels pass unchanged.
 
@@ -94,7 +113,8 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
                                     else " (no engine_speed: every sample counts)"))
         elif "lambda_setpoint" in have:
             source = "lambda_setpoint"
-            rules["fuel_cut"] = f"lambda_setpoint above {cut_off_lambda_target:g}"
+            rules["fuel_cut"] = (f"lambda_setpoint above {cut_off_lambda_target:g}, the end "
+                                 "moved to where it leaves its overrun plateau")
         else:
             none = ("none: the log has no fuel cut-off flag, injection time, fuel mass or "
                     "flow, or λ target")
@@ -117,8 +137,10 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
             cut = turning & (x < CUT_SHARE * level) & (level > 0)
             data["fuel_cut"] = cut.astype(np.float64)
         elif source == "lambda_setpoint" and "fuel_cut" in rules:
-            data["fuel_cut"] = (turning & (data["lambda_setpoint"] > cut_off_lambda_target)
-                                ).astype(np.float64)
+            target = data["lambda_setpoint"]
+            cut = turning & (target > cut_off_lambda_target)
+            data["fuel_cut"] = _ramp_edges(cut, target, cut_off_lambda_target
+                                           ).astype(np.float64)
         if "lambda_setpoint" in rules:
             data["lambda_setpoint"] = np.ones(seg.n_samples)
         if "sensor_ready" in rules:

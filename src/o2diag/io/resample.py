@@ -134,5 +134,6 @@ def resample_recording(recording: Recording, raster: float) -> Recording:
         raise ParameterError(f"{recording.origin or 'recording'}: no segment spans three "
                              f"rasters of {raster} s")
     metadata = dict(recording.metadata)
+    metadata.setdefault("source_raster", recording.raster)  # the log's own step
     metadata["raster"] = raster
     return Recording(segments, recording.units, metadata, raster, recording.origin)

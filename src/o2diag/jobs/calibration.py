@@ -175,15 +175,18 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
     cfg = cal.config
     for name in ("transitions", "model"):
         values = cal.thresholds[name]["values"]
+        detect = cal.thresholds[name].get("must_detect_tau_factor") or {}
         for d, v in (values or {}).items():
             if v["extra_delay_s"] >= cfg.must_detect_delay:
                 out.append(f"{name}, {d.replace('_', '-')}: the extra-dead-time threshold "
                            f"{v['extra_delay_s']:.3f} s is at or above the must-detect ΔT "
                            f"{cfg.must_detect_delay:g} s: a must-detect delay can pass")
-            if v["tau_factor"] >= cfg.must_detect_factor:
+            level = float(detect.get(d, cfg.must_detect_factor))
+            if v["tau_factor"] >= level:
                 out.append(f"{name}, {d.replace('_', '-')}: the time-constant threshold "
-                           f"{v['tau_factor']:.2f} is at or above the must-detect k "
-                           f"{cfg.must_detect_factor:g}: a must-detect slow sensor can pass")
+                           f"{v['tau_factor']:.2f} is at or above what a must-detect sensor "
+                           f"(k {cfg.must_detect_factor:g}) reads here, {level:.2f}: a "
+                           "must-detect slow sensor can pass")
     for rule in ("thesis", "residual_events"):
         v = cal.thresholds[rule]["values"]
         if v and v["J_mu"] is not None and \

@@ -25,18 +25,109 @@ from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import NON_SENSOR, TripLabel
 
-__all__ = ["TRIP_MIX", "calibrate_fleet", "evaluate_fleet", "evaluate_simulated", "simulate_spec",
-           "simulated_specs"]
+__all__ = ["TRIP_MIX", "calibrate_fleet", "evaluate_fleet", "evaluate_simulated", "log_like_ecu",
+           "simulate_spec", "simulated_specs", "varied_car"]
 
 #: Trip types of a simulated fleet, in turn.
 TRIP_MIX = ("wltc", "urban", "mixed", "highway", "idle_heavy", "nedc", "mixed")
 
 
 # --- simulated fleets -------------------------------------------------------------------------
+def varied_car(random_state: int, raster: float | None = None) -> dict[str, Any]:
+    """One car unlike the simulator's default, and how its logger records it (issue 17's
+    transfer fleet): exhaust and mixing volumes, combustion delay, the sensor's nominal τ, the
+    shape of its lag (first order on φ or on λ, second order) and its reading's lean clamp, the
+    cut-off's ramp over cylinders; the logging raster, the λ refresh, its quantization, and the
+    latency and jitter of the logged cut-off flag.
+
+    Parameters
+    ----------
+    random_state : int
+        Seed of the draw.
+    raster : float, optional
+        The logging raster; default drawn from 10–100 ms. [s]
+
+    Returns
+    -------
+    dict
+        ``{"car": {...}, "logger": {...}}``, to be merged into :func:`simulated_specs`
+        entries (its ``car`` argument).
+    """
+    rng = np.random.default_rng(random_state)
+    step = float(raster if raster is not None else rng.choice([0.01, 0.02, 0.05, 0.08, 0.1]))
+    return {
+        "car": {"exhaust_volume": float(1.0e-3 * rng.uniform(0.6, 1.8)),
+                "mixing_volume": float(0.35e-3 * rng.uniform(0.5, 2.5)),
+                "combustion_delay": float(rng.uniform(360.0, 720.0)),
+                "tau_nominal": float(rng.choice([0.05, 0.075, 0.1, 0.15])),
+                "lean_limit": float(rng.choice([1.38, 2.0, 4.0, 16.0])),
+                "lag_shape": int(rng.choice([0, 1, 2])),
+                "fuel_cut_ramp": float(rng.choice([0.0, 0.0, 0.1, 0.3]))},
+        "logger": {"raster": step,
+                   "refresh": int(rng.choice([1, 1, 2])),
+                   "quantum": float(rng.choice([0.0, 0.115 / 14.7, 0.01])),
+                   "flag_latency": float(rng.uniform(0.0, 0.3)),
+                   "flag_jitter": float(rng.uniform(0.0, 0.05))},
+    }
+
+
+def log_like_ecu(recording: Any, logger: dict[str, Any], random_state: int = 0) -> Any:
+    """A simulated recording as a production ECU's logger would record it: on ``raster``,
+    λ refreshed every ``refresh``-th frame and rounded to ``quantum``, the cut-off flag's
+    edges ``flag_latency`` late with a uniform ``± flag_jitter``.
+
+    Parameters
+    ----------
+    recording : Recording
+        A simulated trip on a raster that divides ``logger["raster"]``.
+    logger : dict
+        As :func:`varied_car` draws it.
+    random_state : int
+        Seed of the jitter.
+    """
+    from o2diag.io import resample_recording
+    from o2diag.recording import Recording, Segment
+
+    step = float(logger.get("raster", recording.raster))
+    every = max(1, round(step / recording.raster))
+    rng = np.random.default_rng(random_state)
+    segments = []
+    for seg in recording.segments:
+        data = {k: v[::every].copy() for k, v in seg.data.items()}
+        t = seg.time[::every]
+        lam = data["lambda_sensor"]
+        refresh = int(logger.get("refresh", 1))
+        if refresh > 1:
+            lam = lam[(np.arange(lam.size) // refresh) * refresh]
+        q = float(logger.get("quantum", 0.0))
+        if q > 0:
+            lam = np.round(lam / q) * q
+        data["lambda_sensor"] = lam
+        if "fuel_cut" in data:
+            cut = data["fuel_cut"] > 0.5
+            edges = np.diff(np.r_[0, cut.astype(np.int8), 0])
+            shown = np.zeros(cut.size, dtype=np.float64)
+
+            def late() -> int:
+                shift = float(logger.get("flag_latency", 0.0)) + float(
+                    rng.uniform(-1.0, 1.0) * logger.get("flag_jitter", 0.0))
+                return max(0, round(shift / step))
+
+            for a, b in zip(np.flatnonzero(edges == 1).tolist(),
+                            np.flatnonzero(edges == -1).tolist(), strict=True):
+                a2, b2 = a + late(), b + late()
+                shown[min(a2, cut.size):min(max(b2, a2 + 1), cut.size)] = 1.0
+            data["fuel_cut"] = shown
+        segments.append(Segment(t, data))
+    meta = {**recording.metadata, "logger_model": dict(logger)}
+    out = Recording(segments, recording.units, meta, step, recording.origin)
+    return resample_recording(out, step)
+
+
 def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = None,
                     per_pattern: int | None = None, severities: dict[str, tuple[float, ...]]
-                    | None = None, non_sensor: int | None = None, fuel_cut: bool = True
-                    ) -> list[dict[str, Any]]:
+                    | None = None, non_sensor: int | None = None, fuel_cut: bool = True,
+                    car: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """A simulated evaluation fleet: healthy parts in varied environments, aged parts within
     specification, the six patterns, and non-sensor faults, over a mix of trip types.
 
@@ -58,6 +149,9 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
     fuel_cut : bool
         False: every car of the fleet has its overrun fuel cut-off disabled (many hobby ECUs,
         DFCO switched off), so no trip holds a cut-off answer.
+    car : dict, optional
+        One car and logger for every trip (:func:`varied_car`); default the simulator's car,
+        logged exactly.
     """
     if n_healthy < 0:
         raise ParameterError(f"{n_healthy} healthy trips")
@@ -75,7 +169,7 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
                       "ambient": float(rng.uniform(-5, 35)),
                       "altitude": float(rng.uniform(0, 1500)),
                       "start": "cold" if rng.random() < 0.2 else "warm",
-                      **({} if fuel_cut else {"fuel_cut": False}), **extra})
+                      **({} if fuel_cut else {"fuel_cut": False}), **(car or {}), **extra})
 
     for i in range(n_healthy):
         add(TRIP_MIX[i % len(TRIP_MIX)])
@@ -111,8 +205,13 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
     from o2diag.sim.params import EcuParams, EngineParams, Environment
 
     seed = int(spec["seed"])
-    sensor = SensorParams().sample(seed)
-    engine = EngineParams().sample(seed + 1)
+    car = dict(spec.get("car") or {})
+    tau_nominal = float(car.pop("tau_nominal", SensorParams.tau_nominal))
+    sensor = SensorParams(tau_nominal=tau_nominal, tau0=tau_nominal,
+                          lean_limit=float(car.pop("lean_limit", SensorParams.lean_limit)),
+                          lag_shape=int(car.pop("lag_shape", 0))).sample(seed)
+    ramp = float(car.pop("fuel_cut_ramp", 0.0))
+    engine = replace(EngineParams(), **car).sample(seed + 1)
     if spec.get("aged"):
         sensor = replace(sensor, aged_tau_factor=spec["aged_factor"],
                          aged_extra_delay=spec["aged_delay"])
@@ -126,13 +225,16 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
         engine = replace(engine, exhaust_leak=spec["severity"])
     env = Environment(ambient_temperature=spec["ambient"], altitude=spec["altitude"],
                       start=spec["start"])
-    ecu = EcuParams() if spec.get("fuel_cut", True) else EcuParams().without_fuel_cut()
+    ecu = EcuParams(fuel_cut_ramp=ramp)
+    ecu = ecu if spec.get("fuel_cut", True) else ecu.without_fuel_cut()
     rec = simulate(spec["cycle"], fault=fault, sensor=sensor, engine=engine, ecu=ecu,
                    environment=env, raster=raster, random_state=seed + 2)
     if cond == "maf_drift":  # the ECU fuels by speed density: a drifted MAF misleads the model
         scale = 1.0 + spec["severity"]
         rec = Recording([Segment(s.time, {**s.data, "maf": s.data["maf"] * scale})
                          for s in rec.segments], rec.units, rec.metadata, rec.raster)
+    if spec.get("logger"):
+        rec = log_like_ecu(rec, spec["logger"], seed + 3)
     label = TripLabel(cond, spec.get("severity"), bool(spec.get("aged")), 0.0, spec["cycle"])
     return rec, label
 

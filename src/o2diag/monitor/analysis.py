@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from o2diag.io.fallbacks import fuel_cut_source
 from o2diag.monitor.config import MonitorConfig
@@ -25,7 +26,7 @@ from o2diag.monitor.windows import ResidualWindow, event_windows, lambda_steps, 
 from o2diag.prep.trips import TripRule
 from o2diag.recording import Recording
 
-__all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip"]
+__all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip", "log_step"]
 
 
 @dataclass
@@ -135,6 +136,58 @@ def _off_set_point(recording: Recording, running: np.ndarray, config: MonitorCon
     return None
 
 
+#: Longest lag at which a reading is searched for λ̂'s moves (a delayed sensor follows late) [s].
+_FOLLOW_LAG = 2.0
+#: Fewest modelled samples behind the check [-].
+_FOLLOW_SAMPLES = 300
+#: λ̂ must move at least this much (standard deviation of its fast part) for the check [-].
+_FOLLOW_MOVES = 0.005
+
+
+def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str, Any],
+                     config: MonitorConfig, output: str) -> str | None:
+    """A reading that does not follow λ̂ in sign or timing: the correlation of the fast parts
+    (the ``model_detrend`` moving mean removed) of λ and λ̂, at the best lag up to 2 s, stays
+    below ``follow_correlation`` over the trip. Only with a model whose held-out fit reaches
+    ``model_min_fit``: λ̂ is then what the engine's fuelling makes, and a working sensor,
+    however late or slow, moves with it."""
+    fit = metadata.get("closed_loop_fit_percent_test")
+    if fit is None or not float(fit) >= config.model_min_fit:
+        return None
+    ok = np.isfinite(trace.measured) & np.isfinite(trace.predicted) & trace.in_range
+    if ok.sum() < _FOLLOW_SAMPLES:
+        return None
+    width = max(3, round(config.model_detrend / raster))
+    kernel = np.ones(width) / width
+
+    def fast(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        filled = np.where(ok, x, 0.0)
+        weight = np.convolve(ok.astype(float), kernel, mode="same")
+        mean = np.convolve(filled, kernel, mode="same") / np.maximum(weight, 1e-9)
+        out: NDArray[np.float64] = np.where(ok, x - mean, 0.0)
+        return out
+
+    lam, hat = fast(trace.measured), fast(trace.predicted)
+    if float(np.std(hat[ok])) < _FOLLOW_MOVES:
+        return None
+    best = -1.0
+    for lag in range(0, max(1, round(_FOLLOW_LAG / raster)) + 1):
+        a, b = lam[lag:], hat[:hat.size - lag]
+        both = ok[lag:] & ok[:ok.size - lag]
+        if both.sum() < _FOLLOW_SAMPLES:
+            break
+        x, y = a[both], b[both]
+        den = float(np.sqrt(np.sum(x * x) * np.sum(y * y)))
+        if den > 0:
+            best = max(best, float(np.sum(x * y)) / den)
+    if best < config.follow_correlation:
+        return (f"{output} does not follow the model's λ̂: the correlation of their "
+                f"fast parts is at most {best:.2f} at any lag up to {_FOLLOW_LAG:g} s over "
+                f"{int(ok.sum())} samples (a working sensor, even a late or slow one, moves "
+                "with the engine's fuelling)")
+    return None
+
+
 def _implausible(recording: Recording, transitions: list[Transition],
                  config: MonitorConfig, output: str) -> str | None:
     lam = recording[output]
@@ -162,9 +215,33 @@ def _implausible(recording: Recording, transitions: list[Transition],
     return None
 
 
+def log_step(recording: Recording, channel: str = "lambda_sensor") -> float:
+    """The λ channel's own logging step: the reader's time checks, else the raster the
+    recording was resampled from, else its raster. [s]
+
+    Parameters
+    ----------
+    recording : Recording
+        As read or resampled.
+    channel : str
+        The λ channel.
+    """
+    checks = (recording.metadata.get("time_checks") or {}).get("channels") or {}
+    step = (checks.get(channel) or {}).get("median_step") \
+        or recording.metadata.get("source_raster") or recording.raster
+    return float(step)
+
+
+def _coarse(step: float, config: MonitorConfig) -> bool:
+    """Whether a log is coarser than the event raster: its answers are then timed on its own
+    samples, not on an interpolation of them."""
+    return step > 1.5 * config.event_raster
+
+
 def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
                  metadata: Mapping[str, Any], config: MonitorConfig,
-                 iumpr: IumprDefinition | None = None) -> TripAnalysis:
+                 iumpr: IumprDefinition | None = None,
+                 answers: Recording | None = None) -> TripAnalysis:
     """Analyse one trip.
 
     Parameters
@@ -183,13 +260,19 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         Enable conditions and windows.
     iumpr : IumprDefinition, optional
         The denominator's conditions.
+    answers : Recording, optional
+        The same trip on the log's own raster where that is coarser than the event raster:
+        the fuel cut-off answers are timed on its samples (each as the logger took it).
     """
     output = str(metadata.get("output", "lambda_sensor"))
     inputs = list(metadata["inputs"])
     ranges = {k: v for k, v in dict(metadata.get("training_ranges") or {}).items()
               if not k.startswith("|") or k == f"|d{output}/dt|"}
-    transitions = find_transitions(fine, window=config.event_window, min_cut=config.min_cut,
-                                   levels=config.levels, lambda_channel=output)
+    transitions = find_transitions(answers or fine, window=config.event_window,
+                                   min_cut=config.min_cut, settle=config.settle,
+                                   levels=config.levels,
+                                   min_span=config.min_span, lambda_channel=output,
+                                   timing=config.answer_timing, pre=config.answer_pre)
     transitions = _enable(transitions, fine, config)
     trace = generate_residuals(model, recording, inputs, output, ranges, config.range_margin)
     steady = steady_windows(trace, recording, config.window, config.coolant_min)
@@ -215,7 +298,8 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
     return TripAnalysis(
         name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
         steady=steady, events=ev_windows,
-        implausible=_implausible(recording, transitions, config, output),
+        implausible=(_implausible(recording, transitions, config, output)
+                     or _does_not_follow(trace, recording.raster, metadata, config, output)),
         mixture_bias=bias, iumpr=iumpr_denominator(recording, iumpr),
         file=str(recording.metadata.get("file") or name), trip=int(trip.get("index", 1)),
         trip_start=trip.get("start"), trip_stop=trip.get("stop"),
@@ -249,9 +333,12 @@ def analyse_recording(name: str, recording: Recording, model: Any,
     from o2diag.io import resample_recording
 
     raster = float(metadata.get("raster", 0.1))
+    output = str(metadata.get("output", "lambda_sensor"))
+    coarse = recording if (config.answer_timing == "least_squares"
+                           and _coarse(log_step(recording, output), config)) else None
     return analyse_trip(name, resample_recording(recording, raster),
                         resample_recording(recording, config.event_raster), model, metadata,
-                        config, iumpr)
+                        config, iumpr, coarse)
 
 
 def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: MonitorConfig,
@@ -289,9 +376,17 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
     raster = float(metadata.get("raster", 0.1))
     file = Path(path).name
     parts = load_trips(path, channel_map, (raster, config.event_raster), trips)
+    output = str(metadata.get("output", "lambda_sensor"))
+    step = log_step(parts[0][1][1], output) if parts else config.event_raster
+    own: dict[int, Recording] = {}
+    if parts and config.answer_timing == "least_squares" and _coarse(step, config):
+        # a coarse log: read once more on its own step, so that each answer is fitted on the
+        # samples as logged
+        own = {trip.index: rec for trip, (rec,) in
+               load_trips(path, channel_map, (round(step, 4),), trips)}
     out = []
     for trip, (coarse, fine) in parts:
         coarse.metadata["file"] = file
         out.append(analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
-                                metadata, config, iumpr))
+                                metadata, config, iumpr, own.get(trip.index)))
     return out

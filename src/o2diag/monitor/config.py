@@ -11,7 +11,8 @@ from typing import Any
 
 from o2diag.exceptions import ParameterError
 
-__all__ = ["DECISIONS", "RULES", "MonitorConfig", "load_profile", "window_samples"]
+__all__ = ["ANSWER_TIMINGS", "DECISIONS", "RULES", "MonitorConfig", "load_profile",
+           "window_samples"]
 
 #: Decision rules: ``transitions`` (the sensor's dead time and time constant at each
 #: fuel cut-off entry and exit, per direction), ``thesis`` (eq. 5.4 on windows of steady
@@ -21,6 +22,10 @@ __all__ = ["DECISIONS", "RULES", "MonitorConfig", "load_profile", "window_sample
 #: direction, the fuel cut-off answers where they decide, the model-based estimates elsewhere;
 #: the default).
 RULES = ("transitions", "thesis", "residual_events", "model", "combined")
+#: How each fuel cut-off answer is timed: ``least_squares`` (every sample of the answer, through
+#: the logger's sample-and-hold and interpolation; a standard error per answer) or
+#: ``crossings`` (the two level crossings alone).
+ANSWER_TIMINGS = ("least_squares", "crossings")
 #: How the ``transitions`` rule turns a trip's answers into a decision per direction:
 #: ``m_of_n`` (``maturation_failing`` of the last ``maturation_last`` answers fail) or
 #: ``sequential`` (a sequential test of the running median of the answers, as the ``model``
@@ -41,6 +46,12 @@ class MonitorConfig:
     event_window : longest answer looked for after a fuel cut-off edge [s]
     min_cut : shortest fuel cut-off with an evaluable entry and exit [s]
     levels : crossing levels, fractions of the way in φ = 1/λ [-]
+    answer_timing : one of :data:`ANSWER_TIMINGS`
+    answer_pre : samples this long before a cut-off edge enter an answer's fit [s]
+    settle : before an entry, this long without cut-off; after an exit, the reading's level is
+        its median from ``settle`` to ``settle`` + 1 s [s]
+    min_span : smallest change of φ = 1/λ from an answer's start to its end (a reading
+        clamped close to λ 1 shows less) [-]
     maturation_failing, maturation_last : a direction fails when ``maturation_failing`` of
         its last ``maturation_last`` windows fail; it passes when ``maturation_last``
         windows were evaluated without that [-]
@@ -59,6 +70,9 @@ class MonitorConfig:
         point is logged), on most of a trip's closed-loop samples while the λ controller makes
         no correction, is one the loop cannot make: implausible [-]
     neutral_band : a λ controller factor within 1 ± this makes no correction [-]
+    follow_correlation : with a model whose held-out fit reaches ``model_min_fit``, a reading
+        whose fast part correlates with λ̂'s by less than this at every lag up to 2 s does
+        not follow the engine's fuelling: implausible [-]
     model_stretch : length of the stretches the ``model`` rule estimates ΔT and k on [s]
     model_min_samples : fewest informative samples behind a stretch's estimate [-]
     sequential_min_windows : fewest windows (answers, stretches) per direction before a
@@ -78,6 +92,10 @@ class MonitorConfig:
     event_window: float = 5.0
     min_cut: float = 1.5
     levels: tuple[float, float] = (0.2, 0.8)
+    answer_timing: str = "least_squares"
+    answer_pre: float = 1.0
+    settle: float = 2.0
+    min_span: float = 0.25
     maturation_failing: int = 3
     maturation_last: int = 4
     coolant_min: float = 60.0
@@ -93,6 +111,7 @@ class MonitorConfig:
     stuck_std: float = 1e-4
     implausible_offset: float = 0.15
     neutral_band: float = 0.02
+    follow_correlation: float = 0.1
     model_stretch: float = 120.0
     model_min_samples: int = 20
     sequential_min_windows: int = 2
@@ -108,6 +127,9 @@ class MonitorConfig:
         if self.decision not in DECISIONS:
             raise ParameterError(f"decision {self.decision!r}; expected one of "
                                  f"{', '.join(DECISIONS)}")
+        if self.answer_timing not in ANSWER_TIMINGS:
+            raise ParameterError(f"answer timing {self.answer_timing!r}; expected one of "
+                                 f"{', '.join(ANSWER_TIMINGS)}")
         if self.window < 5:
             raise ParameterError(f"window {self.window} samples must be at least 5")
         if not 1 <= self.maturation_failing <= self.maturation_last <= 16:
@@ -124,7 +146,8 @@ class MonitorConfig:
         if not (self.must_pass_delay < self.must_detect_delay
                 and 1 <= self.must_pass_factor < self.must_detect_factor):
             raise ParameterError("must-pass severities must lie below the must-detect ones")
-        for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch"):
+        for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch",
+                     "settle", "min_span"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
 

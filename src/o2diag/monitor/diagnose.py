@@ -9,7 +9,7 @@ import numpy as np
 
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
-from o2diag.monitor.isolation import estimates, isolate, model_form
+from o2diag.monitor.isolation import estimates, isolate, model_form, pattern_of_directions
 from o2diag.monitor.rules import Decision
 
 __all__ = ["VERDICTS", "diagnose"]
@@ -58,6 +58,8 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         verdict = "fault"
         if iso is not None:
             pattern, confidence = isolate(windows, iso, config)
+            if pattern is None:  # decided on an earlier look: name it by what faulted
+                pattern = pattern_of_directions(windows, list(faults), config)
         if pattern is not None and all(dd.source == "model" for dd in faults.values()):
             # the model-based estimates name the form by which of the two fits explains the
             # reading better, not by the sizes of ΔT̂ and k̂

@@ -25,13 +25,13 @@ from typing import Any
 import numpy as np
 
 from o2diag.monitor.config import MonitorConfig
-from o2diag.monitor.reference import DIRECTIONS, TransitionWindow
+from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 
-__all__ = ["estimates", "isolate", "model_form"]
+__all__ = ["estimates", "isolate", "model_form", "pattern_of_directions"]
 
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any],
-             config: MonitorConfig) -> str | None:
+             config: MonitorConfig, detect: Mapping[str, float] | None = None) -> str | None:
     crossed = [d for d, (e, f) in med.items()
                if np.isfinite(e) and (e >= thresholds[d]["extra_delay_s"]
                                       or f >= thresholds[d]["tau_factor"])]
@@ -40,8 +40,10 @@ def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, An
     # severity scores: 1 at the must-detect severity, per statistic
     delay_score = {d: e / config.must_detect_delay for d, (e, _) in med.items()
                    if np.isfinite(e)}
-    slow_score = {d: (f - 1.0) / (config.must_detect_factor - 1.0) for d, (_, f) in med.items()
-                  if np.isfinite(f)}
+    # f of a must-detect sensor on these answers (1 + (k − 1)·τ_nom/τ_ref)
+    detect = detect or {}
+    slow_score = {d: (f - 1.0) / (detect.get(d, config.must_detect_factor) - 1.0)
+                  for d, (_, f) in med.items() if np.isfinite(f)}
     score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
     floor = max(config.must_pass_delay / config.must_detect_delay,
                 (config.must_pass_factor - 1.0) / (config.must_detect_factor - 1.0))
@@ -99,7 +101,9 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
                            if w.direction == d]).reshape(-1, 2) for d in DIRECTIONS}
     nan2 = (float("nan"), float("nan"))
     med = {d: (tuple(np.median(v, axis=0)) if v.size else nan2) for d, v in by_dir.items()}
-    pattern = _pattern(med, thresholds, config)
+    detect = {d: max(detect_factor(windows, d, config.must_detect_factor),
+                     config.must_pass_factor + 0.1) for d in DIRECTIONS}
+    pattern = _pattern(med, thresholds, config, detect)
     if pattern is None:
         return None, None
     rng = np.random.default_rng(config.random_state)
@@ -112,8 +116,43 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
                 draw[d] = tuple(np.median(pick, axis=0))
             else:
                 draw[d] = nan2
-        same += _pattern(draw, thresholds, config) == pattern
+        same += _pattern(draw, thresholds, config, detect) == pattern
     return pattern, same / config.bootstrap
+
+
+def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Sequence[str],
+                          config: MonitorConfig) -> str | None:
+    """The pattern of directions a decision faulted, where the trip's final medians no longer
+    cross a threshold (the sequential test decided on an earlier look): symmetric when both
+    faulted, else that direction; delay or slow by which statistic lies further towards its
+    must-detect level.
+
+    Parameters
+    ----------
+    windows : sequence of TransitionWindow
+        The trip's evaluated answers.
+    directions : sequence of str
+        The directions that faulted.
+    config : MonitorConfig
+        Must-detect severities.
+    """
+    mine = [d for d in DIRECTIONS if d in directions]
+    if not mine:
+        return None
+    delay, slow = -np.inf, -np.inf
+    for d in mine:
+        v = np.array([[w.extra_delay, w.tau_factor] for w in windows if w.direction == d])
+        if v.size == 0:
+            continue
+        e, f = np.median(v, axis=0)
+        detect = max(detect_factor(windows, d, config.must_detect_factor),
+                     config.must_pass_factor + 0.1)
+        delay = max(delay, float(e) / config.must_detect_delay)
+        slow = max(slow, (float(f) - 1.0) / (detect - 1.0))
+    if not (np.isfinite(delay) or np.isfinite(slow)):
+        return None
+    where = "symmetric" if len(mine) == 2 else mine[0]
+    return f"{where}_{'delay' if delay >= slow else 'slow'}"
 
 
 def model_form(estimates: Sequence[Any], directions: Sequence[str]) -> str | None:

@@ -107,7 +107,8 @@ def load_trip_record(path: str | os.PathLike[str]) -> TripAnalysis:
     try:
         transitions = [Transition(**{k: nan(v) if k in ("dead_time", "time_constant",
                                                         "lambda_start", "lambda_end",
-                                                        "engine_speed") else v
+                                                        "engine_speed", "dead_time_std",
+                                                        "time_constant_std") else v
                                      for k, v in t.items()}) for t in doc["transitions"]]
         steady = [ResidualWindow(**w) for w in doc["steady"]]
         events = [ResidualWindow(**w) for w in doc["events"]]

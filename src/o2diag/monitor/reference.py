@@ -24,7 +24,7 @@ from o2diag.exceptions import ParameterError
 from o2diag.monitor.transitions import LEAN_TO_RICH, RICH_TO_LEAN, Transition
 
 __all__ = ["DIRECTIONS", "AnswerWindow", "ModelEstimate", "ModelReference",
-           "TransitionReference", "TransitionWindow"]
+           "TransitionReference", "TransitionWindow", "detect_factor", "tau_factor"]
 
 DIRECTIONS = (RICH_TO_LEAN, LEAN_TO_RICH)
 _MIN_EVENTS = 5
@@ -42,6 +42,8 @@ class AnswerWindow:
     extra_delay : e, the extra dead time against the healthy reference [s]
     tau_factor : f, the time-constant factor against the healthy reference [-]
     source : ``"transitions"`` (a fuel cut-off answer) or ``"model"``
+    tau_scale : what one unit of k − 1 against the nominal sensor adds to f here,
+        τ_nom / max(τ_ref, τ_nom) (:func:`tau_factor`); 1 for the model's k̂ [-]
     """
 
     index: int
@@ -50,6 +52,55 @@ class AnswerWindow:
     extra_delay: float
     tau_factor: float
     source: str = "transitions"
+    tau_scale: float = 1.0
+
+
+def tau_factor(time_constant: float, reference: float, tau_nominal: float) -> float:
+    """The time-constant factor of one answer against the healthy reference at its speed,
+
+        f = 1 + (τ − τ_ref) / max(τ_ref, τ_nom).
+
+    Where the healthy answer's τ_ref is at least the nominal sensor's, f is the ratio
+    τ / τ_ref: an aged sensor whose own time constant is k ≤ 1.5 times a healthy one's reads
+    f ≤ k, whatever the sensor's nominal τ, the exhaust's own mixing lag in τ_ref
+    (τ = M + k·τ_s against τ_ref = M + τ_s) and the sensor's slowing at the low exhaust flow
+    of an overrun. Where the log cannot resolve τ_ref (a coarse raster, a reading clamped
+    close to λ 1), the extra lag is counted in units of τ_nom. A fault of k against the
+    nominal sensor then reads 1 + (k − 1)·τ_nom / max(τ_ref, τ_nom): the must-detect level
+    the thresholds are placed against (:attr:`AnswerWindow.tau_scale`).
+
+    Parameters
+    ----------
+    time_constant : float
+        The answer's τ. [s]
+    reference : float
+        τ_ref(n), the healthy reference at the answer's engine speed. [s]
+    tau_nominal : float
+        τ_nom of the profile. [s]
+
+    Examples
+    --------
+    >>> round(tau_factor(0.3, 0.2, 0.075), 3), round(tau_factor(0.1, 0.05, 0.075), 3)
+    (1.5, 1.667)
+    """
+    return 1.0 + (time_constant - reference) / max(reference, tau_nominal)
+
+
+def detect_factor(windows: Sequence[AnswerWindow], direction: str, factor: float) -> float:
+    """What a sensor ``factor`` times as slow as the nominal one reads in f, on the typical
+    answer of ``direction`` among ``windows``: 1 + (k − 1) · median τ_scale.
+
+    Parameters
+    ----------
+    windows : sequence of AnswerWindow
+        Answers (healthy trips', or one trip's).
+    direction : str
+        ``"rich_to_lean"`` or ``"lean_to_rich"``.
+    factor : float
+        k against the nominal sensor. [-]
+    """
+    scale = [w.tau_scale for w in windows if w.direction == direction]
+    return 1.0 + (factor - 1.0) * (float(np.median(scale)) if scale else 1.0)
 
 
 #: The name of a fuel cut-off answer's window (kept for readers of earlier releases).
@@ -123,9 +174,10 @@ class TransitionReference:
             x = 1000.0 / t.engine_speed
             a, b = self.dead_time[t.direction]
             c, d = self.time_constant[t.direction]
+            tau_ref = c + d * x
             out.append(AnswerWindow(i, t.direction, t.time, t.dead_time - (a + b * x),
-                                        (t.time_constant - (c + d * x) + tau_nominal)
-                                        / tau_nominal))
+                                    tau_factor(t.time_constant, tau_ref, tau_nominal),
+                                    tau_scale=tau_nominal / max(tau_ref, tau_nominal)))
         return out
 
     def to_dict(self) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from scipy.stats import norm
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.decision import SequentialTest, mature, trip_false_alarm
-from o2diag.monitor.reference import DIRECTIONS, AnswerWindow
+from o2diag.monitor.reference import DIRECTIONS, AnswerWindow, detect_factor
 
 __all__ = ["MIN_SEQUENTIAL_TRIPS", "directional_thresholds", "residual_thresholds",
            "sequential_thresholds", "window_failures"]
@@ -171,7 +171,13 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
     p_total = _solve_window_probability(config.false_alarm, counts, m, n)
 
     floor_delay = 0.5 * (config.must_pass_delay + config.must_detect_delay)
-    floor_factor = float(np.sqrt(config.must_pass_factor * config.must_detect_factor))
+    # the grey zone's middle in f, where a must-detect sensor reads (k − 1)·τ_nom/τ_ref
+    every = [w for ws in per_trip for w in ws]
+    floor_factors = {d: float(np.sqrt(config.must_pass_factor
+                                      * max(config.must_pass_factor,
+                                            detect_factor(every, d, config.must_detect_factor))))
+                     for d in DIRECTIONS}
+    floor_factor = max(floor_factors.values())
     parts = _injected_levels(faulty, faulty_patterns)
 
     def data_values(share: float) -> dict[str, dict[str, float]]:
@@ -186,10 +192,14 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
     def placed(d: str, key: str, value: float) -> tuple[float, str]:
         level = parts.get(d, {}).get(key)
         if level is not None:
+            # never above what the specification's must-detect sensor reads (see
+            # sequential_thresholds)
+            level = min(level, config.must_detect_delay if key == "extra_delay_s"
+                        else detect_factor(every, d, config.must_detect_factor))
             if level > value:
                 return 0.5 * (value + level), "between healthy and injected"
             return value, "data (injected parts do not separate)"
-        floor = floor_delay if key == "extra_delay_s" else floor_factor
+        floor = floor_delay if key == "extra_delay_s" else floor_factors[d]
         return (value, "data") if value >= floor else (floor, "grey-zone middle")
 
     def values(share: float) -> dict[str, dict[str, float]]:
@@ -232,7 +242,10 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
             "maturation": [m, n], "false_alarm_target": config.false_alarm,
             "noise_scale": {d: {"extra_delay_s": te.scale, "tau_factor": tf.scale}
                             for d, (te, tf) in tails.items()},
-            "healthy_trips": spread, "injected_levels": parts, "notes": notes}
+            "healthy_trips": spread, "injected_levels": parts,
+            "must_detect_tau_factor": {d: detect_factor(every, d, config.must_detect_factor)
+                                       for d in DIRECTIONS},
+            "notes": notes}
 
 
 def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
@@ -329,9 +342,10 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     """Per direction and statistic, the sequential test of a trip's running median
     (:class:`~o2diag.monitor.decision.SequentialTest`) from healthy trips' windows.
 
-    μ0 is the must-pass sensor (the healthy centre plus ΔT_pass, or k_pass − 1); μ1 what the
-    injected must-detect copies show (their lower quartile of trip medians) where they are
-    given and lie above μ0, else the centre plus the must-detect severity. σ_w is the healthy
+    μ0 is the must-pass sensor (the healthy centre plus ΔT_pass, or k_pass − 1); μ1 the
+    centre plus what the specification's must-detect sensor reads (ΔT_detect; for f,
+    (k_detect − 1)·τ_nom/τ_ref), or what the injected must-detect copies show (their lower
+    quartile of trip medians) where they are given, lie above μ0 and read less. σ_w is the healthy
     spread within a trip (a standard deviation, floored at half the estimator's grid step), σ_b
     what the trip medians scatter beyond it (also a standard deviation). The false-alarm
     probability is shared over the two directions, the two statistics and the looks (the
@@ -368,12 +382,21 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     iso: dict[str, dict[str, float]] = {}
     notes = []
     # floors: half the estimator's grid step
-    specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay, 0.01),
-             "tau_factor": (config.must_pass_factor - 1.0, config.must_detect_factor - 1.0,
-                            0.05)}
+    every = [w for ws in per_trip for w in ws]
     for d in DIRECTIONS:
         tests[d], values[d], iso[d] = {}, {}, {}
+        # f of a must-detect sensor: (k − 1)·τ_nom / τ_ref above the healthy answer's
+        specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay, 0.01),
+                 "tau_factor": (config.must_pass_factor - 1.0,
+                                detect_factor(every, d, config.must_detect_factor) - 1.0,
+                                0.05)}
         for key, (passing, detect, floor) in specs.items():
+            if detect <= 1.2 * passing:
+                notes.append(f"{d.replace('_', '-')} {key}: a must-detect sensor reads "
+                             f"{detect:+.3g} above the healthy answer, hardly more than the "
+                             f"must-pass {passing:+.3g} (the exhaust's own lag dwarfs the "
+                             "sensor's); the test assumes 1.2 × the must-pass level")
+                detect = 1.2 * passing
             trips = [np.array([w.extra_delay if key == "extra_delay_s" else w.tau_factor
                                for w in ws if w.direction == d]) for ws in per_trip]
             trips = [v for v in trips if v.size]
@@ -395,7 +418,10 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
             level = levels.get(d, {}).get(key)
             if level is not None:
                 if level > mu0:
-                    mu1 = level
+                    # the copies set μ1 where they read less than the specification's fault
+                    # (the exhaust masks the sensor); never above it: a copy injected into a
+                    # logged reading clamped at its limit can over-read a real slow sensor
+                    mu1 = min(level, mu1)
                 else:
                     notes.append(f"{d.replace('_', '-')} {key}: the injected copies read "
                                  f"{level:.3g}, within the must-pass level: this statistic "
@@ -417,4 +443,6 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     return {"rule": rule, "values": values, "isolation_values": iso, "sequential": tests,
             "looks": looks, "false_alarm_target": config.false_alarm,
             "miss_probability": config.miss_probability, "injected_levels": levels,
+            "must_detect_tau_factor": {d: detect_factor(every, d, config.must_detect_factor)
+                                       for d in DIRECTIONS},
             "notes": notes}

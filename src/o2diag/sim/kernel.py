@@ -100,6 +100,9 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
     p_rail = E.rail_pressure_min
     phi_mix = 1.0
     phi_s = 1.0
+    phi_s1 = 1.0
+    lam_el = 1.0
+    cut_share = 0.0
     maf_s = 0.0
     m_air_est = 120e-6
     m_exh = 0.005
@@ -236,11 +239,18 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
                                            E.film_time_constant_warm, E.film_time_constant_cold)
         x_est = x_true * C.film_fraction_factor
         tau_est = tau_true * C.film_time_factor
-        if cut:
+        if C.fuel_cut_ramp > 0.0:  # cylinders drop out (and come back) one after another
+            step_share = dt / C.fuel_cut_ramp
+            cut_share = min(1.0, cut_share + step_share) if cut else max(0.0,
+                                                                       cut_share - step_share)
+        else:
+            cut_share = 1.0 if cut else 0.0
+        if cut_share >= 1.0:
             m_inj = 0.0
         else:
             m_des = m_air_est / (AFR * lam_sp) * factor * fuel_trim[k]
             m_inj = max((m_des - film_est / (tau_est * f_cyc)) / (1.0 - x_est), 0.0)
+            m_inj *= 1.0 - cut_share
         film_est += dt * (x_est * m_inj * f_cyc - film_est / tau_est)
         m_inj_true = m_inj * (1.0 + E.injector_bias)
         m_fuel = (1.0 - x_true) * m_inj_true + film / (tau_true * f_cyc)
@@ -273,7 +283,16 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         tau_lr, tau_rl = sensor_time_constants(S.tau0, S.tau_nominal, S.aged_tau_factor, code,
                                                severity, active)
         scale = _clip((S.reference_flow / flow) ** S.flow_exponent, 0.7, 1.3)
-        phi_s = lag_step(phi_s, phi_mix, tau_lr, tau_rl, scale, dt)
+        if S.lag_shape == 1:  # first order on λ (the gas's λ capped at the air's)
+            lam_el = lag_step(-lam_el, -1.0 / max(phi_mix, 1.0 / 30.0), tau_lr, tau_rl, scale,
+                              dt)
+            lam_el = -lam_el
+            phi_s = 1.0 / lam_el
+        elif S.lag_shape == 2:  # second order: two cascaded lags, half the time constant each
+            phi_s1 = lag_step(phi_s1, phi_mix, 0.5 * tau_lr, 0.5 * tau_rl, scale, dt)
+            phi_s = lag_step(phi_s, phi_s1, 0.5 * tau_lr, 0.5 * tau_rl, scale, dt)
+        else:
+            phi_s = lag_step(phi_s, phi_mix, tau_lr, tau_rl, scale, dt)
         phi_s_hist[k] = phi_s
         phi_a, j3 = delayed_value(t, phi_s_hist, k, tk - S.aged_extra_delay, j3)
         if 1 <= code <= 3 and active:

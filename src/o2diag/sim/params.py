@@ -175,6 +175,8 @@ class EcuParams:
     closed_loop_delay : closed loop starts this long after the sensor is ready [s]
     fuel_cut_speed_in, fuel_cut_speed_out : overrun fuel cut enabled above / ended below [rpm]
     fuel_cut_delay : overrun time before the injection stops [s]
+    fuel_cut_ramp : the injection fades out over this long after the cut-off flag, and back in
+        after its end (cylinders one after another); 0: all at once [s]
     purge_lambda, purge_time : open-loop rich set point after a fuel cut (catalyst purge) [-], [s]
     post_cut_lambda : closed loop resumes when the measured λ falls below this [-]
     post_cut_hold_max : longest closed-loop hold after a fuel cut [s]
@@ -200,6 +202,7 @@ class EcuParams:
     fuel_cut_speed_in: float = 1300.0
     fuel_cut_speed_out: float = 1050.0
     fuel_cut_delay: float = 0.8
+    fuel_cut_ramp: float = 0.0
     purge_lambda: float = 0.93
     purge_time: float = 1.2
     post_cut_lambda: float = 1.05
@@ -241,6 +244,8 @@ class SensorParams:
         reading (off by default; 2.45 Hz as the thesis found) [-], [Hz]
     aged_tau_factor : aged within specification, effective τ = factor·τ_nom (≤ 1.5) [-]
     aged_extra_delay : aged within specification, extra dead time (≤ 0.05 s) [s]
+    lag_shape : the element's lag: 0 first order on φ (the pump current's), 1 first order on
+        λ, 2 second order on φ (two cascaded lags of τ/2) [-]
     """
 
     tau_nominal: float = 0.075
@@ -256,8 +261,12 @@ class SensorParams:
     disturbance_frequency: float = 2.45
     aged_tau_factor: float = 1.0
     aged_extra_delay: float = 0.0
+    lag_shape: int = 0
 
     def __post_init__(self) -> None:
+        if self.lag_shape not in (0, 1, 2):
+            raise ParameterError(f"sensor lag_shape {self.lag_shape}: expected 0 (first order "
+                                 "on φ), 1 (on λ) or 2 (second order)")
         for name in ("tau_nominal", "tau0"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"sensor {name} = {getattr(self, name)} s must be positive")

@@ -1,0 +1,167 @@
+"""Issue 17's transfer check: the monitor judged outside the simulator's own car and logger.
+
+    python benchmarks/monitor_transfer.py [--rasters 0.02,0.05,0.08] [--cars 2]
+        [--calibration 8] [--healthy 10] [--aged 5] [--timing least_squares|crossings]
+        [--workers 2] [--seed 5] [--out result.json]
+
+For each logging raster, ``--cars`` cars are drawn (:func:`o2diag.jobs.fleet.varied_car`:
+exhaust and mixing volumes, combustion delay, the sensor's nominal τ 0.05–0.15 s, the lean
+clamp λ 1.38–16; λ refreshed every frame or every second one, quantized or not, the cut-off
+flag 0–0.3 s late with jitter). Per car the monitor is calibrated from that car's healthy trips
+alone plus injected must-detect copies of them (``calibrate --inject``), with the profile's
+τ_nom set to the car's sensor, and judged on new healthy, aged-within-specification and faulty
+trips of the same car (the six patterns at ΔT 0.1/0.2/0.3/0.45 s, k 2/3/4.5). One
+healthy-sensor model (trained on the default car, as ``o2diag demo``) serves every car: the
+fuel cut-off answers decide.
+
+Prints per raster: false alarms on healthy and aged trips, detection of must-detect trips
+(ΔT ≥ 0.3 s, k ≥ 3) among those with ≥ 2 evaluable answers per direction, the right
+pattern, decisions on IUMPR-denominator trips, and per severity the share found (the smallest
+ΔT and k found with 90 % probability).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+DELAYS = (0.1, 0.2, 0.3, 0.45)
+FACTORS = (2.0, 3.0, 4.5)
+
+
+def _calibration_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
+                      config: Any) -> tuple[Any, list[Any]]:
+    from o2diag.jobs import simulate_spec
+    from o2diag.jobs.injection import must_detect_faults
+    from o2diag.monitor.analysis import analyse_recording
+    from o2diag.prep.inject import inject_fault
+
+    rec, _ = simulate_spec(spec)
+    healthy = analyse_recording(spec["name"], rec, model, meta, config)
+    injected = [analyse_recording(f"{spec['name']} + {f.pattern}",
+                                  inject_fault(rec, f, config.tau_nominal), model, meta, config)
+                for f in must_detect_faults(config)]
+    return healthy, injected
+
+
+def _evaluation_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
+                     config: Any) -> tuple[Any, Any]:
+    from o2diag.jobs import simulate_spec
+    from o2diag.monitor.analysis import analyse_recording
+
+    rec, label = simulate_spec(spec)
+    return analyse_recording(spec["name"], rec, model, meta, config), label
+
+
+def _answers(analysis: Any) -> dict[str, int]:
+    out = {"rich_to_lean": 0, "lean_to_rich": 0}
+    for t in analysis.transitions:
+        if t.evaluable:
+            out[t.direction] += 1
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rasters", default="0.02,0.05,0.08")
+    parser.add_argument("--cars", type=int, default=2, help="cars per raster")
+    parser.add_argument("--calibration", type=int, default=8, help="healthy trips per car")
+    parser.add_argument("--healthy", type=int, default=10, help="healthy test trips per car")
+    parser.add_argument("--aged", type=int, default=5, help="aged test trips per car")
+    parser.add_argument("--timing", default="least_squares",
+                        choices=("least_squares", "crossings"))
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+
+    from o2diag._parallel import map_tasks
+    from o2diag.conventions import DELAY_PATTERNS
+    from o2diag.io import write_recording
+    from o2diag.jobs import simulated_specs, train_model
+    from o2diag.jobs.fleet import varied_car
+    from o2diag.monitor import MonitorConfig
+    from o2diag.monitor.calibration import calibrate
+    from o2diag.monitor.diagnose import diagnose
+    from o2diag.narx import load
+    from o2diag.sim import simulate
+
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        files = []
+        for i, cycle in enumerate(("steady_map", "sweep")):
+            path = Path(tmp) / f"{cycle}.mf4"
+            write_recording(simulate(cycle, raster=0.01, random_state=args.seed + i), path)
+            files.append(path)
+        train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed")
+        model, meta = load(Path(tmp) / "model.o2m")
+    print(f"model trained in {time.perf_counter() - t_start:.0f} s; answer timing "
+          f"{args.timing}")
+    summary: dict[str, Any] = {}
+    for raster in (float(r) for r in args.rasters.split(",")):
+        rows: list[dict[str, Any]] = []
+        for c in range(args.cars):
+            car = varied_car(args.seed * 1000 + round(raster * 1000) * 10 + c, raster)
+            config = MonitorConfig(tau_nominal=car["car"]["tau_nominal"],
+                                   answer_timing=args.timing)
+            cal_specs = simulated_specs(args.calibration, args.seed + 100 + c, n_aged=0,
+                                        per_pattern=0, non_sensor=0, car=car)
+            done = map_tasks(_calibration_task, cal_specs, (model, meta, config), args.workers)
+            healthy = [h for h, _ in done]
+            injected = [a for _, inj in done for a in inj]
+            try:
+                cal = calibrate(healthy, config, faulty=injected,
+                                model_fit=meta.get("closed_loop_fit_percent_test"))
+            except Exception as exc:  # a car the monitor cannot calibrate is a result too
+                print(f"  raster {raster:g} car {c}: calibration failed: {exc}")
+                continue
+            specs = simulated_specs(args.healthy, args.seed + 200 + c, n_aged=args.aged,
+                                    per_pattern=1, non_sensor=0,
+                                    severities={"delay": DELAYS, "slow": FACTORS}, car=car)
+            for analysis, label in map_tasks(_evaluation_task, specs, (model, meta, config),
+                                             args.workers):
+                d = diagnose(analysis, cal)
+                rows.append({"car": c, "fault": label.fault, "severity": label.severity,
+                             "aged": label.aged, "verdict": d["verdict"],
+                             "pattern": d["pattern"], "answers": _answers(analysis),
+                             "denominator": bool(analysis.iumpr.get("denominator"))})
+            print(f"  raster {raster:g} car {c}: {json.dumps(car)}")
+        healthy_rows = [r for r in rows if r["fault"] is None and not r["aged"]]
+        aged_rows = [r for r in rows if r["fault"] is None and r["aged"]]
+
+        def must_detect(r: dict[str, Any]) -> bool:
+            if r["fault"] is None:
+                return False
+            return r["severity"] >= (0.3 if r["fault"] in DELAY_PATTERNS else 3.0) - 1e-9
+
+        md = [r for r in rows if must_detect(r) and min(r["answers"].values()) >= 2]
+        found = [r for r in md if r["verdict"] == "fault"]
+        right = [r for r in found if r["pattern"] == r["fault"]]
+        denom = [r for r in rows if r["denominator"]]
+        decided = [r for r in denom if r["verdict"] in ("ok", "fault")]
+        curve: dict[str, dict[str, str]] = {}
+        for kind, sevs in (("delay", DELAYS), ("slow", FACTORS)):
+            for s in sevs:
+                sel = [r for r in rows if r["fault"] and abs(r["severity"] - s) < 1e-9
+                       and (r["fault"] in DELAY_PATTERNS) == (kind == "delay")]
+                hit = sum(r["verdict"] == "fault" for r in sel)
+                curve.setdefault(kind, {})[f"{s:g}"] = f"{hit}/{len(sel)}"
+        fa_h = sum(r["verdict"] == "fault" for r in healthy_rows)
+        fa_a = sum(r["verdict"] == "fault" for r in aged_rows)
+        print(f"raster {raster:g} s: false alarms {fa_h}/{len(healthy_rows)} healthy, "
+              f"{fa_a}/{len(aged_rows)} aged; must-detect with ≥ 2 answers per direction "
+              f"found {len(found)}/{len(md)}, right pattern {len(right)}/{len(found)}; "
+              f"decided {len(decided)}/{len(denom)} denominator trips")
+        print(f"  found per severity: {json.dumps(curve)}")
+        summary[f"{raster:g}"] = {"rows": rows, "curve": curve}
+    print(f"{time.perf_counter() - t_start:.0f} s")
+    if args.out:
+        args.out.write_text(json.dumps(summary, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
