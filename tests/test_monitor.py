@@ -145,6 +145,21 @@ def test_a_late_answer_is_timed_not_refused():
     assert exit_.evaluable and exit_.dead_time == pytest.approx(2.5, abs=0.01)
 
 
+def test_an_answer_before_a_late_flag_is_found():
+    # the logger shows the cut-off flag 0.25 s after the injection stopped: the reading has
+    # reached its clamp by then; the answer is fitted from before the edge (negative T_d)
+    rec = _cut_recording(0.1, 0.08, 0.1, 0.11)
+    seg = rec.segments[0]
+    late = np.roll(seg.data["fuel_cut"], 25)
+    rec = Recording([Segment(seg.time, {**seg.data, "fuel_cut": late})], rec.units, {},
+                    rec.raster)
+    entry, exit_ = find_transitions(rec)
+    assert entry.dead_time == pytest.approx(-0.15, abs=0.01)
+    assert entry.time_constant == pytest.approx(0.08, abs=0.005)
+    assert exit_.dead_time == pytest.approx(-0.15, abs=0.01)
+    assert exit_.time_constant == pytest.approx(0.11, abs=0.005)
+
+
 def test_logger_kernel_holds_and_interpolates():
     from o2diag.monitor.transitions import logger_kernel
 

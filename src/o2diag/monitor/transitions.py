@@ -336,14 +336,15 @@ def find_transitions(recording: Recording, window: float = 5.0, min_cut: float =
         edges = np.diff(cut.astype(np.int8))
         starts = np.flatnonzero(edges == 1) + 1
         stops = np.flatnonzero(edges == -1) + 1
+        early = pre if timing == "least_squares" else 0.0
         for a in starts.tolist():
             end = stops[stops > a]
             out.append(_entry(t, lam, cut, speed, a, int(end[0]) if end.size else t.size,
-                              window, min_cut, settle, levels, min_span, fit))
+                              window, min_cut, settle, levels, min_span, fit, early))
         for b in stops.tolist():
             begin = starts[starts < b]
             out.append(_exit(t, lam, cut, speed, int(begin[-1]) if begin.size else 0, b,
-                             window, min_cut, settle, levels, min_span, fit))
+                             window, min_cut, settle, levels, min_span, fit, early))
     out.sort(key=lambda e: e.time)
     return out
 
@@ -377,17 +378,20 @@ class _Fit:
 def _entry(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool_],
            speed: NDArray[np.float64], i0: int, i1: int, window: float, min_cut: float,
            settle: float, levels: tuple[float, float], min_span: float,
-           fit: _Fit | None = None) -> Transition:
+           fit: _Fit | None = None, early: float = 0.0) -> Transition:
     t0 = float(t[i0])
-    before = (t >= t0 - settle) & (t < t0)
+    # the answer may begin up to ``early`` before a flag the logger shows late: the level
+    # before it is read before that
+    before = (t >= t0 - settle) & (t < t0 - early)
     stop = min(t0 + window, float(t[i1 - 1]) + 1e-9)
-    during = (t >= t0) & (t < stop)
+    during = (t >= t0 - early) & (t < stop)
     nan = float("nan")
 
     def fail(reason: str, start: float = nan, end: float = nan) -> Transition:
         return Transition(RICH_TO_LEAN, t0, float(speed[i0]), nan, nan, start, end, reason)
 
-    if t0 - float(t[0]) < settle or np.any(cut[before]):
+    if t0 - float(t[0]) < settle or np.any(cut[(t >= t0 - settle) & (t < t0)]) \
+            or before.sum() < 3:
         return fail("no settled reading before the cut-off")
     if float(t[i1 - 1]) - t0 < min_cut:
         return fail(f"cut-off shorter than {min_cut:g} s")
@@ -418,7 +422,7 @@ def _entry(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.boo
 def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool_],
           speed: NDArray[np.float64], i0: int, i1: int, window: float, min_cut: float,
           settle: float, levels: tuple[float, float], min_span: float,
-          fit: _Fit | None = None) -> Transition:
+          fit: _Fit | None = None, early: float = 0.0) -> Transition:
     t1 = float(t[i1])
     nan = float("nan")
 
@@ -429,16 +433,19 @@ def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool
         return fail(f"cut-off shorter than {min_cut:g} s")
     if float(t[-1]) - t1 < settle + 1.0:
         return fail("recording ends before the reading settles")
-    plateau = (t >= t1 - 0.5) & (t < t1)
+    inside = (t >= float(t[i0])) & (t < t1)
+    plateau = inside & (t >= t1 - 0.5 - early)
     after = (t >= t1 + settle) & (t < t1 + settle + 1.0)
-    during = (t >= t1) & (t < t1 + window)
+    # the answer may begin up to ``early`` before a flag the logger shows late
+    during = (t >= max(float(t[i0]), t1 - early)) & (t < t1 + window)
     if np.any(cut[(t > t1) & (t < t1 + settle + 1.0)]):
         return fail("another cut-off follows within the settling time")
     seg_lam = lam[during]
     if not (np.all(np.isfinite(seg_lam)) and np.all(np.isfinite(lam[plateau]))
             and np.all(np.isfinite(lam[after]))):
         return fail("reading missing")
-    clamp = float(np.median(lam[plateau]))
+    # the reading's lean limit: where it stood before the answer (its leanest near the end)
+    clamp = float(np.median(lam[plateau])) if early == 0.0 else float(np.max(lam[plateau]))
     lam_end = float(np.median(lam[after]))
     phi_c, phi_e = 1.0 / clamp, 1.0 / lam_end
     if phi_e - phi_c < min_span and phi_c > 1.0 - min_span:  # not lean against λ 1 either
@@ -469,7 +476,6 @@ def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool
     stop = min(t1 + late, (t90 if np.isfinite(t90) else t1 + late) + 3.0 * max(tau, 0.05))
     # the fit starts where the reading last stood at its lean limit (an ECU that ramps the
     # fuel back in over cylinders starts the answer before the flag), at most ``pre`` early
-    inside = (t >= float(t[i0])) & (t < t1)
     lean = float(np.max(lam[inside]))
     near = np.flatnonzero(inside & (1.0 / lam <= 1.0 / lean + 0.05 * (phi_e - 1.0 / lean)))
     first = max(float(t[i0]), min(t1 - fit.pre, float(t[near[-1]]) if near.size else t1))
