@@ -19,13 +19,15 @@ the exhaust flow, so T_d and τ are compared with a healthy reference at the sam
 
 Answers timed as the logger saw them (:func:`fit_answer`): the two crossings start the fit;
 T_d and τ then come from every sample of the answer by least squares, on a model of what the
-logger recorded — the answer above, clamped at the reading's logged limit, seen through the
-logger's sample-and-hold (the λ value refreshed every ``m``-th frame is held between) and the
-linear interpolation from the log's own step onto the event raster. The level before the
-answer is fitted too, from samples before the edge, so that a reading delayed by ΔT reads
-T_d + ΔT exactly whatever the shape before the edge (a cut-off that ramps in over cylinders).
-Each answer carries the standard errors of T_d and τ (the Jacobian's, with the residual's
-scatter floored at the log's quantization, q²/12, and counted per logged sample).
+logger recorded — the answer above, clamped at the reading's logged limit, each sample the
+value of the frame that last refreshed it (a λ refreshed every ``m``-th frame is held
+between). A recording on a raster finer than the log's own step is seen through the average
+hold and the linear interpolation instead (:func:`logger_kernel`); the monitor times a coarse
+log on its own samples (:mod:`o2diag.monitor.analysis`). The level before the answer is
+fitted too, from samples up to ``pre`` before the edge (a flag the logger shows late), so
+that a reading delayed by ΔT reads T_d + ΔT whatever the shape before the edge. Each answer
+carries the standard errors of T_d and τ (the Jacobian's, with the residual's scatter floored
+at the log's quantization, q²/12, and counted once per refresh).
 """
 
 from __future__ import annotations
