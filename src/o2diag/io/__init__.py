@@ -189,11 +189,13 @@ def load_measurements(
     channel_map: Any = None,
     delimiter: str | None = None,
     decimal: str | None = None,
+    native: str | None = None,
 ) -> list[Recording]:
     """Load one measurement onto several rasters, reading the file once.
 
     The monitor uses this: the model raster T_s for the residual, a finer one for the
-    sensor's answer to fuel cut-off entries and exits.
+    sensor's answer to fuel cut-off entries and exits, and the λ channel's own step to time
+    those answers on the samples as logged.
 
     Parameters
     ----------
@@ -205,6 +207,9 @@ def load_measurements(
         See :func:`load_measurement`.
     delimiter, decimal : str, optional
         CSV only; detected by default.
+    native : str, optional
+        A canonical channel: the recording on that channel's own logging step (its median,
+        rounded to 1 ms; a file o2diag wrote on its raster) is appended to the list.
     """
     from o2diag.io.channelmap import ChannelMap, load_channel_map
     from o2diag.io.raw import build_recording
@@ -219,8 +224,16 @@ def load_measurements(
         # o2diag's own file holds canonical channels already: a channel map (one stored in a
         # model, say) has nothing to map in it
         own = read_recording(path)  # its segments and units as written
-        return [own if r is None else resample_recording(own, r) for r in rasters]
+        return [own if r is None else resample_recording(own, r) for r in rasters] \
+            + ([own] if native else [])
     raw = read_raw(path, delimiter=delimiter, decimal=decimal,
                    time=cmap.time if cmap is not None else None,
                    time_unit=cmap.time_unit if cmap is not None else None)
-    return [build_recording(raw, cmap, r) for r in rasters]
+    recs = [build_recording(raw, cmap, r) for r in rasters]
+    if native:
+        probe = recs[0] if recs else build_recording(raw, cmap, None)
+        checks = (probe.metadata.get("time_checks") or {}).get("channels") or {}
+        step = (checks.get(native) or {}).get("median_step")
+        recs.append(build_recording(raw, cmap, max(0.001, round(float(step), 3)) if step
+                                    else probe.raster))
+    return recs

@@ -21,18 +21,6 @@ __all__ = ["inject_files", "injected_analyses", "must_detect_faults"]
 _log = logging.getLogger(__name__)
 
 
-def _log_raster(path: Any, channel_map: Any) -> float:
-    """The λ channel's own logging step, rounded to 1 ms (0.1 s where the file is silent)."""
-    from o2diag.io import load_measurement
-
-    rec = load_measurement(path, channel_map)
-    checks = rec.metadata.get("time_checks", {}).get("channels", {})
-    step = (checks.get("lambda_sensor") or {}).get("median_step")
-    if step is None:
-        return float(rec.raster)
-    return max(0.001, round(float(step), 3))
-
-
 def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str | Path,
                  channel_map: Any = None, tau_nominal: float = 0.075, fmt: str = ".mf4",
                  trips: TripRule | None = None) -> dict[str, Any]:
@@ -69,8 +57,7 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
     cmap = as_channel_map(channel_map)
     rows, written = ["file,fault,severity,aged,onset_s"], []
     for path in files:
-        raster = _log_raster(path, cmap)
-        parts = load_trips(path, cmap, (raster,), trips)
+        parts = load_trips(path, cmap, (), trips, native="lambda_sensor")  # its own step
         stem = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(path).stem)
         for trip, (rec,) in parts:
             for fault in faults:
@@ -81,7 +68,7 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
                 rows.append(f"{name},{fault.pattern},{fault.severity:g},false,{fault.onset:g}")
                 written.append({"file": name, "source": Path(path).name, "trip": trip.index,
                                 "pattern": fault.pattern, "severity": fault.severity,
-                                "raster": raster,
+                                "raster": rec.raster,
                                 "quantum": faulted.metadata["injected"]["quantum"]})
                 _log.info("wrote %s", out / name)
     write_text(out / "labels.csv", "\n".join(rows) + "\n")
@@ -115,8 +102,7 @@ def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorC
     from o2diag.prep.inject import inject_fault
     from o2diag.prep.trips import load_trips, trip_name
 
-    raster = _log_raster(path, channel_map)
-    parts = load_trips(path, channel_map, (raster,), trips)
+    parts = load_trips(path, channel_map, (), trips, native="lambda_sensor")  # its own step
     file = Path(path).name
     out = []
     for trip, (rec,) in parts:

@@ -375,18 +375,16 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
 
     raster = float(metadata.get("raster", 0.1))
     file = Path(path).name
-    parts = load_trips(path, channel_map, (raster, config.event_raster), trips)
     output = str(metadata.get("output", "lambda_sensor"))
-    step = log_step(parts[0][1][1], output) if parts else config.event_raster
-    own: dict[int, Recording] = {}
-    if parts and config.answer_timing == "least_squares" and _coarse(step, config):
-        # a coarse log: read once more on its own step, so that each answer is fitted on the
-        # samples as logged
-        own = {trip.index: rec for trip, (rec,) in
-               load_trips(path, channel_map, (round(step, 4),), trips)}
+    # with the log on its own step too: a coarse log's answers are fitted on its samples
+    least = config.answer_timing == "least_squares"
+    parts = load_trips(path, channel_map, (raster, config.event_raster), trips,
+                       native=output if least else None)
     out = []
-    for trip, (coarse, fine) in parts:
+    for trip, recs in parts:
+        coarse, fine = recs[0], recs[1]
         coarse.metadata["file"] = file
+        own = recs[2] if least and _coarse(recs[2].raster, config) else None
         out.append(analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
-                                metadata, config, iumpr, own.get(trip.index)))
+                                metadata, config, iumpr, own))
     return out

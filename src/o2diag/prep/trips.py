@@ -229,7 +229,8 @@ def fuel_cut_events(recording: Recording) -> list[dict[str, Any]]:
 
 
 def load_trips(path: Any, channel_map: Any = None, rasters: tuple[float | None, ...] = (None,),
-               rule: TripRule | None = None) -> list[tuple[Trip, list[Recording]]]:
+               rule: TripRule | None = None, native: str | None = None
+               ) -> list[tuple[Trip, list[Recording]]]:
     """Read a measurement once, onto each raster, and cut it into its trips.
 
     Each trip's recordings carry ``trip`` (index, start, stop, piece) in their metadata, and
@@ -245,6 +246,9 @@ def load_trips(path: Any, channel_map: Any = None, rasters: tuple[float | None, 
         Target rasters [s] (None: the map's, else 0.1 s); the trips are found on the first.
     rule : TripRule, optional
         Default the map's (``trip_pause``, ``trip_length``), else :class:`TripRule`'s.
+    native : str, optional
+        Also (last) the recording on this channel's own logging step
+        (:func:`o2diag.io.load_measurements`).
 
     Raises
     ------
@@ -257,7 +261,8 @@ def load_trips(path: Any, channel_map: Any = None, rasters: tuple[float | None, 
 
     cmap = as_channel_map(channel_map)
     rule = rule or TripRule.from_map(cmap)
-    recs = [derive_from_map(r, cmap) for r in load_measurements(path, rasters, cmap)]
+    recs = [derive_from_map(r, cmap) for r in load_measurements(path, rasters, cmap,
+                                                                native=native)]
     trips = split_trips(recs[0], rule)
     if not trips:
         raise ParameterError(f"{path}: no trip: the engine never runs for "
