@@ -184,3 +184,25 @@ def test_mdf_decoding_is_isolated_from_crashes(tmp_path):
     with pytest.raises(FileFormatError, match="decoder crashed on this file"):
         decode_isolated(_segfault, tmp_path / "bad.mf4")
     assert decode_isolated(_hostile_ok, tmp_path / "x.mf4") == {"path": str(tmp_path / "x.mf4")}
+
+
+def test_one_read_gives_the_lambda_channels_own_step(tmp_path):
+    from o2diag.io import load_measurements
+    from o2diag.io.channelmap import channel_map_from_dict
+
+    # λ logged every 80 ms, engine speed every 20 ms, in one CSV with blank cells between
+    lines = ["time,rpm,lam"]
+    for i in range(500):
+        lam = f"{1 + 0.01 * np.sin(i / 9):.4f}" if i % 4 == 0 else ""
+        lines.append(f"{0.02 * i:.2f},{1500 + i},{lam}")
+    path = tmp_path / "mixed.csv"
+    path.write_text("\n".join(lines) + "\n")
+    cmap = channel_map_from_dict({"channels": {"engine_speed": "rpm", "lambda_sensor": "lam"}})
+    model, fine, own = load_measurements(path, (0.1, 0.02), cmap, native="lambda_sensor")
+    assert (model.raster, fine.raster, own.raster) == (0.1, 0.02, 0.08)
+    # on its own step the λ samples are the logged ones
+    assert own["lambda_sensor"][:5] == pytest.approx([1 + 0.01 * np.sin(4 * k / 9)
+                                                      for k in range(5)], abs=1e-4)
+    # an o2diag file is its own step
+    written = write_recording(own, tmp_path / "own.mf4")
+    assert load_measurements(written, (0.02,), native="lambda_sensor")[1].raster == 0.08
