@@ -48,15 +48,6 @@ def _calibration_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
     return healthy, injected
 
 
-def _evaluation_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
-                     config: Any) -> tuple[Any, Any]:
-    from o2diag.jobs import simulate_spec
-    from o2diag.monitor.analysis import analyse_recording
-
-    rec, label = simulate_spec(spec)
-    return analyse_recording(spec["name"], rec, model, meta, config), label
-
-
 def _answers(analysis: Any) -> dict[str, int]:
     out = {"rich_to_lean": 0, "lean_to_rich": 0}
     for t in analysis.transitions:
@@ -83,7 +74,7 @@ def main() -> None:
     from o2diag.conventions import DELAY_PATTERNS
     from o2diag.io import write_recording
     from o2diag.jobs import simulated_specs, train_model
-    from o2diag.jobs.fleet import varied_car
+    from o2diag.jobs.fleet import analyse_spec, varied_car
     from o2diag.monitor import MonitorConfig
     from o2diag.monitor.calibration import calibrate
     from o2diag.monitor.diagnose import diagnose
@@ -122,7 +113,7 @@ def main() -> None:
             specs = simulated_specs(args.healthy, args.seed + 200 + c, n_aged=args.aged,
                                     per_pattern=1, non_sensor=0,
                                     severities={"delay": DELAYS, "slow": FACTORS}, car=car)
-            for analysis, label in map_tasks(_evaluation_task, specs, (model, meta, config),
+            for analysis, label in map_tasks(analyse_spec, specs, (model, meta, config),
                                              args.workers):
                 d = diagnose(analysis, cal)
                 rows.append({"car": c, "fault": label.fault, "severity": label.severity,

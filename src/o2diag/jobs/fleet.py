@@ -25,8 +25,8 @@ from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.diagnose import diagnose
 from o2diag.monitor.evaluate import NON_SENSOR, TripLabel
 
-__all__ = ["TRIP_MIX", "calibrate_fleet", "evaluate_fleet", "evaluate_simulated", "log_like_ecu",
-           "simulate_spec", "simulated_specs", "varied_car"]
+__all__ = ["TRIP_MIX", "analyse_spec", "calibrate_fleet", "evaluate_fleet", "evaluate_simulated",
+           "log_like_ecu", "simulate_spec", "simulated_specs", "varied_car"]
 
 #: Trip types of a simulated fleet, in turn.
 TRIP_MIX = ("wltc", "urban", "mixed", "highway", "idle_heavy", "nedc", "mixed")
@@ -85,7 +85,6 @@ def log_like_ecu(recording: Any, logger: dict[str, Any], random_state: int = 0) 
     random_state : int
         Seed of the jitter.
     """
-    from o2diag.io import resample_recording
     from o2diag.recording import Recording, Segment
 
     step = float(logger.get("raster", recording.raster))
@@ -120,8 +119,7 @@ def log_like_ecu(recording: Any, logger: dict[str, Any], random_state: int = 0) 
             data["fuel_cut"] = shown
         segments.append(Segment(t, data))
     meta = {**recording.metadata, "logger_model": dict(logger)}
-    out = Recording(segments, recording.units, meta, step, recording.origin)
-    return resample_recording(out, step)
+    return Recording(segments, recording.units, meta, step, recording.origin)
 
 
 def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = None,
@@ -239,8 +237,21 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
     return rec, label
 
 
-def _simulated_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
-                    config: MonitorConfig) -> tuple[TripAnalysis, TripLabel]:
+def analyse_spec(spec: dict[str, Any], model: Any, meta: dict[str, Any],
+                 config: MonitorConfig) -> tuple[TripAnalysis, TripLabel]:
+    """Simulate one :func:`simulated_specs` entry and analyse it (a task of the fleet jobs).
+
+    Parameters
+    ----------
+    spec : dict
+        The entry.
+    model : NARX
+        The healthy-sensor model.
+    meta : dict
+        Its metadata.
+    config : MonitorConfig
+        The monitor's configuration.
+    """
     rec, label = simulate_spec(spec)
     return analyse_recording(spec["name"], rec, model, meta, config), label
 
@@ -297,7 +308,7 @@ def evaluate_fleet(model: Any, meta: dict[str, Any], cal: Calibration,
     progress : callable, optional
         Wraps the iteration over finished trips.
     """
-    done = map_tasks(_simulated_task, list(specs), (model, meta, cal.config), workers,
+    done = map_tasks(analyse_spec, list(specs), (model, meta, cal.config), workers,
                      scheduler, progress)
     analyses = [a for a, _ in done]
     labels = [lab for _, lab in done]
@@ -330,7 +341,7 @@ def calibrate_fleet(model: Any, meta: dict[str, Any], healthy: Sequence[dict[str
         Wraps the iteration over finished trips.
     """
     config = config or MonitorConfig()
-    done = map_tasks(_simulated_task, list(healthy), (model, meta, config), workers,
+    done = map_tasks(analyse_spec, list(healthy), (model, meta, config), workers,
                      scheduler, progress)
     if any(lab.fault for _, lab in done):
         raise ParameterError("calibration trips must have a healthy sensor")

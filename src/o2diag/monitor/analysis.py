@@ -21,12 +21,12 @@ from o2diag.monitor.estimation import stretch_estimates
 from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
 from o2diag.monitor.reference import ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace, generate_residuals
-from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions
+from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions, log_step
 from o2diag.monitor.windows import ResidualWindow, event_windows, lambda_steps, steady_windows
 from o2diag.prep.trips import TripRule
 from o2diag.recording import Recording
 
-__all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip", "log_step"]
+__all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip"]
 
 
 @dataclass
@@ -213,23 +213,6 @@ def _implausible(recording: Recording, transitions: list[Transition],
         return (f"{output} does not answer fuel cut-offs: no rise at any of {len(entries)} "
                 "cut-off entries")
     return None
-
-
-def log_step(recording: Recording, channel: str = "lambda_sensor") -> float:
-    """The λ channel's own logging step: the reader's time checks, else the raster the
-    recording was resampled from, else its raster. [s]
-
-    Parameters
-    ----------
-    recording : Recording
-        As read or resampled.
-    channel : str
-        The λ channel.
-    """
-    checks = (recording.metadata.get("time_checks") or {}).get("channels") or {}
-    step = (checks.get(channel) or {}).get("median_step") \
-        or recording.metadata.get("source_raster") or recording.raster
-    return float(step)
 
 
 def _coarse(step: float, config: MonitorConfig) -> bool:

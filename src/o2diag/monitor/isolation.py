@@ -30,6 +30,43 @@ from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 __all__ = ["estimates", "isolate", "model_form", "pattern_of_directions"]
 
 
+def _scores(med: Mapping[str, tuple[float, float]], config: MonitorConfig,
+            detect: Mapping[str, float]) -> tuple[dict[str, float], dict[str, float]]:
+    """Severity scores per direction, 1 at the must-detect severity: of the delay, and of the
+    slowness, where a must-detect sensor reads ``detect[d]`` in f (1 + (k − 1)·τ_nom/τ_ref)."""
+    delay_score = {d: e / config.must_detect_delay for d, (e, _) in med.items()
+                   if np.isfinite(e)}
+    slow_score = {d: (f - 1.0) / (detect.get(d, config.must_detect_factor) - 1.0)
+                  for d, (_, f) in med.items() if np.isfinite(f)}
+    return delay_score, slow_score
+
+
+def _named(affected: Sequence[str], delay_score: Mapping[str, float],
+           slow_score: Mapping[str, float]) -> str:
+    """The pattern of the affected directions, delay or slow by the larger score."""
+    delay = max(delay_score[d] for d in affected)
+    slow = max(slow_score[d] for d in affected)
+    where = "symmetric" if len(affected) == 2 else affected[0]
+    return f"{where}_{'delay' if delay >= slow else 'slow'}"
+
+
+def _medians(windows: Sequence[TransitionWindow]) -> dict[str, tuple[float, float]]:
+    """Per direction, the median (e, f) of the answers (NaN where there are none)."""
+    out = {}
+    for d in DIRECTIONS:
+        v = np.array([[w.extra_delay, w.tau_factor] for w in windows
+                      if w.direction == d]).reshape(-1, 2)
+        out[d] = (tuple(np.median(v, axis=0)) if v.size else (float("nan"), float("nan")))
+    return out
+
+
+def _detect_levels(windows: Sequence[TransitionWindow], config: MonitorConfig
+                   ) -> dict[str, float]:
+    """Per direction, f of a must-detect sensor on these answers (above the must-pass)."""
+    return {d: max(detect_factor(windows, d, config.must_detect_factor),
+                   config.must_pass_factor + 0.1) for d in DIRECTIONS}
+
+
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any],
              config: MonitorConfig, detect: Mapping[str, float] | None = None) -> str | None:
     crossed = [d for d, (e, f) in med.items()
@@ -37,13 +74,7 @@ def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, An
                                       or f >= thresholds[d]["tau_factor"])]
     if not crossed:
         return None
-    # severity scores: 1 at the must-detect severity, per statistic
-    delay_score = {d: e / config.must_detect_delay for d, (e, _) in med.items()
-                   if np.isfinite(e)}
-    # f of a must-detect sensor on these answers (1 + (k − 1)·τ_nom/τ_ref)
-    detect = detect or {}
-    slow_score = {d: (f - 1.0) / (detect.get(d, config.must_detect_factor) - 1.0)
-                  for d, (_, f) in med.items() if np.isfinite(f)}
+    delay_score, slow_score = _scores(med, config, detect or {})
     score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
     floor = max(config.must_pass_delay / config.must_detect_delay,
                 (config.must_pass_factor - 1.0) / (config.must_detect_factor - 1.0))
@@ -52,11 +83,7 @@ def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, An
     # direction's severity and more than a sensor in specification could
     affected = [d for d in score if d in crossed
                 or (score[d] >= 0.5 * strongest and score[d] > floor)]
-    delay = max(delay_score[d] for d in affected)
-    slow = max(slow_score[d] for d in affected)
-    kind = "delay" if delay >= slow else "slow"
-    where = "symmetric" if len(affected) == 2 else affected[0]
-    return f"{where}_{kind}"
+    return _named(affected, delay_score, slow_score)
 
 
 def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
@@ -100,9 +127,8 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
     by_dir = {d: np.array([[w.extra_delay, w.tau_factor] for w in windows
                            if w.direction == d]).reshape(-1, 2) for d in DIRECTIONS}
     nan2 = (float("nan"), float("nan"))
-    med = {d: (tuple(np.median(v, axis=0)) if v.size else nan2) for d, v in by_dir.items()}
-    detect = {d: max(detect_factor(windows, d, config.must_detect_factor),
-                     config.must_pass_factor + 0.1) for d in DIRECTIONS}
+    med = _medians(windows)
+    detect = _detect_levels(windows, config)
     pattern = _pattern(med, thresholds, config, detect)
     if pattern is None:
         return None, None
@@ -136,23 +162,12 @@ def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Seque
     config : MonitorConfig
         Must-detect severities.
     """
-    mine = [d for d in DIRECTIONS if d in directions]
+    med = _medians(windows)
+    mine = [d for d in DIRECTIONS if d in directions and np.isfinite(med[d][0])]
     if not mine:
         return None
-    delay, slow = -np.inf, -np.inf
-    for d in mine:
-        v = np.array([[w.extra_delay, w.tau_factor] for w in windows if w.direction == d])
-        if v.size == 0:
-            continue
-        e, f = np.median(v, axis=0)
-        detect = max(detect_factor(windows, d, config.must_detect_factor),
-                     config.must_pass_factor + 0.1)
-        delay = max(delay, float(e) / config.must_detect_delay)
-        slow = max(slow, (float(f) - 1.0) / (detect - 1.0))
-    if not (np.isfinite(delay) or np.isfinite(slow)):
-        return None
-    where = "symmetric" if len(mine) == 2 else mine[0]
-    return f"{where}_{'delay' if delay >= slow else 'slow'}"
+    delay_score, slow_score = _scores(med, config, _detect_levels(windows, config))
+    return _named(mine, delay_score, slow_score)
 
 
 def model_form(estimates: Sequence[Any], directions: Sequence[str]) -> str | None:

@@ -173,9 +173,9 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
     floor_delay = 0.5 * (config.must_pass_delay + config.must_detect_delay)
     # the grey zone's middle in f, where a must-detect sensor reads (k − 1)·τ_nom/τ_ref
     every = [w for ws in per_trip for w in ws]
+    detect_f = {d: detect_factor(every, d, config.must_detect_factor) for d in DIRECTIONS}
     floor_factors = {d: float(np.sqrt(config.must_pass_factor
-                                      * max(config.must_pass_factor,
-                                            detect_factor(every, d, config.must_detect_factor))))
+                                      * max(config.must_pass_factor, detect_f[d])))
                      for d in DIRECTIONS}
     floor_factor = max(floor_factors.values())
     parts = _injected_levels(faulty, faulty_patterns)
@@ -195,7 +195,7 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
             # never above what the specification's must-detect sensor reads (see
             # sequential_thresholds)
             level = min(level, config.must_detect_delay if key == "extra_delay_s"
-                        else detect_factor(every, d, config.must_detect_factor))
+                        else detect_f[d])
             if level > value:
                 return 0.5 * (value + level), "between healthy and injected"
             return value, "data (injected parts do not separate)"
@@ -243,9 +243,7 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
             "noise_scale": {d: {"extra_delay_s": te.scale, "tau_factor": tf.scale}
                             for d, (te, tf) in tails.items()},
             "healthy_trips": spread, "injected_levels": parts,
-            "must_detect_tau_factor": {d: detect_factor(every, d, config.must_detect_factor)
-                                       for d in DIRECTIONS},
-            "notes": notes}
+            "must_detect_tau_factor": detect_f, "notes": notes}
 
 
 def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
@@ -383,13 +381,12 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     notes = []
     # floors: half the estimator's grid step
     every = [w for ws in per_trip for w in ws]
+    detect_f = {d: detect_factor(every, d, config.must_detect_factor) for d in DIRECTIONS}
     for d in DIRECTIONS:
         tests[d], values[d], iso[d] = {}, {}, {}
         # f of a must-detect sensor: (k − 1)·τ_nom / τ_ref above the healthy answer's
         specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay, 0.01),
-                 "tau_factor": (config.must_pass_factor - 1.0,
-                                detect_factor(every, d, config.must_detect_factor) - 1.0,
-                                0.05)}
+                 "tau_factor": (config.must_pass_factor - 1.0, detect_f[d] - 1.0, 0.05)}
         for key, (passing, detect, floor) in specs.items():
             if detect <= 1.2 * passing:
                 notes.append(f"{d.replace('_', '-')} {key}: a must-detect sensor reads "
@@ -443,6 +440,4 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     return {"rule": rule, "values": values, "isolation_values": iso, "sequential": tests,
             "looks": looks, "false_alarm_target": config.false_alarm,
             "miss_probability": config.miss_probability, "injected_levels": levels,
-            "must_detect_tau_factor": {d: detect_factor(every, d, config.must_detect_factor)
-                                       for d in DIRECTIONS},
-            "notes": notes}
+            "must_detect_tau_factor": detect_f, "notes": notes}

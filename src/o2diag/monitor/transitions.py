@@ -42,7 +42,7 @@ from o2diag.recording import Recording
 FloatArray = NDArray[np.float64]
 
 __all__ = ["LEAN_TO_RICH", "RICH_TO_LEAN", "Transition", "find_transitions", "fit_answer",
-           "logger_kernel"]
+           "log_step", "logger_kernel"]
 
 #: λ rising (fuel cut-off entry): the direction a ``rich_to_lean_*`` fault acts on.
 RICH_TO_LEAN = "rich_to_lean"
@@ -272,6 +272,23 @@ def _refresh_frames(lam: FloatArray, raster: float, step: float) -> int:
     return max(1, min(4, round(1.0 / max(1.0 - flat, 0.25))))
 
 
+def log_step(recording: Recording, channel: str = "lambda_sensor") -> float:
+    """The λ channel's own logging step: the reader's time checks, else the raster the
+    recording was resampled from, else its raster. [s]
+
+    Parameters
+    ----------
+    recording : Recording
+        As read or resampled.
+    channel : str
+        The λ channel.
+    """
+    checks = (recording.metadata.get("time_checks") or {}).get("channels") or {}
+    step = (checks.get(channel) or {}).get("median_step") \
+        or recording.metadata.get("source_raster") or recording.raster
+    return float(step)
+
+
 def find_transitions(recording: Recording, window: float = 5.0, min_cut: float = 1.5,
                      settle: float = 2.0, levels: tuple[float, float] = (0.2, 0.8),
                      min_span: float = 0.25, lambda_channel: str = "lambda_sensor",
@@ -311,9 +328,7 @@ def find_transitions(recording: Recording, window: float = 5.0, min_cut: float =
 
     if timing not in ("least_squares", "crossings"):
         raise ValueError(f"timing {timing!r}: expected 'least_squares' or 'crossings'")
-    checks = (recording.metadata.get("time_checks") or {}).get("channels") or {}
-    step = float((checks.get(lambda_channel) or {}).get("median_step")
-                 or recording.metadata.get("source_raster") or recording.raster)
+    step = log_step(recording, lambda_channel)
     raster = float(recording.raster)
     out: list[Transition] = []
     for seg in recording.segments:
