@@ -455,8 +455,9 @@ def test_trip_record_round_trip_is_exact_and_decides_the_same(small_model, calib
         if f.name == "trace":
             for name in ("time", "segment", "measured", "predicted", "residual", "in_range"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-        elif f.name in ("transitions", "model_estimates"):  # NaN: compare as written
-            assert [repr(t) for t in a] == [repr(t) for t in b]
+        elif f.name in ("transitions", "model_estimates", "joint_estimates"):
+            assert [repr(t) for t in a] == [repr(t) for t in b]  # NaN: compare as written
+            assert f.name == "transitions" or a  # the delay gives stretches to estimate
         else:
             assert a == b, f.name
     assert diagnose(back, calibrated) == diagnose(analysis, calibrated)
@@ -549,18 +550,24 @@ def healthy_reading():
     return np.minimum(rec["lambda_sensor"], 1.6)
 
 
+@pytest.mark.parametrize("jointly", [False, True])
 @pytest.mark.parametrize(("pattern", "severity"), [
     ("lean_to_rich_delay", 0.3), ("rich_to_lean_delay", 0.4), ("symmetric_delay", 0.2),
     ("symmetric_slow", 3.0), ("rich_to_lean_slow", 4.0), ("lean_to_rich_slow", 2.5)])
-def test_fault_parameters_recovered_through_the_model(healthy_reading, pattern, severity):
-    from o2diag.monitor.estimation import estimate_fault_parameters
+def test_fault_parameters_recovered_through_the_model(healthy_reading, pattern, severity,
+                                                      jointly):
+    from o2diag.monitor.estimation import (
+        estimate_fault_parameters,
+        estimate_fault_parameters_jointly,
+    )
     from o2diag.prep.inject import faulted_phi
 
     hat = healthy_reading
     t = 0.1 * np.arange(hat.size)
     noise = 0.003 * np.random.default_rng(1).standard_normal(hat.size)
     measured = 1 / faulted_phi(1 / hat, t, 0.1, pattern, severity) + noise
-    est = estimate_fault_parameters(measured, hat, 0.1)
+    estimate = estimate_fault_parameters_jointly if jointly else estimate_fault_parameters
+    est = estimate(measured, hat, 0.1)
     hit = ("rich_to_lean", "lean_to_rich") if pattern.startswith("symmetric") else (
         pattern.rsplit("_", 1)[0],)
     for d, e in est.items():
@@ -576,12 +583,64 @@ def test_fault_parameters_recovered_through_the_model(healthy_reading, pattern, 
             assert e["extra_delay_s"] <= 0.02 and e["tau_factor"] <= 1.3
 
 
-def test_a_healthy_reading_estimates_healthy(healthy_reading):
-    from o2diag.monitor.estimation import estimate_fault_parameters
+@pytest.mark.parametrize(("form", "severities"), [("delay", (0.4, 0.1)), ("delay", (0.0, 0.3)),
+                                                   ("slow", (1.5, 3.0)), ("slow", (4.0, 1.0))])
+def test_joint_fit_recovers_a_fault_of_each_direction(healthy_reading, form, severities):
+    from o2diag.monitor.estimation import estimate_fault_parameters_jointly
+    from o2diag.prep.inject import faulted_phi
 
+    hat = healthy_reading
+    t = 0.1 * np.arange(hat.size)
+    phi = 1 / hat
+    for d, severity in zip(("rich_to_lean", "lean_to_rich"), severities, strict=True):
+        phi = faulted_phi(phi, t, 0.1, f"{d}_{form}", severity)
+    noise = 0.003 * np.random.default_rng(3).standard_normal(hat.size)
+    est = estimate_fault_parameters_jointly(1 / phi + noise, hat, 0.1)
+    key = "extra_delay_s" if form == "delay" else "tau_factor"
+    for (d, e), severity in zip(est.items(), severities, strict=True):
+        if form == "delay":
+            assert e[key] == pytest.approx(severity, abs=0.021), d
+        elif severity == 1.0:  # the healthy direction, as a single direction's fit reads it
+            assert e[key] <= 1.3, d
+        else:
+            assert e[key] == pytest.approx(severity, rel=0.1), d
+        assert e["loss_delay" if form == "delay" else "loss_slow"] <= e["loss_healthy"]
+
+
+def test_joint_fit_names_the_late_direction_in_closed_loop(small_model):
+    """In closed loop a one-direction delay raises the other direction's own fit too (the
+    model's inputs carry the controller's answer to the late reading); fitted together, the
+    other direction reads healthy."""
+    from o2diag.sim import Fault, simulate
+    from o2diag.sim.params import EcuParams
+
+    model, meta = small_model
+    for late, other in (("lean_to_rich", "rich_to_lean"), ("rich_to_lean", "lean_to_rich")):
+        rec = simulate("wltc", fault=Fault(f"{late}_delay", 0.3),
+                       ecu=EcuParams().without_fuel_cut(), raster=0.02, random_state=3)
+        trip = analyse_recording("late", rec, model, meta, MonitorConfig())
+
+        def median(estimates, d):
+            return float(np.median([e.extra_delay for e in estimates if e.direction == d]))
+
+        alone, joint = trip.model_estimates, trip.joint_estimates
+        assert len(joint) == len(alone) >= 20
+        assert median(joint, late) >= 0.2 and median(alone, late) >= 0.2
+        assert median(joint, other) <= 0.04
+        assert median(alone, other) >= median(joint, other) + 0.08
+
+
+@pytest.mark.parametrize("jointly", [False, True])
+def test_a_healthy_reading_estimates_healthy(healthy_reading, jointly):
+    from o2diag.monitor.estimation import (
+        estimate_fault_parameters,
+        estimate_fault_parameters_jointly,
+    )
+
+    estimate = estimate_fault_parameters_jointly if jointly else estimate_fault_parameters
     noisy = healthy_reading + 0.003 * np.random.default_rng(2).standard_normal(
         healthy_reading.size)
-    for e in estimate_fault_parameters(noisy, healthy_reading, 0.1).values():
+    for e in estimate(noisy, healthy_reading, 0.1).values():
         assert e["extra_delay_s"] <= 0.02 and e["tau_factor"] <= 1.3
-    short = estimate_fault_parameters(noisy[:20], healthy_reading[:20], 0.1)
+    short = estimate(noisy[:20], healthy_reading[:20], 0.1)
     assert all(np.isnan(e["extra_delay_s"]) for e in short.values())

@@ -3,6 +3,8 @@ combined one on analyses whose statistics are known, thresholds placed by inject
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.stats import norm
@@ -24,11 +26,8 @@ def _trace() -> ResidualTrace:
     return ResidualTrace(t, z.astype(np.int64), z + 1, z + 1, z, np.ones(t.size, bool))
 
 
-def _trip(name: str, delays: dict[str, list[float]], factors: dict[str, list[float]] | None
-          = None, speed: float = 1500.0, injected: str | None = None,
-          form: str | None = None) -> TripAnalysis:
-    """A trip without fuel cut-offs whose model-based stretches read the given ΔT̂ and k̂;
-    ``form`` (delay or slow) is the fit that leaves the smaller error."""
+def _estimates(delays: dict[str, list[float]], factors: dict[str, list[float]] | None,
+               speed: float, form: str | None) -> list[ModelEstimate]:
     loss = {None: (1e-4, 1e-4), "delay": (0.5e-4, 0.8e-4), "slow": (0.8e-4, 0.5e-4)}[form]
     est = []
     for d in DIRS:
@@ -36,10 +35,22 @@ def _trip(name: str, delays: dict[str, list[float]], factors: dict[str, list[flo
             k = (factors or {}).get(d, [1.0] * len(delays[d]))[i]
             est.append(ModelEstimate(i, d, 120.0 * i, 120.0 * (i + 1), e, k, 0.01, 0.1, 500,
                                      1e-4, *loss, speed))
+    return est
+
+
+def _trip(name: str, delays: dict[str, list[float]], factors: dict[str, list[float]] | None
+          = None, speed: float = 1500.0, injected: str | None = None,
+          form: str | None = None, joint: dict[str, list[float]] | None = None
+          ) -> TripAnalysis:
+    """A trip without fuel cut-offs whose model-based stretches read the given ΔT̂ and k̂;
+    ``form`` (delay or slow) is the fit that leaves the smaller error; ``joint``: the ΔT̂ of
+    both directions fitted together (default the same as each alone)."""
     return TripAnalysis(name=name, duration=1200.0, transitions=[], trace=_trace(),
                         steady=[], events=[], implausible=None, mixture_bias=None,
                         iumpr={"denominator": True}, fuel_cut_source=None,
-                        model_estimates=est, injected=injected)
+                        model_estimates=_estimates(delays, factors, speed, form),
+                        injected=injected,
+                        joint_estimates=_estimates(joint or delays, factors, speed, form))
 
 
 def _healthy(n: int, seed: int = 0, stretches: int = 8) -> list[TripAnalysis]:
@@ -136,6 +147,34 @@ def test_combined_rule_takes_the_model_where_no_cut_off_decides():
                      {"rich_to_lean": [1.0] * 6,
                       "lean_to_rich": [3.2, 3.0, 2.9, 3.1, 3.3, 3.0]}, form="delay")
     assert diagnose(as_delay, cal, "combined")["pattern"] == "lean_to_rich_delay"
+
+
+def test_the_joint_fit_names_the_late_direction():
+    """Each direction's own fit sees a one-direction delay in both (closed loop); the joint
+    fit, calibrated on the same healthy trips, names the direction that is late."""
+    healthy = _healthy(12)
+    cal = calibrate(healthy, MonitorConfig())
+    rule = cal.rules["model"]
+    assert isinstance(rule, ModelRule) and rule.joint_isolation_values() is not None
+    alone = {"rich_to_lean": [0.2, 0.21, 0.19, 0.2, 0.22, 0.2],
+             "lean_to_rich": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28]}
+    joint = {"rich_to_lean": [0.01, 0.0, 0.02, -0.01, 0.0, 0.01],
+             "lean_to_rich": [0.3, 0.28, 0.29, 0.31, 0.3, 0.27]}
+    late = _trip("late", alone, form="delay", joint=joint)
+    d = diagnose(late, cal)
+    assert d["verdict"] == "fault" and d["pattern"] == "lean_to_rich_delay"
+    # each direction's own fit alone would have called it symmetric
+    both = _trip("both", alone, form="delay")
+    assert diagnose(both, cal)["pattern"] == "symmetric_delay"
+    # the model file keeps the joint reference and limits
+    back = Calibration.from_dict(cal.to_dict())
+    assert diagnose(late, back) == d
+    # a calibration without joint estimates (trips analysed before them) names as before
+    old = [replace(a, joint_estimates=[]) for a in healthy]
+    plain = calibrate(old, MonitorConfig())
+    assert plain.rules["model"].joint_isolation_values() is None
+    assert any("fitted together" in n for n in plain.thresholds["model"]["notes"])
+    assert diagnose(late, plain)["pattern"] == "symmetric_delay"
 
 
 def _windows(values: dict[str, list[float]], key: str = "e") -> list[AnswerWindow]:

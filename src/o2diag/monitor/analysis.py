@@ -50,7 +50,10 @@ class TripAnalysis:
     fuel_cut_source : where the cut-off flag came from (``"flag"``, a fuel channel,
         ``"lambda_setpoint"``), None where the log shows no cut-off
     logger : the logger and its version, where the log's header says
-    model_estimates : ΔT̂ and k̂ per stretch and direction through the healthy-sensor model
+    model_estimates : ΔT̂ and k̂ per stretch and direction through the healthy-sensor model,
+        each direction fitted alone (they detect)
+    joint_estimates : the same stretches with both directions fitted together (they name
+        the direction: :func:`~o2diag.monitor.estimation.estimate_fault_parameters_jointly`)
     injected : the fault pattern injected into this copy of a recorded trip
         (:func:`o2diag.prep.inject.inject_fault`), None for a trip as logged
     """
@@ -72,6 +75,7 @@ class TripAnalysis:
     logger: str | None = None
     model_estimates: list[ModelEstimate] = field(default_factory=list)
     injected: str | None = None
+    joint_estimates: list[ModelEstimate] = field(default_factory=list)
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -278,6 +282,8 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         enabled &= np.concatenate([seg.data["sensor_ready"]
                                    for seg in recording.segments]) >= 0.5
     trip = dict(recording.metadata.get("trip") or {})
+    stretches = (trace, recording.raster, config.model_stretch, config.model_min_samples,
+                 config.tau_nominal, config.model_detrend, speed, enabled)
     return TripAnalysis(
         name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
         steady=steady, events=ev_windows,
@@ -287,10 +293,9 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         file=str(recording.metadata.get("file") or name), trip=int(trip.get("index", 1)),
         trip_start=trip.get("start"), trip_stop=trip.get("stop"),
         fuel_cut_source=fuel_cut_source(fine), logger=recording.metadata.get("logger"),
-        model_estimates=stretch_estimates(trace, recording.raster, config.model_stretch,
-                                          config.model_min_samples, config.tau_nominal,
-                                          config.model_detrend, speed, enabled),
-        injected=(recording.metadata.get("injected") or {}).get("pattern"))
+        model_estimates=stretch_estimates(*stretches),
+        injected=(recording.metadata.get("injected") or {}).get("pattern"),
+        joint_estimates=stretch_estimates(*stretches, jointly=True))
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,

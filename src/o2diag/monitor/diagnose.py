@@ -10,7 +10,7 @@ import numpy as np
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
 from o2diag.monitor.isolation import estimates, isolate, model_form, pattern_of_directions
-from o2diag.monitor.rules import Decision
+from o2diag.monitor.rules import Decision, ModelRule
 
 __all__ = ["VERDICTS", "diagnose"]
 
@@ -56,16 +56,22 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         verdict, reason = "implausible", analysis.implausible
     elif faults:
         verdict = "fault"
-        if iso is not None:
+        model_only = all(dd.source == "model" for dd in faults.values())
+        joint = _joint_isolation(calibration, analysis, list(faults)) if model_only else None
+        if joint is not None:
+            pattern, confidence = joint
+        elif iso is not None:
             pattern, confidence = isolate(windows, iso, config)
             if pattern is None:  # decided on an earlier look: name it by what faulted
                 pattern = pattern_of_directions(windows, list(faults), config)
-        if pattern is not None and all(dd.source == "model" for dd in faults.values()):
+        if pattern is not None and model_only:
             # the model-based estimates name the form by which of the two fits explains the
             # reading better, not by the sizes of ΔT̂ and k̂
-            form = model_form(analysis.model_estimates, list(faults))
+            where = pattern.rsplit("_", 1)[0]
+            form = model_form(analysis.model_estimates,
+                              list(DIRECTIONS) if where == "symmetric" else [where])
             if form is not None:
-                pattern = f"{pattern.rsplit('_', 1)[0]}_{form}"
+                pattern = f"{where}_{form}"
         m, n = config.maturation_failing, config.maturation_last
         parts = []
         for d, dd in faults.items():
@@ -176,7 +182,7 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                         "evaluated": len(cut_answers),
                         "fuel_cut_source": analysis.fuel_cut_source},
         "model_estimates": _model_summary(analysis, calibration.rules["model"].calibrated,
-                                          model_answers),
+                                          model_answers, _joint_answers(calibration, analysis)),
     }
 
 
@@ -204,13 +210,39 @@ def _isolation_inputs(calibration: Calibration, decision: Decision,
     return windows, (iso or None)
 
 
-def _model_summary(analysis: TripAnalysis, calibrated: bool, answers: list[Any]
-                   ) -> dict[str, Any]:
+def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, faulted: list[str]
+                     ) -> tuple[str | None, float | None] | None:
+    """The pattern (and its confidence) from the stretches fitted in both directions
+    together, against their own healthy limits; None where the calibration has none. A
+    fault in one direction shifts the other's own fit too, in closed loop: the joint fit
+    tells which direction is late."""
+    rule = calibration.rules["model"]
+    if not isinstance(rule, ModelRule):
+        return None
+    limits = rule.joint_isolation_values()
+    windows = _joint_answers(calibration, analysis)
+    if limits is None or not windows:
+        return None
+    pattern, confidence = isolate(windows, limits, calibration.config)
+    if pattern is None:
+        pattern = pattern_of_directions(windows, faulted, calibration.config)
+    return pattern, confidence
+
+
+def _joint_answers(calibration: Calibration, analysis: TripAnalysis) -> list[Any]:
+    rule = calibration.rules["model"]
+    return rule.joint_answers(analysis) if isinstance(rule, ModelRule) else []
+
+
+def _model_summary(analysis: TripAnalysis, calibrated: bool, answers: list[Any],
+                   joint: list[Any]) -> dict[str, Any]:
     """Per direction, the trip's model-based ΔT̂ and k̂ against the healthy bias (medians of
-    its stretches) and the stretches they came from."""
+    its stretches), the stretches they came from, and the same with both directions fitted
+    together (``joint``: what names the directions)."""
     est = estimates(answers)
     stretches = {d: [[e.start, e.stop] for e in analysis.model_estimates if e.direction == d]
                  for d in DIRECTIONS}
     return {"calibrated": calibrated, "stretches": len({e.index for e in
                                                         analysis.model_estimates}),
-            "directions": {d: {**est[d], "spans_s": stretches[d]} for d in DIRECTIONS}}
+            "directions": {d: {**est[d], "spans_s": stretches[d]} for d in DIRECTIONS},
+            "joint": estimates(joint) if joint else None}

@@ -7,13 +7,21 @@ or an extra lag on φ = 1/λ, in that direction only) match the measured λ best
 squares over the informative samples: where λ̂ moves in that direction (cut-off edges,
 tip-ins and tip-outs, set-point steps, the limit cycle) and the moments after.
 
-A pure function of (λ, λ̂, mask): no model, no file, no threshold. Each estimate carries its
+Each direction fitted alone (:func:`estimate_fault_parameters`) detects: in closed loop a fault
+in one direction shifts the other's fit too, but a healthy stretch reads the same either way.
+Both directions fitted together (:func:`estimate_fault_parameters_jointly`) tell which
+direction is late: the mismatch that one direction's fault leaves is explained by that
+direction's parameter, not shared out; they name the pattern.
+
+Pure functions of (λ, λ̂, mask): no model, no file, no threshold. Each estimate carries its
 uncertainty (from the curvature of the loss profile, with the residual variance of the best
 fit) and the stretches it came from.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,7 +34,7 @@ from o2diag.prep.inject import faulted_phi
 from o2diag.prep.segments import mask_runs
 
 __all__ = ["DELAY_GRID", "FACTOR_GRID", "MOVING_QUANTILE", "estimate_fault_parameters",
-           "informative_samples", "stretch_estimates"]
+           "estimate_fault_parameters_jointly", "informative_samples", "stretch_estimates"]
 
 FloatArray = NDArray[np.float64]
 
@@ -38,6 +46,9 @@ DELAY_GRID: FloatArray = np.round(np.arange(0.0, 1.0001, 0.02), 4).astype(np.flo
 FACTOR_GRID: FloatArray = np.round(np.concatenate([np.arange(1.0, 3.0, 0.1),
                                                    np.arange(3.0, 8.01, 0.25)]),
                                    4).astype(np.float64)
+DIRECTIONS = ("rich_to_lean", "lean_to_rich")
+#: Rounds of the coordinate search of :func:`estimate_fault_parameters_jointly`.
+_JOINT_ROUNDS = 3
 
 
 def informative_samples(predicted: FloatArray, raster: float, direction: str,
@@ -78,16 +89,58 @@ def _without_trend(diff: FloatArray, width: int) -> FloatArray:
     return diff - num / np.maximum(den, 1e-12)
 
 
+def _sse(measured: FloatArray, phi_f: FloatArray, mask: NDArray[np.bool_],
+         trend_width: int) -> float:
+    """Sum of squares of λ less the faulted λ̂ (its slow mismatch removed) on ``mask``."""
+    lam_f = np.where(phi_f > 0, 1.0 / np.where(phi_f > 0, phi_f, 1.0), np.nan)
+    d = _without_trend(measured - lam_f, trend_width)[mask]
+    return float(np.nansum(d * d))
+
+
 def _profile(measured: FloatArray, phi_hat: FloatArray, time: FloatArray, raster: float,
              pattern: str, grid: FloatArray, mask: NDArray[np.bool_],
              tau_nominal: float, trend_width: int = 0) -> FloatArray:
-    sse = np.empty(grid.size)
-    for i, value in enumerate(grid):
-        phi_f = faulted_phi(phi_hat, time, raster, pattern, float(value), tau_nominal)
-        lam_f = np.where(phi_f > 0, 1.0 / np.where(phi_f > 0, phi_f, 1.0), np.nan)
-        d = _without_trend(measured - lam_f, trend_width)[mask]
-        sse[i] = float(np.nansum(d * d))
-    return sse
+    return np.array([_sse(measured, faulted_phi(phi_hat, time, raster, pattern, float(v),
+                                                tau_nominal), mask, trend_width)
+                     for v in grid])
+
+
+def _both(phi_hat: FloatArray, time: FloatArray, raster: float, form: str,
+          values: Sequence[float], tau_nominal: float) -> FloatArray:
+    """φ̂ through a fault of ``form`` in each direction (rich-to-lean, then lean-to-rich)."""
+    out = phi_hat
+    for direction, value in zip(DIRECTIONS, values, strict=True):
+        out = faulted_phi(out, time, raster, f"{direction}_{form}", float(value), tau_nominal)
+    return out
+
+
+def _coordinate_search(measured: FloatArray, phi_hat: FloatArray, time: FloatArray,
+                       raster: float, form: str, grid: FloatArray, mask: NDArray[np.bool_],
+                       tau_nominal: float, trend_width: int
+                       ) -> tuple[list[float], list[FloatArray]]:
+    """The two directions' values of ``form`` that fit best together: from the best
+    symmetric value, each direction's grid searched with the other's held, in turn, until
+    neither moves. Returns the values and each direction's last loss profile."""
+    def loss(values: Sequence[float]) -> float:
+        return _sse(measured, _both(phi_hat, time, raster, form, values, tau_nominal), mask,
+                    trend_width)
+
+    symmetric = np.array([loss((v, v)) for v in grid])
+    x = [float(grid[int(np.argmin(symmetric))])] * 2
+    profiles = [symmetric, symmetric]
+    for _ in range(_JOINT_ROUNDS):
+        before = list(x)
+        for j in (1, 0):
+            trial = list(x)
+            sse = np.empty(grid.size)
+            for i, v in enumerate(grid):
+                trial[j] = float(v)
+                sse[i] = loss(trial)
+            x[j] = float(grid[int(np.argmin(sse))])
+            profiles[j] = sse
+        if x == before:
+            break
+    return x, profiles
 
 
 def _best(grid: FloatArray, sse: FloatArray, n: int) -> tuple[float, float]:
@@ -139,48 +192,132 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
         the ``stretches`` [(start, stop) in s from the first sample] they came from; NaN
         where the direction has fewer than 3 informative samples.
     """
-    lam = np.asarray(measured, dtype=np.float64)
-    hat = np.asarray(predicted, dtype=np.float64)
-    time: FloatArray = raster * np.arange(lam.size, dtype=np.float64)
-    valid = np.isfinite(lam) & np.isfinite(hat) & (hat > 0)
-    if mask is not None:
-        valid &= np.asarray(mask, dtype=bool)
-    phi_hat = np.where(hat > 0, 1.0 / np.where(hat > 0, hat, 1.0), np.nan)
-    if min_rate is None:
-        slope = np.abs(np.gradient(np.nan_to_num(hat, nan=1.0), raster))[valid]
-        min_rate = float(np.quantile(slope, MOVING_QUANTILE)) if slope.size else 0.5
-    width = 0 if detrend is None else round(detrend / raster)
+    prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend)
     out: dict[str, dict[str, Any]] = {}
-    for direction in ("rich_to_lean", "lean_to_rich"):
-        use = valid & informative_samples(hat, raster, direction, min_rate)
+    for direction in DIRECTIONS:
+        use = prep.use[direction]
         n = int(use.sum())
-        stretches = [(float(time[a]), float(time[b - 1])) for a, b in mask_runs(use)]
         if n < 3:
-            nan = float("nan")
-            out[direction] = {"extra_delay_s": nan, "extra_delay_s_uncertainty": nan,
-                              "tau_factor": nan, "tau_factor_uncertainty": nan, "n": n,
-                              "loss_healthy": nan, "loss_delay": nan, "loss_slow": nan,
-                              "stretches": stretches}
+            out[direction] = prep.missing(direction)
             continue
-        sse_delay = _profile(lam, phi_hat, time, raster, f"{direction}_delay", DELAY_GRID,
-                             use, tau_nominal, width)
-        sse_slow = _profile(lam, phi_hat, time, raster, f"{direction}_slow", FACTOR_GRID, use,
-                            tau_nominal, width)
+        sse_delay = _profile(prep.lam, prep.phi_hat, prep.time, raster, f"{direction}_delay",
+                             DELAY_GRID, use, tau_nominal, prep.width)
+        sse_slow = _profile(prep.lam, prep.phi_hat, prep.time, raster, f"{direction}_slow",
+                            FACTOR_GRID, use, tau_nominal, prep.width)
+        out[direction] = prep.result(direction, sse_delay, sse_slow, n)
+    return out
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """One stretch ready for the least squares: λ, φ̂, the samples per direction."""
+
+    lam: FloatArray
+    phi_hat: FloatArray
+    time: FloatArray
+    use: dict[str, NDArray[np.bool_]]
+    width: int
+
+    @classmethod
+    def of(cls, measured: FloatArray, predicted: FloatArray, raster: float,
+           mask: NDArray[np.bool_] | None, min_rate: float | None,
+           detrend: float | None) -> _Prepared:
+        lam = np.asarray(measured, dtype=np.float64)
+        hat = np.asarray(predicted, dtype=np.float64)
+        time: FloatArray = raster * np.arange(lam.size, dtype=np.float64)
+        valid = np.isfinite(lam) & np.isfinite(hat) & (hat > 0)
+        if mask is not None:
+            valid &= np.asarray(mask, dtype=bool)
+        phi_hat = np.where(hat > 0, 1.0 / np.where(hat > 0, hat, 1.0), np.nan)
+        if min_rate is None:
+            slope = np.abs(np.gradient(np.nan_to_num(hat, nan=1.0), raster))[valid]
+            min_rate = float(np.quantile(slope, MOVING_QUANTILE)) if slope.size else 0.5
+        use = {d: valid & informative_samples(hat, raster, d, min_rate) for d in DIRECTIONS}
+        width = 0 if detrend is None else round(detrend / raster)
+        return cls(lam, phi_hat, time, use, width)
+
+    def stretches(self, direction: str) -> list[tuple[float, float]]:
+        return [(float(self.time[a]), float(self.time[b - 1]))
+                for a, b in mask_runs(self.use[direction])]
+
+    def missing(self, direction: str) -> dict[str, Any]:
+        nan = float("nan")
+        return {"extra_delay_s": nan, "extra_delay_s_uncertainty": nan, "tau_factor": nan,
+                "tau_factor_uncertainty": nan, "n": int(self.use[direction].sum()),
+                "loss_healthy": nan, "loss_delay": nan, "loss_slow": nan,
+                "stretches": self.stretches(direction)}
+
+    def result(self, direction: str, sse_delay: FloatArray, sse_slow: FloatArray, n: int
+               ) -> dict[str, Any]:
+        """The estimates of one direction from its loss profiles over ``n`` samples."""
         delay, delay_sd = _best(DELAY_GRID, sse_delay, n)
         k, k_sd = _best(FACTOR_GRID, sse_slow, n)
-        out[direction] = {"extra_delay_s": delay, "extra_delay_s_uncertainty": delay_sd,
-                          "tau_factor": k, "tau_factor_uncertainty": k_sd, "n": n,
-                          "loss_healthy": float(sse_delay[0]) / n,
-                          "loss_delay": float(sse_delay.min()) / n,
-                          "loss_slow": float(sse_slow.min()) / n, "stretches": stretches}
-    return out
+        return {"extra_delay_s": delay, "extra_delay_s_uncertainty": delay_sd,
+                "tau_factor": k, "tau_factor_uncertainty": k_sd,
+                "n": int(self.use[direction].sum()),
+                "loss_healthy": float(sse_delay[0]) / n, "loss_delay": float(sse_delay.min()) / n,
+                "loss_slow": float(sse_slow.min()) / n, "stretches": self.stretches(direction)}
+
+
+def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArray,
+                                      raster: float, mask: NDArray[np.bool_] | None = None,
+                                      tau_nominal: float = 0.075,
+                                      min_rate: float | None = None,
+                                      detrend: float | None = None
+                                      ) -> dict[str, dict[str, Any]]:
+    """ΔT and k of both directions fitted together: which direction is late or slow.
+
+    Fitted alone, each direction's ΔT̂ also takes up what a fault in the other direction
+    leaves on the samples after its moves (in closed loop a one-direction delay raises both
+    directions' :func:`estimate_fault_parameters`). Here the faulted λ̂ carries a fault of
+    each direction at once (one form at a time: delays, or lags), on the informative samples
+    of both; from the best symmetric value, each direction's value is searched on its grid
+    with the other's held, in turn, until neither moves (at most three rounds).
+
+    Parameters
+    ----------
+    measured : array
+        The sensor's λ on a uniform raster (one stretch). [-]
+    predicted : array
+        The healthy-sensor model's λ̂ on the same samples. [-]
+    raster : float
+        [s]
+    mask : bool array, optional
+        Samples that may be used (:func:`estimate_fault_parameters`).
+    tau_nominal : float
+        τ_nom, the scale of k. [s]
+    min_rate : float, optional
+        Smallest |dλ̂/dt| that makes a move (:func:`estimate_fault_parameters`). [1/s]
+    detrend : float, optional
+        The moving mean of λ − λ̂ removed (:func:`estimate_fault_parameters`). [s]
+
+    Returns
+    -------
+    dict
+        As :func:`estimate_fault_parameters`; each direction's uncertainty is from its own
+        loss profile with the other direction held at its estimate, its ``loss_healthy``
+        that of its healthy value with the other at its estimate, ``loss_delay`` and
+        ``loss_slow`` the joint fit's (the same for both directions), each per sample of
+        both directions. NaN for both where a direction has fewer than 3 informative samples.
+    """
+    prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend)
+    if min(int(u.sum()) for u in prep.use.values()) < 3:
+        return {d: prep.missing(d) for d in DIRECTIONS}
+    both = prep.use[DIRECTIONS[0]] | prep.use[DIRECTIONS[1]]
+    n = int(both.sum())
+    _, delays = _coordinate_search(prep.lam, prep.phi_hat, prep.time, raster, "delay",
+                                   DELAY_GRID, both, tau_nominal, prep.width)
+    _, lags = _coordinate_search(prep.lam, prep.phi_hat, prep.time, raster, "slow",
+                                 FACTOR_GRID, both, tau_nominal, prep.width)
+    return {d: prep.result(d, delays[j], lags[j], n) for j, d in enumerate(DIRECTIONS)}
 
 
 def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.0,
                       min_samples: int = 20, tau_nominal: float = 0.075,
                       detrend: float | None = 5.0,
                       engine_speed: FloatArray | None = None,
-                      enabled: NDArray[np.bool_] | None = None) -> list[ModelEstimate]:
+                      enabled: NDArray[np.bool_] | None = None,
+                      jointly: bool = False) -> list[ModelEstimate]:
     """Fault-parameter estimates of a trip, stretch by stretch: each segment of the residual
     trace is cut into stretches of ``stretch`` seconds (a last one shorter than half that
     joins the one before), and each stretch gives one estimate per direction from its samples
@@ -206,7 +343,11 @@ def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.
     enabled : bool array, optional
         The enable conditions on the trace's samples (warm engine, sensor ready): other
         samples take no part.
+    jointly : bool
+        Fit both directions together (:func:`estimate_fault_parameters_jointly`) instead of
+        each alone.
     """
+    estimate = estimate_fault_parameters_jointly if jointly else estimate_fault_parameters
     out: list[ModelEstimate] = []
     size = max(10, round(stretch / raster))
     index = 0
@@ -225,8 +366,8 @@ def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.
                 mask &= enabled[part]
             if mask.sum() < min_samples:
                 continue
-            est = estimate_fault_parameters(trace.measured[part], trace.predicted[part],
-                                            raster, mask, tau_nominal, detrend=detrend)
+            est = estimate(trace.measured[part], trace.predicted[part], raster, mask,
+                           tau_nominal, detrend=detrend)
             start, stop = float(trace.time[part[0]]), float(trace.time[part[-1]])
             speed = float("nan")
             if engine_speed is not None and np.isfinite(engine_speed[part]).any():

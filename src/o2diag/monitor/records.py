@@ -32,7 +32,7 @@ __all__ = ["RECORD_VERSION", "load_trip_record", "record_name", "save_trip_recor
 #: Layout version of a trip record.
 RECORD_VERSION = 1
 _TRACE = ("time", "segment", "measured", "predicted", "residual", "in_range")
-_LISTS = ("transitions", "trace", "steady", "events", "model_estimates")
+_LISTS = ("transitions", "trace", "steady", "events", "model_estimates", "joint_estimates")
 
 
 def record_name(analysis: TripAnalysis) -> str:
@@ -73,6 +73,7 @@ def save_trip_record(analysis: TripAnalysis, path: str | os.PathLike[str]) -> Pa
               if f.name not in _LISTS},
            "transitions": [asdict(t) for t in analysis.transitions],
            "model_estimates": [asdict(e) for e in analysis.model_estimates],
+           "joint_estimates": [asdict(e) for e in analysis.joint_estimates],
            "steady": [asdict(w) for w in analysis.steady],
            "events": [asdict(w) for w in analysis.events]}
     arrays: dict[str, Any] = {name: np.asarray(getattr(tr, name)) for name in _TRACE}
@@ -114,9 +115,11 @@ def load_trip_record(path: str | os.PathLike[str]) -> TripAnalysis:
         events = [ResidualWindow(**w) for w in doc["events"]]
         rest = {f.name: doc[f.name] for f in fields(TripAnalysis)
                 if f.name not in _LISTS and f.name in doc}
-        model = [ModelEstimate(**{k: nan(v) for k, v in e.items()})
-                 for e in doc.get("model_estimates", [])]
+        model, joint = ([ModelEstimate(**{k: nan(v) for k, v in e.items()})
+                         for e in doc.get(key, [])]
+                        for key in ("model_estimates", "joint_estimates"))
         return TripAnalysis(transitions=transitions, trace=trace, steady=steady,
-                            events=events, model_estimates=model, **rest)
+                            events=events, model_estimates=model, joint_estimates=joint,
+                            **rest)
     except (KeyError, TypeError) as exc:
         raise FileFormatError(f"{path}: malformed trip record ({exc})") from None

@@ -344,7 +344,10 @@ class TransitionsRule(_DirectionalRule):
 class ModelRule(_DirectionalRule):
     """ΔT̂ and k̂ through the healthy-sensor model, stretch by stretch, against the healthy
     trips' bias, decided by sequential tests of their running medians per direction (a trip
-    with a few clear stretches decides, one with many ambiguous ones does not).
+    with a few clear stretches decides, one with many ambiguous ones does not). The
+    directions of a fault it found are named by the estimates with both directions fitted
+    together (:attr:`TripAnalysis.joint_estimates`), against their own healthy bias and
+    limits (:meth:`joint_answers`, :meth:`joint_isolation_values`).
 
     Parameters
     ----------
@@ -357,6 +360,7 @@ class ModelRule(_DirectionalRule):
     def __init__(self, config: MonitorConfig) -> None:
         super().__init__(config)
         self.reference: ModelReference | None = None
+        self.joint_reference: ModelReference | None = None
 
     def answers(self, analysis: TripAnalysis) -> list[AnswerWindow]:
         """The trip's stretches as statistics against the healthy bias.
@@ -369,6 +373,25 @@ class ModelRule(_DirectionalRule):
         if self.reference is None:
             return []
         return self.reference.windows(analysis.model_estimates)
+
+    def joint_answers(self, analysis: TripAnalysis) -> list[AnswerWindow]:
+        """The trip's stretches fitted in both directions together, against their healthy
+        bias (none where the healthy trips gave too few).
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        """
+        if self.joint_reference is None:
+            return []
+        return self.joint_reference.windows(analysis.joint_estimates)
+
+    def joint_isolation_values(self) -> dict[str, dict[str, float]] | None:
+        """The limits that name the directions on :meth:`joint_answers`."""
+        values: dict[str, dict[str, float]] | None = self._record.get(
+            "joint_isolation_values")
+        return values if self.joint_reference is not None else None
 
     def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
             ) -> ModelRule:
@@ -384,6 +407,20 @@ class ModelRule(_DirectionalRule):
             self._record = _uncalibrated(self.name, f"{exc}: the rule cannot decide")
             return self
         record["reference"] = self.reference.to_dict()
+        # the same machinery on the joint fits: their limits name the directions
+        try:
+            self.joint_reference = ModelReference.fit([e for a in healthy
+                                                       for e in a.joint_estimates])
+            joint = sequential_thresholds(
+                self.name, [self.joint_answers(a) for a in healthy], self.config,
+                [self.joint_answers(a) for a in faulty], [a.injected for a in faulty])
+        except ParameterError as exc:
+            self.joint_reference = None
+            record["notes"].append(f"both directions fitted together: {exc}; the "
+                                   "directions are named by each direction's own fit")
+        else:
+            record["joint_reference"] = self.joint_reference.to_dict()
+            record["joint_isolation_values"] = joint["isolation_values"]
         self._load(record)
         return self
 
@@ -419,6 +456,8 @@ class ModelRule(_DirectionalRule):
         rule._record = dict(data)
         ref = data.get("reference")
         rule.reference = None if ref is None else ModelReference.from_dict(ref)
+        joint = data.get("joint_reference")  # absent in files calibrated before it
+        rule.joint_reference = None if joint is None else ModelReference.from_dict(joint)
         rule._load(rule._record if rule.reference is not None else None)
         return rule
 

@@ -394,19 +394,24 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
         if not me.get("stretches"):
             continue
         md = me["directions"]
+        mj = me.get("joint") or {}  # absent in diagnoses written before it
         model_rows.append((a.name, me["stretches"],
                            md["rich_to_lean"]["extra_delay_s"], md["rich_to_lean"]["tau_factor"],
                            md["rich_to_lean"]["n"],
                            md["lean_to_rich"]["extra_delay_s"], md["lean_to_rich"]["tau_factor"],
-                           md["lean_to_rich"]["n"]))
+                           md["lean_to_rich"]["n"],
+                           *((mj.get(x) or {}).get(k) for x in ("rich_to_lean", "lean_to_rich")
+                             for k in ("extra_delay_s", "tau_factor"))))
     if model_rows:
         out += ("<p>Model-based estimates: per direction, the median over the trip's "
                 "stretches of the extra dead time and time-constant factor that map the "
                 "healthy-sensor model's λ̂ onto the measured λ, against the healthy trips' "
                 "own bias (the rules <code>model</code> and <code>combined</code> decide "
-                "on them).</p>")
+                "on them); then the same with both directions fitted together, which names "
+                "the directions of a fault they found.</p>")
         out += _table(["trip", "stretches", "R→L ΔT̂ [s]", "R→L k̂", "R→L n",
-                       "L→R ΔT̂ [s]", "L→R k̂", "L→R n"], model_rows, left=1)
+                       "L→R ΔT̂ [s]", "L→R k̂", "L→R n", "R→L ΔT̂ both [s]", "R→L k̂ both",
+                       "L→R ΔT̂ both [s]", "L→R k̂ both"], model_rows, left=1)
     for a, d in zip(analyses, diagnoses, strict=True):
         img = plot_trip_timeline(a, d, cal.transition_windows(a),
                                  cal.thresholds["transitions"]["values"],
