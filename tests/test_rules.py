@@ -40,17 +40,19 @@ def _estimates(delays: dict[str, list[float]], factors: dict[str, list[float]] |
 
 def _trip(name: str, delays: dict[str, list[float]], factors: dict[str, list[float]] | None
           = None, speed: float = 1500.0, injected: str | None = None,
-          form: str | None = None, joint: dict[str, list[float]] | None = None
-          ) -> TripAnalysis:
+          form: str | None = None, joint: dict[str, list[float]] | None = None,
+          joint_factors: dict[str, list[float]] | None = None) -> TripAnalysis:
     """A trip without fuel cut-offs whose model-based stretches read the given ΔT̂ and k̂;
-    ``form`` (delay or slow) is the fit that leaves the smaller error; ``joint``: the ΔT̂ of
-    both directions fitted together (default the same as each alone)."""
+    ``form`` (delay or slow) is the fit that leaves the smaller error; ``joint``,
+    ``joint_factors``: the ΔT̂ and k̂ of both directions fitted together (default the same as
+    each alone)."""
     return TripAnalysis(name=name, duration=1200.0, transitions=[], trace=_trace(),
                         steady=[], events=[], implausible=None, mixture_bias=None,
                         iumpr={"denominator": True}, fuel_cut_source=None,
                         model_estimates=_estimates(delays, factors, speed, form),
                         injected=injected,
-                        joint_estimates=_estimates(joint or delays, factors, speed, form))
+                        joint_estimates=_estimates(joint or delays, joint_factors or factors,
+                                                   speed, form))
 
 
 def _healthy(n: int, seed: int = 0, stretches: int = 8) -> list[TripAnalysis]:
@@ -160,9 +162,17 @@ def test_the_joint_fit_names_the_late_direction():
              "lean_to_rich": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28]}
     joint = {"rich_to_lean": [0.01, 0.0, 0.02, -0.01, 0.0, 0.01],
              "lean_to_rich": [0.3, 0.28, 0.29, 0.31, 0.3, 0.27]}
-    late = _trip("late", alone, form="delay", joint=joint)
+    # the joint lag fit takes up the delay in both directions; the delay form names it
+    lags = {"rich_to_lean": [2.4, 2.6, 2.5, 2.5, 2.3, 2.7], "lean_to_rich": [4.0] * 6}
+    late = _trip("late", alone, form="delay", joint=joint, joint_factors=lags)
     d = diagnose(late, cal)
     assert d["verdict"] == "fault" and d["pattern"] == "lean_to_rich_delay"
+    assert d["model_estimates"]["joint"]["rich_to_lean"]["extra_delay_s"] < 0.05
+    # a grey-zone delay that crosses no limit of the joint fit: named by its strongest
+    # direction, not by every direction that decided
+    grey = _trip("grey", alone, form="delay",
+                 joint={"rich_to_lean": [0.03] * 6, "lean_to_rich": [0.15] * 6})
+    assert diagnose(grey, cal)["pattern"] == "lean_to_rich_delay"
     # each direction's own fit alone would have called it symmetric
     both = _trip("both", alone, form="delay")
     assert diagnose(both, cal)["pattern"] == "symmetric_delay"

@@ -3,13 +3,20 @@ with the pattern, the reason, the windows that decided and the per-direction est
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
-from o2diag.monitor.isolation import estimates, isolate, model_form, pattern_of_directions
+from o2diag.monitor.isolation import (
+    estimates,
+    isolate,
+    model_form,
+    pattern_of_directions,
+    strongest_pattern,
+)
 from o2diag.monitor.rules import Decision, ModelRule
 
 __all__ = ["VERDICTS", "diagnose"]
@@ -223,9 +230,16 @@ def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, faulted: 
     windows = _joint_answers(calibration, analysis)
     if limits is None or not windows:
         return None
+    # the directions by the statistic of the form that explains the reading better: the
+    # other form's fit takes up the fault too, in both directions (a delay read as a lag)
+    form = model_form(analysis.model_estimates, faulted)
+    if form == "delay":
+        windows = [replace(w, tau_factor=1.0) for w in windows]
+    elif form == "slow":
+        windows = [replace(w, extra_delay=0.0) for w in windows]
     pattern, confidence = isolate(windows, limits, calibration.config)
-    if pattern is None:
-        pattern = pattern_of_directions(windows, faulted, calibration.config)
+    if pattern is None:  # decided on an earlier look, or in the grey zone
+        pattern = strongest_pattern(windows, calibration.config)
     return pattern, confidence
 
 

@@ -27,7 +27,8 @@ import numpy as np
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 
-__all__ = ["estimates", "isolate", "model_form", "pattern_of_directions"]
+__all__ = ["estimates", "isolate", "model_form", "pattern_of_directions",
+           "strongest_pattern"]
 
 
 def _scores(med: Mapping[str, tuple[float, float]], config: MonitorConfig,
@@ -67,15 +68,20 @@ def _detect_levels(windows: Sequence[TransitionWindow], config: MonitorConfig
                    config.must_pass_factor + 0.1) for d in DIRECTIONS}
 
 
-def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any],
+def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any] | None,
              config: MonitorConfig, detect: Mapping[str, float] | None = None) -> str | None:
-    crossed = [d for d, (e, f) in med.items()
-               if np.isfinite(e) and (e >= thresholds[d]["extra_delay_s"]
-                                      or f >= thresholds[d]["tau_factor"])]
-    if not crossed:
-        return None
+    """The pattern of the directions whose medians cross ``thresholds`` (None: of the
+    strongest direction), with any other carrying at least half its severity."""
     delay_score, slow_score = _scores(med, config, detect or {})
     score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
+    if thresholds is None:
+        crossed = [max(score, key=score.__getitem__)] if score else []
+    else:
+        crossed = [d for d, (e, f) in med.items()
+                   if np.isfinite(e) and (e >= thresholds[d]["extra_delay_s"]
+                                          or f >= thresholds[d]["tau_factor"])]
+    if not crossed:
+        return None
     floor = max(config.must_pass_delay / config.must_detect_delay,
                 (config.must_pass_factor - 1.0) / (config.must_detect_factor - 1.0))
     strongest = max(score[d] for d in crossed)
@@ -168,6 +174,24 @@ def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Seque
         return None
     delay_score, slow_score = _scores(med, config, _detect_levels(windows, config))
     return _named(mine, delay_score, slow_score)
+
+
+def strongest_pattern(windows: Sequence[TransitionWindow], config: MonitorConfig
+                      ) -> str | None:
+    """The pattern of the direction whose medians lie furthest towards their must-detect
+    levels, with the other direction where it carries at least half that severity and more
+    than a sensor in specification could: a fault decided on an earlier look, named without
+    limits.
+
+    Parameters
+    ----------
+    windows : sequence of TransitionWindow
+        The trip's evaluated answers.
+    config : MonitorConfig
+        Must-detect severities.
+    """
+    med = {d: v for d, v in _medians(windows).items() if np.isfinite(v[0])}
+    return _pattern(med, None, config, _detect_levels(windows, config)) if med else None
 
 
 def model_form(estimates: Sequence[Any], directions: Sequence[str]) -> str | None:
