@@ -102,6 +102,9 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         reason = "; ".join(parts)
         if pattern is None:
             reason += "; the answers do not name a pattern"
+        elif joint is not None:
+            reason += ("; the pattern's directions from the stretches with both directions "
+                       "fitted together")
     elif len(passes) == len(decided) and decided:
         verdict = "ok"
         reason = ", ".join(
