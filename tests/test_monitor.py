@@ -498,6 +498,37 @@ def test_readings_the_loop_cannot_make_are_implausible(small_model):
         is None
 
 
+def test_a_few_seconds_of_a_straying_model_do_not_make_a_reading_implausible():
+    """The follow check is decided stretch by stretch: a model whose free run strays far for
+    a few seconds (its fast part then outweighs the whole trip's) leaves a reading that
+    follows it everywhere else plausible; a reading that follows nowhere stays implausible."""
+    from o2diag.monitor.analysis import _best_correlation, _does_not_follow
+    from o2diag.monitor.residuals import ResidualTrace
+
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 1200.0, 0.1)
+    gas = 1.0 + 0.03 * np.sin(2 * np.pi * t / 1.7) + 0.01 * rng.standard_normal(t.size)
+    hat = gas.copy()
+    stray = (t > 600) & (t < 660)
+    hat[stray] += 2.0 * np.sin(2 * np.pi * t[stray] / 3.0)  # the model's own excursion
+    reading = np.roll(gas, 3) + 0.005 * rng.standard_normal(t.size)  # 0.3 s late: follows
+    ones = np.ones(t.size, dtype=bool)
+
+    def trace(measured):
+        return ResidualTrace(t, np.zeros(t.size, np.int64), measured, hat, measured - hat, ones)
+
+    meta = {"closed_loop_fit_percent_test": 80.0}
+    config = MonitorConfig()
+    # over the whole trip at once the excursion would decide: the best correlation falls
+    # below the limit
+    whole = _best_correlation(reading - reading.mean(), hat - hat.mean(), ones, 20)
+    assert whole is not None and whole < config.follow_correlation
+    assert _does_not_follow(trace(reading), 0.1, meta, config, "lambda_sensor") is None
+    wander = 1.0 + 0.02 * np.sin(t / 3) + 0.004 * rng.standard_normal(t.size)
+    why = _does_not_follow(trace(wander), 0.1, meta, config, "lambda_sensor")
+    assert why and "does not follow the model" in why and "of 10 stretches" in why
+
+
 def test_a_reading_that_does_not_follow_the_model_is_implausible(small_model):
     from o2diag.sim import EcuParams, Fault, simulate
 

@@ -152,9 +152,12 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
                      config: MonitorConfig, output: str) -> str | None:
     """A reading that does not follow λ̂ in sign or timing: the correlation of the fast parts
     (the ``model_detrend`` moving mean removed) of λ and λ̂, at the best lag up to 2 s, stays
-    below ``follow_correlation`` over the trip. Only with a model whose held-out fit reaches
-    ``model_min_fit``: λ̂ is then what the engine's fuelling makes, and a working sensor,
-    however late or slow, moves with it."""
+    below ``follow_correlation`` on most of the trip's stretches (``model_stretch``: their
+    median). Only with a model whose held-out fit reaches ``model_min_fit``: λ̂ is then what
+    the engine's fuelling makes, and a working sensor, however late or slow, moves with it.
+    Stretch by stretch, not over the whole trip: a few seconds where the model's free run
+    strays far (its fast part is then much larger than the reading's) must not outweigh the
+    rest of a trip on which the reading follows."""
     fit = metadata.get("closed_loop_fit_percent_test")
     if fit is None or not float(fit) >= config.model_min_fit:
         return None
@@ -174,22 +177,45 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
     lam, hat = fast(trace.measured), fast(trace.predicted)
     if float(np.std(hat[ok])) < _FOLLOW_MOVES:
         return None
-    best = -1.0
-    for lag in range(0, max(1, round(_FOLLOW_LAG / raster)) + 1):
-        a, b = lam[lag:], hat[:hat.size - lag]
+    size = max(round(config.model_stretch / raster), _FOLLOW_SAMPLES)
+    lags = max(1, round(_FOLLOW_LAG / raster))
+    found = []
+    for a in range(0, lam.size, size):
+        b = min(lam.size, a + size)
+        best = _best_correlation(lam[a:b], hat[a:b], ok[a:b], lags)
+        if best is not None:
+            found.append(best)
+    if not found:  # no stretch long enough: the whole trip as one
+        whole = _best_correlation(lam, hat, ok, lags)
+        found = [] if whole is None else [whole]
+    if not found:
+        return None
+    typical = float(np.median(found))
+    if typical < config.follow_correlation:
+        below = sum(c < config.follow_correlation for c in found)
+        return (f"{output} does not follow the model's λ̂: the correlation of their "
+                f"fast parts is {typical:.2f} at the best lag up to {_FOLLOW_LAG:g} s on the "
+                f"typical stretch (below {config.follow_correlation:g} on {below} of "
+                f"{len(found)} stretches, {int(ok.sum())} samples; a working sensor, even a "
+                "late or slow one, moves with the engine's fuelling)")
+    return None
+
+
+def _best_correlation(lam: NDArray[np.float64], hat: NDArray[np.float64],
+                      ok: NDArray[np.bool_], lags: int) -> float | None:
+    """The largest correlation of ``lam`` with ``hat`` delayed by 0 … ``lags`` samples, on
+    the samples where both are ``ok``; None where fewer than the check needs."""
+    best: float | None = None
+    for lag in range(0, lags + 1):
         both = ok[lag:] & ok[:ok.size - lag]
         if both.sum() < _FOLLOW_SAMPLES:
             break
-        x, y = a[both], b[both]
+        x, y = lam[lag:][both], hat[:hat.size - lag][both]
         den = float(np.sqrt(np.sum(x * x) * np.sum(y * y)))
         if den > 0:
-            best = max(best, float(np.sum(x * y)) / den)
-    if best < config.follow_correlation:
-        return (f"{output} does not follow the model's λ̂: the correlation of their "
-                f"fast parts is at most {best:.2f} at any lag up to {_FOLLOW_LAG:g} s over "
-                f"{int(ok.sum())} samples (a working sensor, even a late or slow one, moves "
-                "with the engine's fuelling)")
-    return None
+            value = float(np.sum(x * y)) / den
+            best = value if best is None else max(best, value)
+    return best
 
 
 def _implausible(recording: Recording, transitions: list[Transition],
