@@ -570,6 +570,31 @@ def test_trips_without_fuel_cut_off(small_model, calibrated):
     assert d["verdict"] == "ok", d["reason"]
 
 
+def test_model_estimates_that_false_alarm_held_out_do_not_supplement_cut_offs(small_model):
+    healthy = [_trip(small_model, s)[1] for s in (11, 12, 13, 14)]
+    cal = calibrate(healthy, MonitorConfig())
+    combined = cal.rules["combined"]
+    assert cal.held_out["model"]["false_alarm_trips"]["count"] == 0
+    assert combined.uses_model and combined.model_left_out is None
+    # one healthy trip whose model-based stretches read a late sensor: held out, the model
+    # rule false-alarms on it, far more often than the 1e-3 target allows
+    odd = replace(healthy[0], model_estimates=[replace(e, extra_delay=0.6)
+                                                for e in healthy[0].model_estimates])
+    cal = calibrate([odd, *healthy[1:]], MonitorConfig())
+    assert cal.held_out["model"]["false_alarm_trips"]["count"] >= 1
+    combined = cal.rules["combined"]
+    assert not combined.uses_model and "held-out" in combined.model_left_out
+    assert any("cut-off answers alone" in n for n in cal.thresholds["combined"]["notes"])
+    # the cut-off answers decide alone; the model file keeps the choice
+    trip = _trip(small_model, 31)[1]
+    first = cal.rules["transitions"].decide(trip).directions
+    assert {d: v.source for d, v in cal.decide(trip).directions.items()} == \
+        {d: v.source for d, v in first.items()}
+    back = Calibration.from_dict(cal.to_dict())
+    assert not back.rules["combined"].uses_model
+    assert diagnose(trip, back) == diagnose(trip, cal)
+
+
 @pytest.fixture(scope="module")
 def healthy_reading():
     """A healthy NEDC reading at 0.1 s, off the clamp: what the model of the healthy sensor

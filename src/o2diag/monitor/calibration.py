@@ -32,6 +32,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from scipy.stats import binom
+
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.config import RULES, MonitorConfig
@@ -54,6 +56,11 @@ from o2diag.monitor.stats import rate
 
 __all__ = ["DIRECTIONS", "AnswerWindow", "Calibration", "TransitionReference",
            "TransitionWindow", "calibrate", "fit_rules"]
+
+
+#: Significance at which held-out false alarms show the model-based estimates unfit to
+#: supplement the cut-off answers [-].
+_HELD_OUT_LEVEL = 0.05
 
 
 def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
@@ -215,7 +222,9 @@ class Calibration:
                     trans, model = rules["transitions"], rules["model"]
                     assert isinstance(trans, TransitionsRule)
                     assert isinstance(model, ModelRule)
-                    rules[name] = CombinedRule(config).parts(trans, model)
+                    combined = CombinedRule(config).parts(trans, model)
+                    why = (entry or {}).get("model_left_out")
+                    rules[name] = combined if why is None else combined.without_model(why)
                     continue
                 rules[name] = rule_from_dict(name, config,
                                              None if entry is None else dict(entry),
@@ -276,4 +285,15 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
         cal.held_out = {name: {"folds": k, "false_alarm_trips": rate(alarms[name],
                                                                     len(healthy))}
                         for name in rules}
+        combined = rules["combined"]
+        assert isinstance(combined, CombinedRule)
+        # more false alarms than the target makes plausible: the model-based estimates do
+        # not supplement the cut-off answers (a car without them keeps them)
+        count = alarms["model"]
+        p = float(binom.sf(count - 1, len(healthy), config.false_alarm)) if count else 1.0
+        if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL:
+            combined.without_model(
+                f"the model rule false-alarmed on {count} of {len(healthy)} held-out healthy "
+                f"trips (p = {p:.2g} at the {config.false_alarm:g} target): the combined "
+                "rule decides by the fuel cut-off answers alone")
     return cal

@@ -464,7 +464,9 @@ class ModelRule(_DirectionalRule):
 
 class CombinedRule:
     """Per direction, the fuel cut-off answers where they decide, the model-based estimates
-    where they do not.
+    where they do not. Where the car has cut-off answers, the model-based estimates
+    supplement them only if they held on the held-out healthy trips
+    (:meth:`without_model`, set by :func:`~o2diag.monitor.calibration.calibrate`).
 
     Parameters
     ----------
@@ -479,20 +481,44 @@ class CombinedRule:
         self.config = config
         self.transitions = TransitionsRule(config)
         self.model = ModelRule(config)
+        #: why the model-based estimates do not supplement the cut-off answers (None: they do)
+        self.model_left_out: str | None = None
 
     @property
     def calibrated(self) -> bool:
         return self.transitions.calibrated or self.model.calibrated
 
     @property
+    def uses_model(self) -> bool:
+        """Whether the model-based estimates decide the directions the cut-offs leave open."""
+        return self.model.calibrated and (self.model_left_out is None
+                                          or not self.transitions.calibrated)
+
+    @property
     def record(self) -> dict[str, Any]:
         values = None
         if self.calibrated:
             values = {"transitions": self.transitions.record.get("values"),
-                      "model": self.model.record.get("values")}
-        return {"rule": self.name, "values": values,
-                "notes": ["per direction: the fuel cut-off answers where they decide, the "
-                          "model-based estimates where they do not"]}
+                      "model": self.model.record.get("values") if self.uses_model else None}
+        notes = ["per direction: the fuel cut-off answers where they decide, the "
+                 "model-based estimates where they do not"]
+        if self.model_left_out is not None and self.transitions.calibrated:
+            notes.append(self.model_left_out)
+        return {"rule": self.name, "values": values, "notes": notes,
+                "model_left_out": self.model_left_out}
+
+    def without_model(self, why: str) -> CombinedRule:
+        """Decide by the fuel cut-off answers alone where the car has them (the model-based
+        estimates false-alarmed on held-out healthy trips); a car without cut-off answers
+        keeps them, its only evidence.
+
+        Parameters
+        ----------
+        why : str
+            The reason, recorded.
+        """
+        self.model_left_out = why
+        return self
 
     def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
             ) -> CombinedRule:
@@ -514,7 +540,7 @@ class CombinedRule:
         first = self.transitions.decide(analysis).directions
         second = self.model.decide(analysis).directions
         out = {d: (first[d] if first[d].maturity.state != "pending" or not
-                   self.model.calibrated else second[d]) for d in DIRECTIONS}
+                   self.uses_model else second[d]) for d in DIRECTIONS}
         return Decision(self.name, out)
 
     def to_dict(self) -> dict[str, Any]:
