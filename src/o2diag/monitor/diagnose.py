@@ -48,6 +48,7 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     decided = decision.directions
     cut_answers = calibration.answers(analysis, "transitions")
     model_answers = calibration.answers(analysis, "model")
+    joint_answers = _joint_answers(calibration, analysis)
     windows, iso = _isolation_inputs(calibration, decision, cut_answers)
     est = estimates(windows)
     th = calibration.thresholds[rule]
@@ -64,7 +65,8 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     elif faults:
         verdict = "fault"
         model_only = all(dd.source == "model" for dd in faults.values())
-        joint = _joint_isolation(calibration, analysis, list(faults)) if model_only else None
+        joint = (_joint_isolation(calibration, analysis, joint_answers, list(faults))
+                 if model_only else None)
         if joint is not None:
             pattern, confidence = joint
         elif iso is not None:
@@ -192,7 +194,7 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
                         "evaluated": len(cut_answers),
                         "fuel_cut_source": analysis.fuel_cut_source},
         "model_estimates": _model_summary(analysis, calibration.rules["model"].calibrated,
-                                          model_answers, _joint_answers(calibration, analysis)),
+                                          model_answers, joint_answers),
     }
 
 
@@ -220,17 +222,16 @@ def _isolation_inputs(calibration: Calibration, decision: Decision,
     return windows, (iso or None)
 
 
-def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, faulted: list[str]
-                     ) -> tuple[str | None, float | None] | None:
+def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, windows: list[Any],
+                     faulted: list[str]) -> tuple[str | None, float | None] | None:
     """The pattern (and its confidence) from the stretches fitted in both directions
     together, against their own healthy limits; None where the calibration has none. A
     fault in one direction shifts the other's own fit too, in closed loop: the joint fit
-    tells which direction is late."""
+    tells which direction is late. ``windows``: the trip's joint answers."""
     rule = calibration.rules["model"]
     if not isinstance(rule, ModelRule):
         return None
     limits = rule.joint_isolation_values()
-    windows = _joint_answers(calibration, analysis)
     if limits is None or not windows:
         return None
     # the directions by the statistic of the form that explains the reading better: the

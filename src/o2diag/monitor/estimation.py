@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
 
-from o2diag.monitor.reference import ModelEstimate
+from o2diag.monitor.reference import DIRECTIONS, ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
 from o2diag.prep.inject import faulted_phi
 from o2diag.prep.segments import mask_runs
@@ -46,7 +46,6 @@ DELAY_GRID: FloatArray = np.round(np.arange(0.0, 1.0001, 0.02), 4).astype(np.flo
 FACTOR_GRID: FloatArray = np.round(np.concatenate([np.arange(1.0, 3.0, 0.1),
                                                    np.arange(3.0, 8.01, 0.25)]),
                                    4).astype(np.float64)
-DIRECTIONS = ("rich_to_lean", "lean_to_rich")
 #: Rounds of the coordinate search of :func:`estimate_fault_parameters_jointly`.
 _JOINT_ROUNDS = 3
 
@@ -116,11 +115,10 @@ def _both(phi_hat: FloatArray, time: FloatArray, raster: float, form: str,
 
 def _coordinate_search(measured: FloatArray, phi_hat: FloatArray, time: FloatArray,
                        raster: float, form: str, grid: FloatArray, mask: NDArray[np.bool_],
-                       tau_nominal: float, trend_width: int
-                       ) -> tuple[list[float], list[FloatArray]]:
-    """The two directions' values of ``form`` that fit best together: from the best
-    symmetric value, each direction's grid searched with the other's held, in turn, until
-    neither moves. Returns the values and each direction's last loss profile."""
+                       tau_nominal: float, trend_width: int) -> list[FloatArray]:
+    """Each direction's loss profile of ``form`` at the two directions' best joint values:
+    from the best symmetric value, each direction's grid searched with the other's held, in
+    turn, until neither moves (the minimum of each profile is that direction's value)."""
     def loss(values: Sequence[float]) -> float:
         return _sse(measured, _both(phi_hat, time, raster, form, values, tau_nominal), mask,
                     trend_width)
@@ -140,7 +138,7 @@ def _coordinate_search(measured: FloatArray, phi_hat: FloatArray, time: FloatArr
             profiles[j] = sse
         if x == before:
             break
-    return x, profiles
+    return profiles
 
 
 def _best(grid: FloatArray, sse: FloatArray, n: int) -> tuple[float, float]:
@@ -305,10 +303,10 @@ def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArra
         return {d: prep.missing(d) for d in DIRECTIONS}
     both = prep.use[DIRECTIONS[0]] | prep.use[DIRECTIONS[1]]
     n = int(both.sum())
-    _, delays = _coordinate_search(prep.lam, prep.phi_hat, prep.time, raster, "delay",
-                                   DELAY_GRID, both, tau_nominal, prep.width)
-    _, lags = _coordinate_search(prep.lam, prep.phi_hat, prep.time, raster, "slow",
-                                 FACTOR_GRID, both, tau_nominal, prep.width)
+    delays = _coordinate_search(prep.lam, prep.phi_hat, prep.time, raster, "delay",
+                                DELAY_GRID, both, tau_nominal, prep.width)
+    lags = _coordinate_search(prep.lam, prep.phi_hat, prep.time, raster, "slow",
+                              FACTOR_GRID, both, tau_nominal, prep.width)
     return {d: prep.result(d, delays[j], lags[j], n) for j, d in enumerate(DIRECTIONS)}
 
 
