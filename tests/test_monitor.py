@@ -686,6 +686,68 @@ def test_joint_fit_names_the_late_direction_in_closed_loop(small_model):
         assert median(alone, other) >= median(joint, other) + 0.08
 
 
+def _straying_model(gas):
+    """λ̂ of a model whose free run strays rich twice for 15 s and comes back within 1 s (an
+    overrun it did not learn) while the gas, and a healthy sensor, stay at the set point."""
+    hat = gas.copy()
+    for start in (200, 800):  # samples at 0.1 s
+        hat[start: start + 140] -= 0.18 * np.linspace(0, 1, 140) ** 1.5
+        hat[start + 140: start + 150] -= 0.18 * np.linspace(1, 0, 10)
+    return hat
+
+
+@pytest.mark.parametrize("jointly", [False, True])
+def test_samples_no_fault_of_the_model_output_explains_take_no_part(jointly):
+    """Where the model strays from the gas, no delay or lag of λ̂ makes the reading; fitted
+    anyway, the rich-to-lean lag takes the grid's largest value on a healthy sensor and on a
+    slow one alike. Left out (the reading more than 0.05 outside λ̂'s recent range), the
+    healthy sensor reads healthy and the slow one its own k."""
+    from o2diag.io import resample_recording
+    from o2diag.monitor.estimation import (
+        estimate_fault_parameters,
+        estimate_fault_parameters_jointly,
+    )
+    from o2diag.prep.inject import faulted_phi
+    from o2diag.sim import simulate
+    from o2diag.sim.params import EcuParams
+
+    rec = resample_recording(simulate("nedc", ecu=EcuParams().without_fuel_cut(), raster=0.01,
+                                      random_state=5), 0.1)
+    gas = np.minimum(rec["lambda_sensor"], 1.6)[4000:5200]  # a 120 s stretch
+    hat = _straying_model(gas)
+    t = 0.1 * np.arange(gas.size)
+    noise = 0.003 * np.random.default_rng(4).standard_normal(gas.size)
+    estimate = estimate_fault_parameters_jointly if jointly else estimate_fault_parameters
+    healthy = gas + noise
+    slow = 1 / faulted_phi(1 / gas, t, 0.1, "rich_to_lean_slow", 3.0) + noise
+    for reading in (healthy, slow):
+        fooled = estimate(reading, hat, 0.1, detrend=5.0)["rich_to_lean"]
+        assert fooled["tau_factor"] >= 7.0
+    kept = estimate(healthy, hat, 0.1, detrend=5.0, mismatch_limit=0.05)
+    for e in kept.values():
+        assert e["tau_factor"] <= 1.5 and e["extra_delay_s"] <= 0.02
+    assert kept["rich_to_lean"]["n"] >= 0.8 * fooled["n"]
+    found = estimate(slow, hat, 0.1, detrend=5.0, mismatch_limit=0.05)["rich_to_lean"]
+    assert found["tau_factor"] == pytest.approx(3.0, rel=0.15)
+    # a limit that nothing exceeds keeps every sample
+    same = estimate(healthy, hat, 0.1, detrend=5.0, mismatch_limit=np.inf)
+    every = estimate(healthy, hat, 0.1, detrend=5.0)
+    for d, e in same.items():
+        assert [e[k] for k in ("extra_delay_s", "tau_factor", "n", "loss_slow")] == \
+            [every[d][k] for k in ("extra_delay_s", "tau_factor", "n", "loss_slow")]
+
+
+def test_the_sequential_test_is_not_decided_by_one_window_of_two():
+    from o2diag.monitor.decision import SequentialTest
+
+    test = SequentialTest(1.5, 3.0, 0.5, 0.0, 3.0, 1.64)
+    assert test.run([1.4, 8.0], first=2) == ("pending", None)  # the mean would fail it
+    assert test.run([8.0, 1.4, 1.5], first=2) == ("pass", 2)  # its median
+    assert test.run([3.9, 4.1], first=2) == ("fault", 1)
+    assert test.run([0.0, 2.9], first=2) == ("pending", None)  # the mean would pass it
+    assert test.run([0.0, 0.2], first=2) == ("pass", 1)
+
+
 @pytest.mark.parametrize("jointly", [False, True])
 def test_a_healthy_reading_estimates_healthy(healthy_reading, jointly):
     from o2diag.monitor.estimation import (

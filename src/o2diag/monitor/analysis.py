@@ -309,7 +309,8 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
                                    for seg in recording.segments]) >= 0.5
     trip = dict(recording.metadata.get("trip") or {})
     stretches = (trace, recording.raster, config.model_stretch, config.model_min_samples,
-                 config.tau_nominal, config.model_detrend, speed, enabled)
+                 config.tau_nominal, config.model_detrend, speed, enabled,
+                 config.model_mismatch_limit)
     return TripAnalysis(
         name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
         steady=steady, events=ev_windows,

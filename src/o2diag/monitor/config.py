@@ -81,6 +81,10 @@ class MonitorConfig:
         held-out test blocks reaches this [%]
     model_detrend : the moving mean of λ − λ̂ over this long is removed before ΔT and k are
         estimated (the model's slow mixture error, which no sensor dynamics explain) [s]
+    model_mismatch_limit : samples where the reading lies further than this outside the range
+        λ̂ took over the longest fault tried (and that span after them) take no part in the
+        estimates: no delay or lag of λ̂ makes them, the model is off there (``inf``: keep
+        every sample) [-]
     bootstrap : resamples behind the isolation confidence [-]
     random_state : seed of the bootstrap
     """
@@ -116,6 +120,7 @@ class MonitorConfig:
     model_min_samples: int = 20
     sequential_min_windows: int = 2
     model_detrend: float = 5.0
+    model_mismatch_limit: float = 0.05
     model_min_fit: float = 50.0
     bootstrap: int = 200
     random_state: int = 0
@@ -147,7 +152,7 @@ class MonitorConfig:
                 and 1 <= self.must_pass_factor < self.must_detect_factor):
             raise ParameterError("must-pass severities must lie below the must-detect ones")
         for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch",
-                     "settle", "min_span"):
+                     "settle", "min_span", "model_mismatch_limit"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
 

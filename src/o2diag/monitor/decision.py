@@ -173,7 +173,9 @@ class SequentialTest:
     into a within-trip part σ_w (shrinks as windows accumulate) and a trip-to-trip part σ_b
     (does not): after k windows the median's standard deviation is √(π/2 · σ_w²/k + σ_b²).
     The median, not the mean: a stretch where the model itself is poor gives a wild estimate,
-    and a few of them must not decide a trip.
+    and a few of them must not decide a trip. Over an even number of windows the fail test
+    takes the lower of the two middle values and the pass test the upper one, so that no
+    single window decides either way (over two windows the plain median is their mean).
 
     Attributes
     ----------
@@ -213,6 +215,14 @@ class SequentialTest:
         """``("fault", i)``, ``("pass", i)`` at the first look that decides (i: the index of
         its last window), or ``("pending", None)``.
 
+        Examples
+        --------
+        One wild window of two does not fail a trip; two clear ones do:
+
+        >>> t = SequentialTest(1.5, 3.0, 0.5, 0.0, 3.0, 1.64)
+        >>> t.run([1.4, 8.0], first=2), t.run([3.9, 4.1], first=2)
+        (('pending', None), ('fault', 1))
+
         Parameters
         ----------
         values : sequence of float
@@ -222,10 +232,11 @@ class SequentialTest:
         """
         seq = np.asarray(values, dtype=np.float64)
         for k in range(max(first, 1), seq.size + 1):
-            mid = float(np.median(seq[:k]))
-            if mid >= self.boundary(k):
+            ordered = np.sort(seq[:k])
+            lower, upper = float(ordered[(k - 1) // 2]), float(ordered[k // 2])
+            if lower >= self.boundary(k):
                 return "fault", k - 1
-            if self.mu1 - mid >= self.z_pass * self._sd(k):
+            if self.mu1 - upper >= self.z_pass * self._sd(k):
                 return "pass", k - 1
         return "pending", None
 

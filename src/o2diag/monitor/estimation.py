@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
 from o2diag.monitor.reference import DIRECTIONS, ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
@@ -34,7 +34,8 @@ from o2diag.prep.inject import faulted_phi
 from o2diag.prep.segments import mask_runs
 
 __all__ = ["DELAY_GRID", "FACTOR_GRID", "MOVING_QUANTILE", "estimate_fault_parameters",
-           "estimate_fault_parameters_jointly", "informative_samples", "stretch_estimates"]
+           "estimate_fault_parameters_jointly", "explicable_samples", "fault_span",
+           "informative_samples", "stretch_estimates"]
 
 FloatArray = NDArray[np.float64]
 
@@ -75,6 +76,69 @@ def informative_samples(predicted: FloatArray, raster: float, direction: str,
     for a, b in mask_runs(moving):
         out[a: min(out.size, b + width)] = True
     return out & np.isfinite(predicted)
+
+
+def fault_span(tau_nominal: float) -> float:
+    """The longest answer the grids can make: the largest extra dead time plus three time
+    constants of the slowest extra lag, (max k − 1)·τ_nom. [s]
+
+    Parameters
+    ----------
+    tau_nominal : float
+        τ_nom, the scale of k. [s]
+    """
+    return float(DELAY_GRID[-1] + 3.0 * (FACTOR_GRID[-1] - 1.0) * tau_nominal)
+
+
+def explicable_samples(measured: FloatArray, predicted: FloatArray, raster: float,
+                       span: float, limit: float) -> NDArray[np.bool_]:
+    """Where the reading could be λ̂ through a fault no longer than ``span``.
+
+    A delayed copy of a signal, and a first-order lag of it, stay inside the range the signal
+    took over the time before. A reading further than ``limit`` outside the range of λ̂ over
+    the ``span`` before it is not λ̂ delayed or lagged. There the model is off (a free run
+    that strays on an overrun it did not learn, a mixture the engine did not make), and so
+    is the faulted λ̂ for ``span`` after it. Fitting a fault to those samples would read the
+    model's error as the sensor's.
+
+    Parameters
+    ----------
+    measured, predicted : array
+        λ and λ̂ on a uniform raster. [-]
+    raster : float
+        [s]
+    span : float
+        The longest fault tried (:func:`fault_span`). [s]
+    limit : float
+        How far outside λ̂'s recent range a reading may lie (noise, the model's own error). [-]
+
+    Returns
+    -------
+    bool array
+        False where the reading is not explicable, and for ``span`` after.
+
+    Examples
+    --------
+    >>> hat = np.r_[np.ones(20), np.full(20, 0.8), np.ones(40)]
+    >>> ok = explicable_samples(np.ones(80), hat, 0.1, 1.0, 0.05)
+    >>> int(np.flatnonzero(~ok)[0]), int(np.flatnonzero(~ok)[-1])
+    (30, 49)
+    """
+    lam = np.asarray(measured, dtype=np.float64)
+    hat = np.asarray(predicted, dtype=np.float64)
+    n = max(1, round(span / raster))
+    width = n + 1  # the sample itself and the span before it
+    lo = minimum_filter1d(np.where(np.isfinite(hat), hat, np.inf), width,
+                          origin=(width - 1) // 2, mode="nearest")
+    hi = maximum_filter1d(np.where(np.isfinite(hat), hat, -np.inf), width,
+                          origin=(width - 1) // 2, mode="nearest")
+    with np.errstate(invalid="ignore"):
+        outside = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(lam) & (
+            (lam < lo - limit) | (lam > hi + limit))
+    if outside.any():  # and the span after, where the faulted λ̂ still carries it
+        outside = maximum_filter1d(outside.astype(np.uint8), width,
+                                   origin=(width - 1) // 2, mode="constant").astype(bool)
+    return ~outside
 
 
 def _without_trend(diff: FloatArray, width: int) -> FloatArray:
@@ -156,7 +220,9 @@ def _best(grid: FloatArray, sse: FloatArray, n: int) -> tuple[float, float]:
 def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raster: float,
                               mask: NDArray[np.bool_] | None = None,
                               tau_nominal: float = 0.075, min_rate: float | None = None,
-                              detrend: float | None = None) -> dict[str, dict[str, Any]]:
+                              detrend: float | None = None,
+                              mismatch_limit: float | None = None
+                              ) -> dict[str, dict[str, Any]]:
     """ΔT and k per direction that map λ̂ onto the measured λ.
 
     Parameters
@@ -179,6 +245,11 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
     detrend : float, optional
         Remove the moving mean of λ − λ̂ over this many seconds before the least squares:
         the model's slow mixture error, which no delay or lag explains. None: keep it. [s]
+    mismatch_limit : float, optional
+        Leave out the samples where the reading lies further than this outside the range λ̂
+        took over the longest fault tried, and that span after them
+        (:func:`explicable_samples`): the model is off there, and a fault fitted to them reads
+        the model's error as the sensor's. None: use every sample. [-]
 
     Returns
     -------
@@ -190,7 +261,8 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
         the ``stretches`` [(start, stop) in s from the first sample] they came from; NaN
         where the direction has fewer than 3 informative samples.
     """
-    prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend)
+    prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend, tau_nominal,
+                        mismatch_limit)
     out: dict[str, dict[str, Any]] = {}
     for direction in DIRECTIONS:
         use = prep.use[direction]
@@ -219,9 +291,14 @@ class _Prepared:
     @classmethod
     def of(cls, measured: FloatArray, predicted: FloatArray, raster: float,
            mask: NDArray[np.bool_] | None, min_rate: float | None,
-           detrend: float | None) -> _Prepared:
+           detrend: float | None, tau_nominal: float,
+           mismatch_limit: float | None) -> _Prepared:
         lam = np.asarray(measured, dtype=np.float64)
         hat = np.asarray(predicted, dtype=np.float64)
+        if mismatch_limit is not None and np.isfinite(mismatch_limit):
+            # NaN: out of the fit, and out of the slow mismatch that the fit removes
+            lam = np.where(explicable_samples(lam, hat, raster, fault_span(tau_nominal),
+                                              mismatch_limit), lam, np.nan)
         time: FloatArray = raster * np.arange(lam.size, dtype=np.float64)
         valid = np.isfinite(lam) & np.isfinite(hat) & (hat > 0)
         if mask is not None:
@@ -261,7 +338,8 @@ def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArra
                                       raster: float, mask: NDArray[np.bool_] | None = None,
                                       tau_nominal: float = 0.075,
                                       min_rate: float | None = None,
-                                      detrend: float | None = None
+                                      detrend: float | None = None,
+                                      mismatch_limit: float | None = None
                                       ) -> dict[str, dict[str, Any]]:
     """ΔT and k of both directions fitted together: which direction is late or slow.
 
@@ -288,6 +366,8 @@ def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArra
         Smallest |dλ̂/dt| that makes a move (:func:`estimate_fault_parameters`). [1/s]
     detrend : float, optional
         The moving mean of λ − λ̂ removed (:func:`estimate_fault_parameters`). [s]
+    mismatch_limit : float, optional
+        Samples the model cannot explain left out (:func:`estimate_fault_parameters`). [-]
 
     Returns
     -------
@@ -298,7 +378,8 @@ def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArra
         ``loss_slow`` the joint fit's (the same for both directions), each per sample of
         both directions. NaN for both where a direction has fewer than 3 informative samples.
     """
-    prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend)
+    prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend, tau_nominal,
+                        mismatch_limit)
     if min(int(u.sum()) for u in prep.use.values()) < 3:
         return {d: prep.missing(d) for d in DIRECTIONS}
     both = prep.use[DIRECTIONS[0]] | prep.use[DIRECTIONS[1]]
@@ -315,6 +396,7 @@ def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.
                       detrend: float | None = 5.0,
                       engine_speed: FloatArray | None = None,
                       enabled: NDArray[np.bool_] | None = None,
+                      mismatch_limit: float | None = None,
                       jointly: bool = False) -> list[ModelEstimate]:
     """Fault-parameter estimates of a trip, stretch by stretch: each segment of the residual
     trace is cut into stretches of ``stretch`` seconds (a last one shorter than half that
@@ -341,6 +423,8 @@ def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.
     enabled : bool array, optional
         The enable conditions on the trace's samples (warm engine, sensor ready): other
         samples take no part.
+    mismatch_limit : float, optional
+        Samples the model cannot explain left out (:func:`estimate_fault_parameters`). [-]
     jointly : bool
         Fit both directions together (:func:`estimate_fault_parameters_jointly`) instead of
         each alone.
@@ -365,7 +449,7 @@ def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.
             if mask.sum() < min_samples:
                 continue
             est = estimate(trace.measured[part], trace.predicted[part], raster, mask,
-                           tau_nominal, detrend=detrend)
+                           tau_nominal, detrend=detrend, mismatch_limit=mismatch_limit)
             start, stop = float(trace.time[part[0]]), float(trace.time[part[-1]])
             speed = float("nan")
             if engine_speed is not None and np.isfinite(engine_speed[part]).any():
