@@ -35,6 +35,9 @@ def main() -> None:
     parser.add_argument("--decision", default="sequential", choices=("m_of_n", "sequential"))
     parser.add_argument("--train-trips", type=int, default=0,
                         help="train on this many healthy fleet trips instead of map + sweep")
+    parser.add_argument("--committee", type=int, default=0,
+                        help="train a committee of 4 folds × this many seeds (o2diag train "
+                             "--committee)")
     args = parser.parse_args()
     fuel_cut = not args.no_fuel_cut
 
@@ -61,7 +64,8 @@ def main() -> None:
             path = Path(tmp) / f"{cycle}.mf4"
             write_recording(simulate(cycle, raster=0.01, random_state=args.seed + i), path)
             files.append(path)
-        train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed")
+        train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed",
+                    committee=args.committee)
         from o2diag.narx import load
 
         model, meta = load(Path(tmp) / "model.o2m")
@@ -78,7 +82,8 @@ def main() -> None:
     result = evaluate_fleet(model, meta, cal, specs, workers=args.workers)
     t_eval = time.perf_counter() - t0
     print(f"train {t_train:.0f} s, calibrate on {len(cal_specs)} trips {t_cal:.0f} s, "
-          f"evaluate {len(specs)} trips {t_eval:.0f} s ({t_eval / len(specs):.2f} s per trip)")
+          f"evaluate {len(specs)} trips {t_eval:.0f} s ({t_eval / len(specs):.2f} s per trip); "
+          f"the model's held-out closed-loop fit {meta['closed_loop_fit_percent_test']:.1f} %")
     print("thresholds:", json.dumps({r: cal.thresholds[r]["values"]
                                      for r in ("transitions", "model")}))
     print("held-out healthy calibration trips:", json.dumps(cal.held_out))
