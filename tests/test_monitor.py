@@ -727,6 +727,8 @@ def test_samples_no_fault_of_the_model_output_explains_take_no_part(jointly):
     for e in kept.values():
         assert e["tau_factor"] <= 1.5 and e["extra_delay_s"] <= 0.02
     assert kept["rich_to_lean"]["n"] >= 0.8 * fooled["n"]
+    # what was left out is counted: both strays' 15 s, not the whole stretch
+    assert fooled["unexplained"] == 0 and 100 <= kept["rich_to_lean"]["unexplained"] <= 400
     found = estimate(slow, hat, 0.1, detrend=5.0, mismatch_limit=0.05)["rich_to_lean"]
     assert found["tau_factor"] == pytest.approx(3.0, rel=0.15)
     # a limit that nothing exceeds keeps every sample

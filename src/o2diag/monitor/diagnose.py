@@ -260,7 +260,10 @@ def _model_summary(analysis: TripAnalysis, calibrated: bool, answers: list[Any],
     est = estimates(answers)
     stretches = {d: [[e.start, e.stop] for e in analysis.model_estimates if e.direction == d]
                  for d in DIRECTIONS}
-    return {"calibrated": calibrated, "stretches": len({e.index for e in
-                                                        analysis.model_estimates}),
+    left_out = {e.index: e.unexplained for e in analysis.model_estimates}
+    t = analysis.trace.time
+    raster = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    return {"calibrated": calibrated, "stretches": len(left_out),
+            "unexplained_s": raster * sum(left_out.values()),
             "directions": {d: {**est[d], "spans_s": stretches[d]} for d in DIRECTIONS},
             "joint": estimates(joint) if joint else None}

@@ -258,8 +258,9 @@ def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raste
         ``tau_factor`` with their ``…_uncertainty``, the mean squared error of the healthy
         reading (``loss_healthy``: ΔT = 0, k = 1) and of the best delay and slow forms
         (``loss_delay``, ``loss_slow``; the smaller names the form), the samples ``n`` and
-        the ``stretches`` [(start, stop) in s from the first sample] they came from; NaN
-        where the direction has fewer than 3 informative samples.
+        the ``stretches`` [(start, stop) in s from the first sample] they came from, the
+        usable samples ``unexplained`` by any fault of λ̂ and left out (``mismatch_limit``);
+        NaN where the direction has fewer than 3 informative samples.
     """
     prep = _Prepared.of(measured, predicted, raster, mask, min_rate, detrend, tau_nominal,
                         mismatch_limit)
@@ -287,6 +288,7 @@ class _Prepared:
     time: FloatArray
     use: dict[str, NDArray[np.bool_]]
     width: int
+    unexplained: int  # usable samples left out: no fault of λ̂ explains them
 
     @classmethod
     def of(cls, measured: FloatArray, predicted: FloatArray, raster: float,
@@ -295,10 +297,16 @@ class _Prepared:
            mismatch_limit: float | None) -> _Prepared:
         lam = np.asarray(measured, dtype=np.float64)
         hat = np.asarray(predicted, dtype=np.float64)
+        unexplained = 0
         if mismatch_limit is not None and np.isfinite(mismatch_limit):
             # NaN: out of the fit, and out of the slow mismatch that the fit removes
-            lam = np.where(explicable_samples(lam, hat, raster, fault_span(tau_nominal),
-                                              mismatch_limit), lam, np.nan)
+            fits = explicable_samples(lam, hat, raster, fault_span(tau_nominal),
+                                      mismatch_limit)
+            usable = np.isfinite(lam) & np.isfinite(hat)
+            if mask is not None:
+                usable &= np.asarray(mask, dtype=bool)
+            unexplained = int((usable & ~fits).sum())
+            lam = np.where(fits, lam, np.nan)
         time: FloatArray = raster * np.arange(lam.size, dtype=np.float64)
         valid = np.isfinite(lam) & np.isfinite(hat) & (hat > 0)
         if mask is not None:
@@ -309,7 +317,7 @@ class _Prepared:
             min_rate = float(np.quantile(slope, MOVING_QUANTILE)) if slope.size else 0.5
         use = {d: valid & informative_samples(hat, raster, d, min_rate) for d in DIRECTIONS}
         width = 0 if detrend is None else round(detrend / raster)
-        return cls(lam, phi_hat, time, use, width)
+        return cls(lam, phi_hat, time, use, width, unexplained)
 
     def stretches(self, direction: str) -> list[tuple[float, float]]:
         return [(float(self.time[a]), float(self.time[b - 1]))
@@ -320,7 +328,7 @@ class _Prepared:
         return {"extra_delay_s": nan, "extra_delay_s_uncertainty": nan, "tau_factor": nan,
                 "tau_factor_uncertainty": nan, "n": int(self.use[direction].sum()),
                 "loss_healthy": nan, "loss_delay": nan, "loss_slow": nan,
-                "stretches": self.stretches(direction)}
+                "stretches": self.stretches(direction), "unexplained": self.unexplained}
 
     def result(self, direction: str, sse_delay: FloatArray, sse_slow: FloatArray, n: int
                ) -> dict[str, Any]:
@@ -331,7 +339,8 @@ class _Prepared:
                 "tau_factor": k, "tau_factor_uncertainty": k_sd,
                 "n": int(self.use[direction].sum()),
                 "loss_healthy": float(sse_delay[0]) / n, "loss_delay": float(sse_delay.min()) / n,
-                "loss_slow": float(sse_slow.min()) / n, "stretches": self.stretches(direction)}
+                "loss_slow": float(sse_slow.min()) / n, "stretches": self.stretches(direction),
+                "unexplained": self.unexplained}
 
 
 def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArray,
@@ -461,6 +470,6 @@ def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.
                                          e["tau_factor"], e["extra_delay_s_uncertainty"],
                                          e["tau_factor_uncertainty"], int(e["n"]),
                                          e["loss_healthy"], e["loss_delay"], e["loss_slow"],
-                                         speed))
+                                         speed, int(e["unexplained"])))
             index += 1
     return out

@@ -235,6 +235,8 @@ class ModelEstimate:
     loss_healthy, loss_delay, loss_slow : mean squared error of the healthy reading and of
         the best delay and slow forms [-]
     engine_speed : median engine speed of the stretch, NaN where not logged [rpm]
+    unexplained : the stretch's usable samples that no fault of λ̂ explains, left out
+        (:func:`~o2diag.monitor.estimation.explicable_samples`) [-]
     """
 
     index: int
@@ -250,6 +252,7 @@ class ModelEstimate:
     loss_delay: float
     loss_slow: float
     engine_speed: float = float("nan")
+    unexplained: int = 0
 
 
 @dataclass

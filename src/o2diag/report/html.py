@@ -395,7 +395,7 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
             continue
         md = me["directions"]
         mj = me.get("joint") or {}  # absent in diagnoses written before it
-        model_rows.append((a.name, me["stretches"],
+        model_rows.append((a.name, me["stretches"], me.get("unexplained_s"),
                            md["rich_to_lean"]["extra_delay_s"], md["rich_to_lean"]["tau_factor"],
                            md["rich_to_lean"]["n"],
                            md["lean_to_rich"]["extra_delay_s"], md["lean_to_rich"]["tau_factor"],
@@ -408,8 +408,10 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
                 "healthy-sensor model's λ̂ onto the measured λ, against the healthy trips' "
                 "own bias (the rules <code>model</code> and <code>combined</code> decide "
                 "on them); then the same with both directions fitted together, which names "
-                "the directions of a fault they found.</p>")
-        out += _table(["trip", "stretches", "R→L ΔT̂ [s]", "R→L k̂", "R→L n",
+                "the directions of a fault they found. <i>Left out</i>: seconds where the "
+                "reading lay beyond every value a delay or lag of λ̂ can make (the model "
+                "strayed), which take no part.</p>")
+        out += _table(["trip", "stretches", "left out [s]", "R→L ΔT̂ [s]", "R→L k̂", "R→L n",
                        "L→R ΔT̂ [s]", "L→R k̂", "L→R n", "R→L ΔT̂ both [s]", "R→L k̂ both",
                        "L→R ΔT̂ both [s]", "L→R k̂ both"], model_rows, left=1)
     for a, d in zip(analyses, diagnoses, strict=True):
