@@ -267,6 +267,14 @@ def test_committee_members_folds_and_median():
     assert [m["fold"] for m in committee.members_info_] == [0, 0, 1, 1, 2, 2]
     assert [m["random_state"] for m in committee.members_info_] == [0, 1] * 3
     assert np.all(np.isfinite(committee.fold_rms_)) and np.all(committee.fold_rms_ > 0)
+    # each member's fit % on its own held-out fold (fold 1: samples 400…800), recomputed
+    first = committee.members_[2]
+    held = slice(400, 800)
+    kf = first.max_lag_
+    own = fit_percent(y[held][kf:], first.simulate(u[held], y[held][:kf])[kf:])
+    assert committee.fold_fit_[2] == pytest.approx(own, abs=1e-9)
+    assert committee.fold_fit_[2] == pytest.approx(
+        100 * (1 - committee.fold_rms_[2] / np.std(y[held][kf:])), abs=1e-6)
     k = committee.max_lag_
     sim = committee.simulate(u[1200:], y[1200:1200 + k])
     members = committee.member_simulations(u[1200:], y[1200:1200 + k])
@@ -395,6 +403,7 @@ def test_committee_model_file_round_trip_is_exact(tmp_path):
     assert isinstance(back, NARXCommittee) and meta == {"note": "x"}
     assert len(back.members_) == 4 and back.members_info_ == committee.members_info_
     np.testing.assert_array_equal(back.fold_rms_, committee.fold_rms_)
+    np.testing.assert_array_equal(back.fold_fit_, committee.fold_fit_)
     np.testing.assert_array_equal(back.simulate(u, y[:2]), committee.simulate(u, y[:2]))
     median, q25, q75 = back.spread(u, y[:2])
     assert np.all(q25 <= median) and np.all(median <= q75)

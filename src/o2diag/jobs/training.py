@@ -195,8 +195,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     sims = model.simulate(us, [y[: model.max_lag_] for y in ys])
     fit_sim = fit_percent(np.concatenate(ys), np.concatenate(sims))
     if committee:  # every sample was trained on by some member: the folds are the test
-        fit_test = 100.0 * (1.0 - float(np.median(model.fold_rms_))
-                            / float(np.std(np.concatenate(ys))))
+        # the members' median fit % on their own held-out folds, as MATLAB's compare scores
+        # one record (the RMS over the whole data's spread would flatter a fold that holds
+        # little of it)
+        fit_test = float(np.nanmedian(model.fold_fit_))
         stability = max((m.closed_loop_stability_ for m in model.members_),
                         key=lambda r: r["share_above_1"])
     else:

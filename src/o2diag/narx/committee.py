@@ -6,8 +6,9 @@ Closed-loop NARX networks trained on a short record vary strongly with their ini
 and structure; a single one chosen by a held-out score is a gamble on that score. The median
 of many members trained on overlapping data is robust to the few that drift, needs no choice
 among them, and uses every sample for training (each one is held out by one fold only). The
-members' held-out scores are kept (``fold_rms_``): together, the committee's cross-validated
-estimate of its members' simulation error.
+members' held-out scores are kept (``fold_rms_``, and ``fold_fit_`` as MATLAB's ``compare``
+fit % on each member's own fold): together, the committee's cross-validated estimate of its
+members' simulation error.
 """
 
 from __future__ import annotations
@@ -27,16 +28,23 @@ __all__ = ["NARXCommittee"]
 
 
 def _fit_member(task: tuple[dict[str, Any], list[FloatArray], list[FloatArray],
-                            list[FloatArray], list[FloatArray]]) -> tuple[NARX, float]:
+                            list[FloatArray], list[FloatArray]]) -> tuple[NARX, float, float]:
+    """One member, its closed-loop RMS and fit % on its held-out fold."""
+    from o2diag.ident import fit_percent
+
     params, us, ys, uv, yv = task
     member = NARX(**params).fit(us, ys, U_val=uv, y_val=yv)
     k = member.max_lag_
-    err, n = 0.0, 0
+    meas, sims = [], []
     for u, y in zip(uv, yv, strict=True):
-        sim = member.simulate(u, y[:k])
-        err += float(np.sum((y[k:] - sim[k:]) ** 2))
-        n += y.size - k
-    return member, float(np.sqrt(err / max(n, 1)))
+        if y.size > k:
+            meas.append(y[k:])
+            sims.append(np.asarray(member.simulate(u, y[:k]))[k:])
+    if not meas:
+        return member, float("nan"), float("nan")
+    y_all, s_all = np.concatenate(meas), np.concatenate(sims)
+    return (member, float(np.sqrt(np.mean((y_all - s_all) ** 2))),
+            float(fit_percent(y_all, s_all)))
 
 
 class NARXCommittee(ParamsMixin):
@@ -105,8 +113,9 @@ class NARXCommittee(ParamsMixin):
                     self.members_info_.append({"structure": s, "fold": f,
                                                "random_state": params["random_state"]})
         results = map_tasks(_fit_member, tasks, workers=self.workers)
-        self.members_ = [m for m, _ in results]
-        self.fold_rms_ = np.array([r for _, r in results])
+        self.members_ = [m for m, _, _ in results]
+        self.fold_rms_ = np.array([r for _, r, _ in results])
+        self.fold_fit_ = np.array([f for _, _, f in results])
         self.n_features_in_ = segs[0][0].shape[1]
         return self
 

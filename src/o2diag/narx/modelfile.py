@@ -78,7 +78,8 @@ def save(model: Any, path: str | os.PathLike[str], metadata: dict[str, Any] | No
                              "structures": [p.get_params() | {"hidden": list(p.hidden)}
                                             for p in model.prototypes_],
                              "members_info": model.members_info_,
-                             "fold_rms": model.fold_rms_.tolist()},
+                             "fold_rms": model.fold_rms_.tolist(),
+                             "fold_fit": model.fold_fit_.tolist()},
                "members": [_narx_doc(m) for m in model.members_],
                "metadata": metadata or {}}
         arrays = {f"theta_{i}": m.theta_ for i, m in enumerate(model.members_)}
@@ -230,6 +231,9 @@ def load(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
         committee.prototypes_ = prototypes
         committee.members_info_ = [dict(m) for m in info["members_info"]]
         committee.fold_rms_ = np.asarray(info["fold_rms"], dtype=np.float64)
+        # files written before the fit % was kept: unknown
+        committee.fold_fit_ = np.asarray(info.get("fold_fit", [float("nan")] * n),
+                                         dtype=np.float64)
         committee.n_features_in_ = committee.members_[0].n_features_in_
     except FileFormatError:
         raise
@@ -237,7 +241,8 @@ def load(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
         raise FileFormatError(f"{path}: the committee in model.json is incomplete or "
                               f"malformed ({type(exc).__name__}: {exc})") from None
     if len({m.n_features_in_ for m in committee.members_}) != 1 or \
-            len(committee.members_info_) != n or committee.fold_rms_.shape != (n,):
+            len(committee.members_info_) != n or committee.fold_rms_.shape != (n,) or \
+            committee.fold_fit_.shape != (n,):
         raise FileFormatError(f"{path}: the committee's {n} members do not agree")
     return committee, dict(doc.get("metadata", {}))
 
