@@ -94,7 +94,9 @@ def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
     assert cal["thresholds"]["model"]["values"] is None
     assert "closed-loop fit" in cal["thresholds"]["model"]["notes"][0]
     assert cal["rule"] == "residual_events"
-    assert any(n.startswith("default rule residual_events") for n in cal["notes"])
+    (fallback,) = [n for n in cal["notes"] if n.startswith("default rule residual_events")]
+    # it says why neither part of the combined default could decide
+    assert "fuel cut-offs" in fallback and "closed-loop fit" in fallback
     (cut,) = diagnose_files(tmp_path / "c.o2m", files[2:], rule="transitions")
     assert cut["verdict"] == "not_evaluated"
     assert "no evaluable fuel cut-off" in cut["reason"]

@@ -112,9 +112,9 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
                      "trip_length or --trip-length): pieces are not OBD driving cycles")
     cal = calibrate(good, config, bad, model_fit=meta.get("closed_loop_fit_percent_test"))
     if not cal.rule(config.rule).calibrated:
-        why = "; ".join(cal.thresholds[config.rule].get("notes", [])) or "; ".join(
-            cal.thresholds["transitions"].get("notes", []) + cal.thresholds["model"].get(
-                "notes", []))
+        # the combined rule is uncalibrated when both its parts are: their notes say why
+        parts = ("transitions", "model") if config.rule == "combined" else (config.rule,)
+        why = "; ".join(n for r in parts for n in cal.thresholds[r].get("notes", []))
         fallback = next((r for r in ("model", "residual_events") if cal.rule(r).calibrated),
                         None)
         if rule is None and config.rule in ("transitions", "combined") and \
