@@ -144,6 +144,13 @@ def test_combined_rule_takes_the_model_where_no_cut_off_decides():
     assert d["directions"]["lean_to_rich"]["source"] == "model"
     assert diagnose(healthy[0], cal, "combined")["verdict"] == "ok"
     assert diagnose(slow, cal, "transitions")["verdict"] == "not_evaluated"
+    # a trip with no stretch to estimate on (a short one that never warmed up) says that,
+    # not that the cut-off rule lacks a calibration
+    cold = _trip("cold", {d: [] for d in DIRS})
+    d = diagnose(cold, cal, "combined")
+    assert d["verdict"] == "not_evaluated"
+    assert d["reason"].startswith("no stretch of the trip gives a model-based estimate")
+    assert "engine warm" in d["reason"] and "fuel cut-off answer" in d["reason"]
     # the form comes from which fit explains the reading better, not from the sizes
     as_delay = _trip("slow_as_delay", {d: [0.0] * 6 for d in DIRS},
                      {"rich_to_lean": [1.0] * 6,

@@ -17,7 +17,7 @@ from o2diag.monitor.isolation import (
     pattern_of_directions,
     strongest_pattern,
 )
-from o2diag.monitor.rules import Decision, ModelRule
+from o2diag.monitor.rules import CombinedRule, Decision, ModelRule
 
 __all__ = ["VERDICTS", "diagnose"]
 
@@ -121,9 +121,15 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
         if rule in ("model", "combined") and not calibration.rule(rule).calibrated:
             reason = ("the calibration trips gave too few model-based estimates, so the "
                       f"{rule} rule cannot decide; " + "; ".join(th.get("notes", [])))
-        elif rule == "model" and not analysis.model_estimates:
-            reason = ("no stretch of the trip has enough informative samples for a "
-                      "model-based estimate (λ̂ must move, inside the training ranges)")
+        elif not analysis.model_estimates and (rule == "model" or (
+                isinstance(combined := calibration.rule(rule), CombinedRule)
+                and combined.uses_model
+                and not any(t.evaluable for t in analysis.transitions))):
+            reason = ("no stretch of the trip gives a model-based estimate: it needs the "
+                      f"engine warm (coolant ≥ {config.coolant_min:g} °C and near the "
+                      "training data's), the sensor ready, and λ̂ moving inside the training "
+                      "ranges" + ("" if rule == "model" else
+                                  "; nor does the trip hold an evaluable fuel cut-off answer"))
         elif cut_off and calibration.reference is None:
             reason = ("the calibration trips had no evaluable fuel cut-off answers, so the "
                       "transitions rule cannot decide; diagnose with --rule thesis or "
