@@ -132,6 +132,14 @@ def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
     assert d1["model_estimates"]["directions"]["rich_to_lean"]["extra_delay_s"] > 0.25
 
 
+def test_a_calibration_from_before_the_mismatch_limit_keeps_every_sample():
+    cal = calibrate(_healthy(6), MonitorConfig())
+    data = cal.to_dict()
+    assert Calibration.from_dict(data).config.model_mismatch_limit == 0.05
+    del data["config"]["model_mismatch_limit"]
+    assert Calibration.from_dict(data).config.model_mismatch_limit == float("inf")
+
+
 def test_combined_rule_takes_the_model_where_no_cut_off_decides():
     healthy = _healthy(12)
     cal = calibrate(healthy, MonitorConfig())

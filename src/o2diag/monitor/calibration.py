@@ -212,7 +212,11 @@ class Calibration:
             As written by :meth:`to_dict`.
         """
         try:
-            config = MonitorConfig.from_dict(dict(data["config"]))
+            stored = dict(data["config"])
+            # a calibration made before the mismatch limit existed used every sample, and
+            # the trips it judges are analysed as it was calibrated
+            stored.setdefault("model_mismatch_limit", float("inf"))
+            config = MonitorConfig.from_dict(stored)
             thresholds = dict(data["thresholds"])
             ref = data["reference"]
             rules: dict[str, Rule] = {}
