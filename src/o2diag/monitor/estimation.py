@@ -297,20 +297,18 @@ class _Prepared:
            mismatch_limit: float | None) -> _Prepared:
         lam = np.asarray(measured, dtype=np.float64)
         hat = np.asarray(predicted, dtype=np.float64)
+        usable = np.isfinite(hat) & (hat > 0)
+        if mask is not None:
+            usable &= np.asarray(mask, dtype=bool)
         unexplained = 0
         if mismatch_limit is not None and np.isfinite(mismatch_limit):
             # NaN: out of the fit, and out of the slow mismatch that the fit removes
             fits = explicable_samples(lam, hat, raster, fault_span(tau_nominal),
                                       mismatch_limit)
-            usable = np.isfinite(lam) & np.isfinite(hat)
-            if mask is not None:
-                usable &= np.asarray(mask, dtype=bool)
-            unexplained = int((usable & ~fits).sum())
+            unexplained = int((usable & np.isfinite(lam) & ~fits).sum())
             lam = np.where(fits, lam, np.nan)
         time: FloatArray = raster * np.arange(lam.size, dtype=np.float64)
-        valid = np.isfinite(lam) & np.isfinite(hat) & (hat > 0)
-        if mask is not None:
-            valid &= np.asarray(mask, dtype=bool)
+        valid = usable & np.isfinite(lam)
         phi_hat = np.where(hat > 0, 1.0 / np.where(hat > 0, hat, 1.0), np.nan)
         if min_rate is None:
             slope = np.abs(np.gradient(np.nan_to_num(hat, nan=1.0), raster))[valid]
