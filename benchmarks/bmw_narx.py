@@ -35,6 +35,8 @@ def main() -> None:
     parser.add_argument("--delays", default="5")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--epochs", type=int, default=200)
+    parser.add_argument("--linear-term", action="store_true",
+                        help="a linear neuron in each hidden layer (NARX linear_term)")
     args = parser.parse_args()
     delays: int | str = args.delays if args.delays == "auto" else int(args.delays)
     t0 = time.perf_counter()
@@ -51,7 +53,7 @@ def main() -> None:
     best = None
     for seed in range(args.seeds):
         m = NARX(delays, delays, (8, 8), epochs=args.epochs, random_state=seed,
-                 training="closed").fit(u_tr, y_tr)
+                 training="closed", linear_term=args.linear_term).fit(u_tr, y_tr)
         sims = m.simulate(u_tr, [y[:m.max_lag_] for y in y_tr])
         err = fit_percent(np.concatenate(y_tr), np.concatenate(sims))
         if best is None or err > best[0]:
@@ -64,7 +66,8 @@ def main() -> None:
     scores[f"NARX {args.delays} 8-8 closed-loop"] = model.simulate(u_te, [y[:k] for y in y_te])
     y_all = np.concatenate([y[k:] for y in y_te])
     print(f"command: python3 benchmarks/bmw_narx.py --delays {args.delays} --seeds "
-          f"{args.seeds} --epochs {args.epochs}")
+          f"{args.seeds} --epochs {args.epochs}" + (" --linear-term" if args.linear_term
+                                                    else ""))
     print(f"training: first 70 % ({sum(y.size for y in y_tr)} samples at 0.1 s); test: "
           f"{y_all.size} samples in {len(y_te)} stretches; inputs {INPUTS}; lags "
           f"{model.input_lags_[0]} / {model.output_lags_}; spectral radius p99 "

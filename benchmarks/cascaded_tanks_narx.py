@@ -1,6 +1,6 @@
 """Cascaded Tanks with NARX networks trained closed loop (quality check of issue 5).
 
-Run: ``python3 benchmarks/cascaded_tanks_narx.py [--workers 2]`` (needs
+Run: ``python3 benchmarks/cascaded_tanks_narx.py [--workers 2] [--seeds 8]`` (needs
 ../shared/data/sysid). The test record is used for the final scores alone: nothing is chosen
 by it. On the estimation record:
 
@@ -9,6 +9,8 @@ by it. On the estimation record:
    one-step fit on its last 25 %; the NARX takes output lags 1…na and input lags
    nk…nk+nb−1 (lag ≥ 1);
 2. a :class:`o2diag.narx.NARXCommittee` over one hidden layer of 6, 8 or 10 tanh neurons
+   and one linear neuron (``linear_term=True``, MATLAB idSigmoidNetwork's linear term;
+   ``--linear-term no`` for the plain networks, ``both`` for the six structures)
    (LM, then LM on the closed-loop error): 4 contiguous folds × 8 seeds per structure, each
    member trained on three folds and stopped early by its closed-loop error on the fourth;
    each network sees the fed-back level bounded to the training range ± 10 %
@@ -61,14 +63,20 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=8)
     parser.add_argument("--margin", type=_margin, default=0.1,
                         help="regressor_margin of every member (none: unbounded)")
+    parser.add_argument("--linear-term", default="yes", choices=("no", "yes", "both"),
+                        help="a linear neuron in each member's hidden layer (NARX "
+                             "linear_term); both: the structures with and without it")
     args = parser.parse_args()
     d = np.genfromtxt(DATA / "dataBenchmark.csv", delimiter=",", names=True)
     ue, ye, uv, yv = d["uEst"], d["yEst"], d["uVal"], d["yVal"]
     t0 = time.perf_counter()
     output_lags, input_lags, arx = linear_lags(ue, ye)
+    linear = {"no": (False,), "yes": (True,), "both": (False, True)}[args.linear_term]
+    shapes = [(hidden, flag) for flag in linear for hidden in HIDDEN]
     structures = [NARX(input_lags, output_lags, hidden, epochs=300, training="closed",
-                       closed_loop_epochs=150, max_fail=6, regressor_margin=args.margin)
-                  for hidden in HIDDEN]
+                       closed_loop_epochs=150, max_fail=6, regressor_margin=args.margin,
+                       linear_term=flag)
+                  for hidden, flag in shapes]
     committee = NARXCommittee(structures, folds=4, seeds=args.seeds,
                               workers=args.workers).fit(ue[:, None], ye)
     fit_time = time.perf_counter() - t0
@@ -80,7 +88,8 @@ def main() -> None:
     print("command: python3 benchmarks/cascaded_tanks_narx.py" +
           (f" --workers {args.workers}" if args.workers else "") +
           (f" --seeds {args.seeds}" if args.seeds != 8 else "") +
-          (f" --margin {args.margin}" if args.margin != 0.1 else ""))
+          (f" --margin {args.margin}" if args.margin != 0.1 else "") +
+          (f" --linear-term {args.linear_term}" if args.linear_term != "yes" else ""))
     print(f"lags from ARX{arx} (structure search on the estimation record): output "
           f"{output_lags}, input {input_lags}")
     print(f"{len(committee.members_)} members ({len(structures)} structures × 4 folds × "
@@ -92,11 +101,11 @@ def main() -> None:
     q1, q2, q3 = np.percentile(member_rms, [25, 50, 75])
     print(f"the members alone: test RMS median {q2:.3f} V (quartiles {q1:.3f}–{q3:.3f}); the "
           f"member with the best held-out fold scores {member_rms[picked]:.3f} V")
-    for s, hidden in enumerate(HIDDEN):
+    for s, (hidden, flag) in enumerate(shapes):
         mine = [i for i, info in enumerate(committee.members_info_) if info["structure"] == s]
         sub = rms_error(yv, np.median(members[mine], axis=0))
         held_out = np.mean(committee.fold_rms_[mine])
-        print(f"  hidden {hidden}: held-out {held_out:.3f} V, this "
+        print(f"  hidden {hidden}{' + linear' if flag else ''}: held-out {held_out:.3f} V, this "
               f"structure's own committee on the test {sub:.3f} V")
 
 

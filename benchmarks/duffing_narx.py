@@ -56,6 +56,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="NARX initialisations tried")
     parser.add_argument("--epochs", type=int, default=100)
+    parser.add_argument("--linear-term", action="store_true",
+                        help="a linear neuron in the hidden layer (NARX linear_term)")
     args = parser.parse_args()
     t0 = time.perf_counter()
     u = random_input(3000, 1.0, 0)
@@ -70,7 +72,7 @@ def main() -> None:
     arx = ARX(na, nb, list(nk)).fit(u[:, None], y)
     diverged = []
     print(f"command: python3 benchmarks/duffing_narx.py --seeds {args.seeds} --epochs "
-          f"{args.epochs}")
+          f"{args.epochs}" + (" --linear-term" if args.linear_term else ""))
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an overflow anywhere fails the benchmark
         models = {}
@@ -78,7 +80,8 @@ def main() -> None:
             best = None
             for seed in range(args.seeds):  # chosen on the training record only
                 m = NARX(4, 4, (8,), epochs=args.epochs, random_state=seed, training=mode,
-                         closed_loop_epochs=30).fit(u[:, None], y)
+                         closed_loop_epochs=30, linear_term=args.linear_term
+                         ).fit(u[:, None], y)
                 sim = m.simulate(u[:, None], y[:m.max_lag_])
                 err = float(np.sqrt(np.mean((sim - y) ** 2)))
                 if best is None or err < best[0]:

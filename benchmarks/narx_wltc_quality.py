@@ -70,6 +70,8 @@ def main() -> None:
     parser.add_argument("--trainer", default="lm")
     parser.add_argument("--closed-loop-epochs", type=int, default=50)
     parser.add_argument("--activation", default="tanh")
+    parser.add_argument("--linear-term", action="store_true",
+                        help="a linear neuron in each hidden layer (NARX linear_term)")
     parser.add_argument("--test-seed", type=int, default=11)
     parser.add_argument("--seed", type=int, default=0, help="the NARX's random_state")
     parser.add_argument("--committee", type=int, default=0,
@@ -96,6 +98,7 @@ def main() -> None:
     input_delays, output_delays = _delays(args.input_delays), _delays(args.output_delays)
     model = NARX(input_delays, output_delays, hidden, epochs=args.epochs,
                  trainer=args.trainer, activation=args.activation, training="closed",
+                 linear_term=args.linear_term,
                  random_state=args.seed,
                  closed_loop_epochs=args.closed_loop_epochs).fit(u_tr, y_tr)
     k = model.max_lag_

@@ -23,6 +23,7 @@ last tenths are beyond the training amplitude), and whether any run overflowed o
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 import warnings
 
@@ -91,6 +92,8 @@ def main() -> None:
     parser.add_argument("--margins", default="0.1,none")
     parser.add_argument("--modes", default="open,closed")
     parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--linear-term", default="no",
+                        help="no, yes or no,yes: NARX linear_term (a linear neuron a layer)")
     args = parser.parse_args()
     rms = 0.022
     u = np.concatenate([np.tile(multisine(8192, rms, s), 2) for s in range(10)])
@@ -98,7 +101,7 @@ def main() -> None:
     ut = arrow(40_000, rms * 1.1 * np.sqrt(3), 2)
     yt = silverbox_like(ut, 3)
     print(f"command: python3 benchmarks/silverbox_like_narx.py --margins {args.margins} "
-          f"--modes {args.modes} --epochs {args.epochs}")
+          f"--modes {args.modes} --epochs {args.epochs} --linear-term {args.linear_term}")
     print(f"training: {u.size} samples, output RMS {np.std(y) * 1e3:.1f} mV, peak "
           f"{np.abs(y).max() * 1e3:.0f} mV; test: {ut.size} samples, output RMS "
           f"{np.std(yt) * 1e3:.1f} mV, peak {np.abs(yt).max() * 1e3:.0f} mV")
@@ -109,21 +112,24 @@ def main() -> None:
     diverged = []
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an overflow anywhere fails the benchmark
-        for margin in [_margin(m) for m in args.margins.split(",")]:
-            for mode in args.modes.split(","):
-                t0 = time.perf_counter()
-                model = NARX(5, 5, (8, 8), epochs=args.epochs, random_state=0,
-                             regressor_margin=margin).fit(u[:, None], y, mode=mode)
-                sim = model.simulate(ut[:, None], yt[: model.max_lag_])
-                err = sim - yt
-                rms_err = float(np.sqrt(np.mean(err ** 2)))
-                if not np.isfinite(rms_err) or rms_err > np.std(yt):
-                    diverged.append(f"margin {margin}, {mode}")
-                tenths = " ".join(f"{np.sqrt(np.mean(c ** 2)) * 1e3:.1f}"
-                                  for c in np.array_split(err, 10))
-                print(f"  NARX 5/5 8-8, margin {margin!s:4s}, {mode:6s} test RMS "
-                      f"{rms_err * 1e3:7.2f} mV ({time.perf_counter() - t0:.0f} s); by "
-                      f"tenths of the arrow: {tenths}")
+        for margin, mode, linear in itertools.product(
+                [_margin(m) for m in args.margins.split(",")], args.modes.split(","),
+                [v == "yes" for v in args.linear_term.split(",")]):
+            t0 = time.perf_counter()
+            model = NARX(5, 5, (8, 8), epochs=args.epochs, random_state=0,
+                         regressor_margin=margin, linear_term=linear
+                         ).fit(u[:, None], y, mode=mode)
+            sim = model.simulate(ut[:, None], yt[: model.max_lag_])
+            err = sim - yt
+            rms_err = float(np.sqrt(np.mean(err ** 2)))
+            if not np.isfinite(rms_err) or rms_err > np.std(yt):
+                diverged.append(f"margin {margin}, {mode}, linear term {linear}")
+            tenths = " ".join(f"{np.sqrt(np.mean(c ** 2)) * 1e3:.1f}"
+                              for c in np.array_split(err, 10))
+            print(f"  NARX 5/5 8-8{' + linear' if linear else ''}, margin {margin!s:4s}, "
+                  f"{mode:6s} test RMS "
+                  f"{rms_err * 1e3:7.2f} mV ({time.perf_counter() - t0:.0f} s); by "
+                  f"tenths of the arrow: {tenths}")
     print(f"diverged: {diverged or 'none'}; no overflow warning")
 
 

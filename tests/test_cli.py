@@ -106,6 +106,13 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
     again, _ = load(model)
     u = np.zeros((50, 5))
     np.testing.assert_array_equal(net.simulate(u, np.ones(5)), again.simulate(u, np.ones(5)))
+    assert result["linear_term"] is False and net.network_.n_linear == 0
+    linear = tmp_path / "lin.o2m"
+    assert main(["train", str(data), "-o", str(linear), "--epochs", "20", "--hidden", "4",
+                 "--linear-term", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["linear_term"] is True
+    lin, _ = load(linear)
+    assert lin.linear_term and lin.network_.sizes[1] == 5  # 4 tanh neurons and a linear one
     assert main(["train", str(data), "-o", str(tmp_path / "m.bin")]) == 2
     assert main(["train", str(data), "-o", str(model), "--hidden", "x"]) == 2
     assert main(["train", str(data), "-o", str(model), "--inputs", "air_mass,nope"]) == 2

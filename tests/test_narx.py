@@ -24,6 +24,16 @@ def _system(n=3000, seed=0, noise=0.0):
     return u, y
 
 
+def _numeric_jacobian(net, theta, x):
+    """d output / d θ by central differences of the network's forward pass."""
+    numeric = np.empty((x.shape[0], theta.size))
+    for k in range(theta.size):
+        step = np.zeros_like(theta)
+        step[k] = 1e-6
+        numeric[:, k] = (net.forward(theta + step, x) - net.forward(theta - step, x)) / 2e-6
+    return numeric
+
+
 @pytest.mark.parametrize("activation", ["tanh", "sigmoid", "relu", "linear"])
 def test_jacobian_matches_finite_differences(activation):
     rng = np.random.default_rng(1)
@@ -32,12 +42,7 @@ def test_jacobian_matches_finite_differences(activation):
     x = rng.standard_normal((30, 6))
     y, jac = net.jacobian(theta, x)
     np.testing.assert_allclose(y, net.forward(theta, x))
-    numeric = np.empty_like(jac)
-    for k in range(theta.size):
-        step = np.zeros_like(theta)
-        step[k] = 1e-6
-        numeric[:, k] = (net.forward(theta + step, x) - net.forward(theta - step, x)) / 2e-6
-    np.testing.assert_allclose(jac, numeric, atol=1e-7)
+    np.testing.assert_allclose(jac, _numeric_jacobian(net, theta, x), atol=1e-7)
 
 
 
@@ -460,3 +465,89 @@ def test_bounded_taps_on_inputs_beyond_the_training_range():
     np.testing.assert_allclose(jac, numeric, atol=1e-6)
     with pytest.raises(ParameterError, match="regressor_margin"):
         NARX(2, 2, (3,), regressor_margin=-0.1).fit(u, y)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_linear_neurons_jacobian_and_closed_loop_match_references(activation):
+    """A network with a linear neuron a layer: its Jacobian against finite differences, its
+    compiled closed loop against the Python loop, and the model file round trip."""
+    rng = np.random.default_rng(3)
+    net = Network(6, (5, 4), activation, n_linear=1)
+    assert net.sizes == (6, 6, 5, 1)
+    theta = nguyen_widrow(net, rng)
+    x = rng.standard_normal((30, 6))
+    z1 = x @ net.unpack(theta)[0][0].T + net.unpack(theta)[0][1]
+    layer = net.layer_state(theta, x)
+    np.testing.assert_array_equal(layer.acts[1][:, -1], z1[:, -1])  # passed on unbent
+    _, jac = net.jacobian(theta, x)
+    np.testing.assert_allclose(jac, _numeric_jacobian(net, theta, x), atol=1e-7)
+    u, y = _system(n=600)
+    model = NARX([1, 2], [1, 3], (5, 4), epochs=20, activation=activation,
+                 linear_term=True).fit(u, y)
+    big = 2.5 * u
+    np.testing.assert_allclose(model.simulate(big, y[:3]),
+                               _python_closed_loop(model, big, y[:3], None), rtol=1e-10,
+                               atol=1e-12)
+    # the loop without the precomputed first layer (taken for segments within the lags)
+    from o2diag.narx.closed_loop import ACTIVATION_CODES, simulate_closed
+
+    (us, ys), = model._scale([(big, y)])
+    direct = simulate_closed(model.theta_, np.asarray(model.network_.sizes, np.int64),
+                             ACTIVATION_CODES[activation], np.ascontiguousarray(us), ys[:3],
+                             np.asarray([1, 3]), np.asarray([1, 2, 1, 2]), np.asarray([0, 2, 4]),
+                             *model.regressor_bounds(), 1)
+    np.testing.assert_allclose(direct, model._simulate_scaled(us, ys[:3]), rtol=1e-10,
+                               atol=1e-12)
+
+
+def test_a_linear_term_extrapolates_a_linear_system_beyond_the_training_range(tmp_path):
+    """Trained on inputs in ±1 of a linear system, simulated on inputs three times larger:
+    the plain network saturates, the one with a linear term follows (and its model file
+    gives the same simulation)."""
+    rng = np.random.default_rng(4)
+    u = rng.uniform(-1, 1, (3000, 1))
+    ut = 3.0 * rng.uniform(-1, 1, (1000, 1))
+
+    def linear(v):
+        y = np.zeros(v.shape[0])
+        for t in range(2, y.size):
+            y[t] = 0.7 * y[t - 1] - 0.1 * y[t - 2] + 0.5 * v[t - 1, 0]
+        return y
+
+    y, yt = linear(u), linear(ut)
+    errors = {}
+    for flag in (False, True):
+        m = NARX(2, 2, (4,), epochs=100, linear_term=flag, random_state=0).fit(u, y)
+        errors[flag] = float(np.sqrt(np.mean((m.simulate(ut, yt[:2]) - yt) ** 2)))
+    assert errors[True] < 0.01 * np.std(yt)
+    assert errors[False] > 10 * errors[True]
+    save(m, tmp_path / "m.o2m", {"raster": 0.1})
+    back, _ = load(tmp_path / "m.o2m")
+    assert back.linear_term and back.network_.n_linear == 1
+    np.testing.assert_array_equal(back.simulate(ut, yt[:2]), m.simulate(ut, yt[:2]))
+
+
+@pytest.mark.slow
+def test_cascaded_tanks_committee_with_a_linear_term_beats_the_polynomial_narx(shared_dir):
+    """Cascaded Tanks (SOURCES.md): lags from the ARX structure that predicts the estimation
+    record's last quarter best; a committee of one-hidden-layer networks with a linear term,
+    4 folds × 4 seeds, chosen and stopped on the estimation record alone; its median free
+    run on the test record is at or below the published polynomial NARX's 0.413 V."""
+    from o2diag.ident.structure import arx_structure_search
+
+    d = np.genfromtxt(shared_dir / "data/sysid/cascaded_tanks/dataBenchmark.csv",
+                      delimiter=",", names=True)
+    ue, ye, uv, yv = d["uEst"], d["yEst"], d["uVal"], d["yVal"]
+    z = [(v - v.mean()) / v.std() for v in (ue, ye)]
+    q = 3 * ue.size // 4
+    na, nb, nk = arx_structure_search([z[0][:q, None]], [z[1][:q]], [z[0][q:, None]],
+                                      [z[1][q:]], na=range(1, 13), nb=range(1, 13),
+                                      nk=range(0, 3)).best_fit
+    shift = int(nk[0])
+    structures = [NARX(list(range(max(shift, 1), shift + nb)), na, (h,), epochs=300,
+                       training="closed", closed_loop_epochs=150, regressor_margin=0.1,
+                       linear_term=True) for h in (6, 8, 10)]
+    committee = NARXCommittee(structures, folds=4, seeds=4).fit(ue[:, None], ye)
+    k = committee.max_lag_
+    test_rms = float(np.sqrt(np.mean((committee.simulate(uv[:, None], yv[:k]) - yv) ** 2)))
+    assert test_rms <= 0.413, test_rms

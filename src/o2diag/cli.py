@@ -359,6 +359,11 @@ def train(
     committee: Annotated[int, typer.Option(
         help="0: one network; N: a committee of 4 held-out folds × N seeds, simulating as "
              "the members' median (saved in the model file, used by diagnose).")] = 0,
+    linear_term: Annotated[bool, typer.Option(
+        "--linear-term/--no-linear-term",
+        help="A linear neuron in each hidden layer beside the tanh ones (MATLAB "
+             "idSigmoidNetwork's linear term): off the training range the model follows "
+             "its linear part instead of saturating.")] = False,
     epochs: Annotated[int, typer.Option(help="Largest number of epochs (1000: MATLAB "
                                              "trainlm's default; validation stops most "
                                              "runs far earlier).")] = 1000,
@@ -389,7 +394,7 @@ def train(
                              delays=delays if delays == "auto" else _int_option(delays,
                                                                                  "--delays"),
                              hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
-                             committee=committee,
+                             committee=committee, linear_term=linear_term,
                              random_state=seed, training="closed" if closed_loop else "open",
                              plots=plots)
     if workdir is not None:

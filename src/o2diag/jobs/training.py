@@ -95,7 +95,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                 output: str = "lambda_sensor", delays: int | str = 5,
                 hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
                 epochs: int = 1000, random_state: int = 0, training: str = "closed",
-                committee: int = 0,
+                committee: int = 0, linear_term: bool = False,
                 plots: Path | None = None) -> dict[str, Any]:
     """Train a NARX of the healthy sensor on measurements and write the model file.
 
@@ -136,6 +136,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         :class:`~o2diag.narx.committee.NARXCommittee` of :data:`COMMITTEE_FOLDS` held-out
         folds × N seeds, saved in the model file and used like one network; its test fit is
         the members' cross-validated one.
+    linear_term : bool
+        A linear neuron in each hidden layer beside the nonlinear ones
+        (:class:`~o2diag.narx.NARX`'s ``linear_term``, MATLAB idSigmoidNetwork's linear
+        term): off the training data's range the model extrapolates along it.
     plots : Path, optional
         Folder for Figs 4.18–4.20.
     """
@@ -166,7 +170,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     _log.info("training a NARX %s on %d samples in %d stretches of %d file(s), inputs %s",
               "-".join(map(str, hidden)), sum(y.size for y in ys), len(ys), len(recs), present)
     base = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
-                random_state=random_state, training=training)
+                random_state=random_state, training=training, linear_term=linear_term)
     if committee:
         from o2diag.narx import NARXCommittee
 
@@ -245,6 +249,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "trips": len(recs),
             "delays": delays, "input_lags": ref.input_lags_,
             "output_lags": ref.output_lags_, "hidden": list(hidden), "trainer": trainer,
+            "linear_term": bool(linear_term),
             "committee": len(model.members_) if committee else None,
             "metrics": ref.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "closed_loop_fit_percent_test": fit_test, "closed_loop_stability": stability,

@@ -35,13 +35,14 @@ def _activate(z: float, code: int) -> float:
 
 @njit(cache=True, fastmath=True, boundscheck=False)
 def simulate_closed(theta, sizes, code, u, y_init, output_lags, input_lags,  # type: ignore[no-untyped-def]
-                    input_offsets, lo, hi):
+                    input_offsets, lo, hi, n_linear=0):
     """Simulate one segment on the scaled scale.
 
     ``u`` (n, n_inputs) scaled inputs; ``y_init`` the first ``max_lag`` scaled outputs;
     ``input_lags`` all inputs' lags concatenated, input j's at
     ``input_offsets[j]:input_offsets[j + 1]``; the network sees the fed-back output taps
-    bounded to [``lo``, ``hi``] (``NARX.regressor_bounds``).
+    bounded to [``lo``, ``hi``] (``NARX.regressor_bounds``); each hidden layer's last
+    ``n_linear`` neurons are linear (:class:`o2diag.narx.network.Network`).
     """
     n = u.shape[0]
     n_layers = sizes.size - 1
@@ -77,10 +78,10 @@ def simulate_closed(theta, sizes, code, u, y_init, output_lags, input_lags,  # t
                 b[o] = z
             if not last:
                 if code == 0:
-                    for o in range(n_out):
+                    for o in range(n_out - n_linear):
                         b[o] = math.tanh(b[o])
                 else:
-                    for o in range(n_out):
+                    for o in range(n_out - n_linear):
                         b[o] = _activate(b[o], code)
             pos = bias + n_out
             for o in range(n_out):
@@ -110,7 +111,8 @@ def recurrent_jacobian(direct, feedback, output_lags, offset):  # type: ignore[n
 
 
 @njit(cache=True, fastmath=True, boundscheck=False)
-def simulate_closed_pre(theta, sizes, code, pre, y_init, output_lags, lo, hi):  # type: ignore[no-untyped-def]
+def simulate_closed_pre(theta, sizes, code, pre, y_init, output_lags, lo, hi,  # type: ignore[no-untyped-def]
+                        n_linear=0):
     """As :func:`simulate_closed`, with the first layer's input part precomputed.
 
     ``pre`` (n − max_lag, h1): W1[:, inputs] · u-taps + b1 for every simulated step (it does
@@ -140,7 +142,10 @@ def simulate_closed_pre(theta, sizes, code, pre, y_init, output_lags, lo, hi):  
             row = o * n_in0
             for q in range(n_lag):
                 z += theta[row + q] * min(max(y[t - output_lags[q]], lo), hi)
-            a[o] = _tanh(z) if code == 0 else _activate(z, code)
+            if o >= h1 - n_linear:
+                a[o] = z
+            else:
+                a[o] = _tanh(z) if code == 0 else _activate(z, code)
         if n_layers == 1:
             y[t] = pre[r, 0]  # no hidden layer is not a configuration o2diag builds
             continue
@@ -156,7 +161,7 @@ def simulate_closed_pre(theta, sizes, code, pre, y_init, output_lags, lo, hi):  
                     z += theta[row + i] * a[i]
                 b[o] = z
             if layer < n_layers - 1:
-                for o in range(n_out):
+                for o in range(n_out - n_linear):
                     b[o] = _tanh(b[o]) if code == 0 else _activate(b[o], code)
             for o in range(n_out):
                 a[o] = b[o]

@@ -107,6 +107,12 @@ class NARX(ParamsMixin):
         (Cascaded Tanks: 0.427 V instead of 0.445 V); where a test leaves the training range
         for long (an unseen WLTC's idle), it can hold the simulation at the edge, so it is
         not the default (``benchmarks/narx_wltc_quality.py``).
+    linear_term : bool
+        True: each hidden layer gets one linear neuron beside its nonlinear ones, so the
+        network is a linear function of its regressors plus the nonlinear part (MATLAB's
+        ``idSigmoidNetwork`` with its linear term): outside the training data's range it
+        extrapolates along the linear part instead of on saturated neurons. False
+        (default): MATLAB narxnet's plain network.
 
     Attributes
     ----------
@@ -132,7 +138,7 @@ class NARX(ParamsMixin):
                  max_fail: int = 6, learning_rate: float = 0.01, division: str = "block",
                  scaling_range: tuple[float, float] = (0.0, 1.0), restarts: int = 1,
                  random_state: int = 0, training: str = "open", closed_loop_epochs: int = 50,
-                 regressor_margin: float | None = None):
+                 regressor_margin: float | None = None, linear_term: bool = False):
         self.input_delays = input_delays
         self.output_delays = output_delays
         self.hidden = hidden
@@ -148,6 +154,7 @@ class NARX(ParamsMixin):
         self.training = training
         self.closed_loop_epochs = closed_loop_epochs
         self.regressor_margin = regressor_margin
+        self.linear_term = linear_term
 
     # --- structure ---------------------------------------------------------------------
     def _input_lags(self, n_inputs: int) -> list[list[int]]:
@@ -286,7 +293,8 @@ class NARX(ParamsMixin):
         if x_tr.shape[0] < 10:
             raise ParameterError(f"only {x_tr.shape[0]} training rows; more data or shorter "
                                  "delays are needed")
-        net = Network(x_tr.shape[1], tuple(int(h) for h in self.hidden), self.activation)
+        net = Network(x_tr.shape[1], tuple(int(h) for h in self.hidden), self.activation,
+                      n_linear=int(bool(self.linear_term)))
         x_v, t_v = data["val"]
         rng = np.random.default_rng(self.random_state)
         best: tuple[float, FloatArray, TrainingHistory] | None = None
@@ -362,7 +370,7 @@ class NARX(ParamsMixin):
                                        ACTIVATION_CODES[self.activation], pre,
                                        np.ascontiguousarray(y_init, dtype=np.float64),
                                        np.asarray(self.output_lags_, dtype=np.int64),
-                                       *self.regressor_bounds())
+                                       *self.regressor_bounds(), self.network_.n_linear)
         from o2diag.narx.closed_loop import simulate_closed
 
         flat = np.asarray([lag for lj in self.input_lags_ for lag in lj], dtype=np.int64)
@@ -371,7 +379,7 @@ class NARX(ParamsMixin):
                                ACTIVATION_CODES[self.activation], np.ascontiguousarray(u),
                                np.ascontiguousarray(y_init, dtype=np.float64),
                                np.asarray(self.output_lags_, dtype=np.int64), flat, offsets,
-                               *self.regressor_bounds())
+                               *self.regressor_bounds(), self.network_.n_linear)
 
     # --- use ---------------------------------------------------------------------------
     def predict(self, U: ArrayLike | Sequence[ArrayLike], y: ArrayLike | Sequence[ArrayLike]

@@ -135,7 +135,9 @@ def _narx_from_doc(doc: dict[str, Any], theta: Any, path: Path) -> NARX:
             params["scaling_range"] = tuple(params["scaling_range"])
         model = NARX(**params)
         sizes = tuple(int(v) for v in doc["sizes"])
-        net = Network(sizes[0], sizes[1:-1], model.activation)
+        n_linear = int(bool(model.linear_term))
+        net = Network(sizes[0], tuple(h - n_linear for h in sizes[1:-1]), model.activation,
+                      n_linear=n_linear)
         if net.sizes != sizes or sizes[-1] != 1:
             raise FileFormatError(f"{path}: declared layer sizes {sizes} are inconsistent")
         if theta.size != net.n_parameters:

@@ -94,17 +94,35 @@ class Network:
         Neurons per hidden layer.
     activation : str
         One of :data:`ACTIVATIONS` for every hidden layer.
+    n_linear : int
+        Linear neurons added to each hidden layer (after the ``hidden`` ones): with one, the
+        network holds a linear function of its regressors beside the nonlinear part, as
+        MATLAB's ``idSigmoidNetwork`` does with its linear term (``LinearFcn``); a layer's
+        linear neuron passes the previous one's on. 0: a plain network.
     """
 
-    def __init__(self, n_inputs: int, hidden: tuple[int, ...], activation: str = "tanh"):
+    def __init__(self, n_inputs: int, hidden: tuple[int, ...], activation: str = "tanh",
+                 n_linear: int = 0):
         if activation not in ACTIVATIONS:
             raise ParameterError(f"activation {activation!r} must be one of "
                                  f"{', '.join(ACTIVATIONS)}")
         if n_inputs < 1 or any(h < 1 for h in hidden):
             raise ParameterError(f"layer sizes must be ≥ 1, got {n_inputs} inputs, hidden "
                                  f"{hidden}")
-        self.sizes = (n_inputs, *hidden, 1)
+        if n_linear < 0:
+            raise ParameterError(f"n_linear must be ≥ 0, got {n_linear}")
+        self.sizes = (n_inputs, *(h + n_linear for h in hidden), 1)
         self.activation = activation
+        self.n_linear = int(n_linear)
+
+    def _activate(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """A hidden layer's activations and derivatives (its last ``n_linear`` columns
+        linear)."""
+        a, d = _act(self.activation, z)
+        if self.n_linear and self.activation != "linear":
+            a[:, -self.n_linear:] = z[:, -self.n_linear:]
+            d[:, -self.n_linear:] = 1.0
+        return a, d
 
     @property
     def n_parameters(self) -> int:
@@ -144,7 +162,7 @@ class Network:
         layers = self.unpack(theta)
         for i, (w, b) in enumerate(layers):
             z = a @ w.T + b
-            a = z if i == len(layers) - 1 else _act(self.activation, z)[0]
+            a = z if i == len(layers) - 1 else self._activate(z)[0]
         return a[:, 0]
 
     def jacobian(self, theta: FloatArray, x: FloatArray, out: FloatArray | None = None,
@@ -188,7 +206,7 @@ class Network:
             if i == len(layers) - 1:
                 a = z
             else:
-                a, d = _act(self.activation, z)
+                a, d = self._activate(z)
                 ders.append(d)
             acts.append(np.asfortranarray(a))
         return LayerState(theta, layers, acts, ders)
@@ -298,10 +316,15 @@ def nguyen_widrow(network: Network, rng: np.random.Generator) -> FloatArray:
         if i == len(sizes) - 2:
             parts += [rng.uniform(-0.5, 0.5, s * r), rng.uniform(-0.5, 0.5, s)]
             continue
+        m = network.n_linear
+        s -= m  # the nonlinear neurons; linear ones start small and unbiased
         beta = 0.7 * s ** (1.0 / r)
         w = rng.uniform(-1.0, 1.0, (s, r))
         w = beta * w / np.linalg.norm(w, axis=1, keepdims=True)
         b = beta * np.linspace(-1.0, 1.0, s) * np.sign(w[:, 0]) if s > 1 else \
             rng.uniform(-beta, beta, 1)
+        if m:
+            w = np.vstack([w, rng.uniform(-0.5, 0.5, (m, r)) / np.sqrt(r)])
+            b = np.concatenate([b, np.zeros(m)])
         parts += [w.ravel(), b]
     return np.concatenate(parts)
