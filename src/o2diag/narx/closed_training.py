@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from o2diag.ident._data import tapped_delays
 from o2diag.narx.trainers import TrainingHistory, gram, lm_step
 
-__all__ = ["closed_loop_stability", "shooting_windows", "train_closed_loop"]
+__all__ = ["closed_loop_stability", "shooting_windows", "squared_error", "train_closed_loop"]
 
 FloatArray = NDArray[np.float64]
 
@@ -43,8 +43,32 @@ def _simulate_all(model: object, theta: FloatArray, segs: list[tuple[FloatArray,
         model.theta_ = old  # type: ignore[attr-defined]
 
 
+def squared_error(simulated: FloatArray, target: FloatArray) -> float:
+    """Σ (simulated − target)², ``inf`` (and no overflow warning) where a simulation ran away
+    to values whose squares overflow or to NaN.
+
+    Parameters
+    ----------
+    simulated, target : arrays
+        A free-run simulation and what it simulates.
+
+    Examples
+    --------
+    >>> squared_error(np.array([1.0, 2.0]), np.array([1.0, 0.0]))
+    4.0
+    >>> squared_error(np.array([1e200, 0.0]), np.zeros(2))
+    inf
+    """
+    d = simulated - target
+    if not np.all(np.isfinite(d)):
+        return float("inf")
+    with np.errstate(over="ignore"):
+        value = float(np.sum(d ** 2))
+    return value if np.isfinite(value) else float("inf")
+
+
 def _error(sims: list[FloatArray], segs: list[tuple[FloatArray, FloatArray]], k: int) -> float:
-    num = sum(float(np.sum((s[k:] - y[k:]) ** 2)) for s, (_, y) in zip(sims, segs, strict=True))
+    num = sum(squared_error(s[k:], y[k:]) for s, (_, y) in zip(sims, segs, strict=True))
     den = sum(y.size - k for _, y in segs)
     value = num / max(den, 1)
     return value if np.isfinite(value) else float("inf")

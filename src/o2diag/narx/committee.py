@@ -42,9 +42,13 @@ def _fit_member(task: tuple[dict[str, Any], list[FloatArray], list[FloatArray],
             sims.append(np.asarray(member.simulate(u, y[:k]))[k:])
     if not meas:
         return member, float("nan"), float("nan")
+    from o2diag.narx.closed_training import squared_error
+
     y_all, s_all = np.concatenate(meas), np.concatenate(sims)
-    return (member, float(np.sqrt(np.mean((y_all - s_all) ** 2))),
-            float(fit_percent(y_all, s_all)))
+    sse = squared_error(s_all, y_all)
+    if not np.isfinite(sse):  # a member that runs away on its fold scores the worst
+        return member, float("inf"), float("-inf")
+    return member, float(np.sqrt(sse / y_all.size)), float(fit_percent(y_all, s_all))
 
 
 class NARXCommittee(ParamsMixin):

@@ -339,10 +339,12 @@ class NARX(ParamsMixin):
         return self
 
     def _simulation_error(self, scaled: Segments) -> float:
+        from o2diag.narx.closed_training import squared_error
+
         err, n = 0.0, 0
         for u, t in scaled:
             sim = self._simulate_scaled(u, t[: self.max_lag_])
-            err += float(np.sum((sim - t) ** 2))
+            err += squared_error(sim, t)
             n += t.size
         return err / max(n, 1) if np.isfinite(err) else float("inf")
 
