@@ -1,6 +1,8 @@
 """A feed-forward network on tapped delay lines (thesis eq. 3.22–3.27): hidden layers with
 tanh, sigmoid, ReLU or linear activations (eq. 3.23–3.26), a linear output, all weights in one
 flat vector θ (the order MATLAB's getwb uses per layer: weights row by row, then biases).
+Optionally each hidden layer ends in linear neurons (``n_linear``), which give the network a
+linear term beside its nonlinear part (MATLAB idSigmoidNetwork's ``LinearFcn``).
 
 The Jacobian of the outputs with respect to θ is analytic and vectorized over samples
 (back-propagation of the output's sensitivity through each layer), as LM needs it.
