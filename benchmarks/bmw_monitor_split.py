@@ -3,7 +3,7 @@ pieces, the monitor calibrated on every other piece (with injected threshold par
 the others as logged and with each of the six patterns injected at the must-detect severity.
 
     python benchmarks/bmw_monitor_split.py [--piece 150] [--decision sequential] [--no-inject]
-        [--timing crossings]
+        [--timing crossings] [--carry-over]
 
 Trains the healthy-sensor model on the whole log with ``examples/bmw_mhd.toml`` (as the user
 guide's walk-through), writes the pieces as MF4, calibrates on the odd ones, judges the even
@@ -17,6 +17,7 @@ import json
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG = ROOT.parent / "shared" / "data" / "logs" / "bmw_n55_mhd_2020-02-25_drive_13hz.csv"
@@ -29,6 +30,8 @@ def main() -> None:
     parser.add_argument("--no-inject", action="store_true")
     parser.add_argument("--timing", default="least_squares", choices=("least_squares",
                                                                       "crossings"))
+    parser.add_argument("--carry-over", action="store_true",
+                        help="diagnose the pieces in driving order with carry-over")
     args = parser.parse_args()
     if not LOG.exists():
         raise SystemExit(f"{LOG} is missing (the shared logs sit beside the repository)")
@@ -63,11 +66,21 @@ def main() -> None:
             for note in res["thresholds"][rule].get("notes", []):
                 print(f"  {rule}: {note}")
         print("  reference answers:", res["data"].get("transitions"))
-        healthy = diagnose_files(out / "cal.o2m", test_files)
+        healthy = diagnose_files(out / "cal.o2m", test_files, carry_over=args.carry_over)
         for d in healthy:
             print(f"  {d['name']}: {d['verdict']} — {d['reason']}")
         inj = inject_files(test_files, must_detect_faults(config), out / "inj")
-        faulty = diagnose_files(out / "cal.o2m", [out / "inj" / f["file"] for f in inj["files"]])
+        injected = [out / "inj" / f["file"] for f in inj["files"]]
+        if args.carry_over:  # each pattern's pieces in driving order, as one car's trips
+            by_index: dict[int, dict[str, Any]] = {}
+            for p in sorted({f["pattern"] for f in inj["files"]}):
+                mine = [i for i, f in enumerate(inj["files"]) if f["pattern"] == p]
+                ds = diagnose_files(out / "cal.o2m", [injected[i] for i in mine],
+                                    carry_over=True)
+                by_index.update(zip(mine, ds, strict=True))
+            faulty = [by_index[i] for i in range(len(injected))]
+        else:
+            faulty = diagnose_files(out / "cal.o2m", injected)
         by: dict[str, list[tuple[str, str | None]]] = {}
         for d, f in zip(faulty, inj["files"], strict=True):
             by.setdefault(f["pattern"], []).append((d["verdict"], d["pattern"]))

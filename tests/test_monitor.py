@@ -764,3 +764,39 @@ def test_a_healthy_reading_estimates_healthy(healthy_reading, jointly):
         assert e["extra_delay_s"] <= 0.02 and e["tau_factor"] <= 1.3
     short = estimate(noisy[:20], healthy_reading[:20], 0.1)
     assert all(np.isnan(e["extra_delay_s"]) for e in short.values())
+
+
+def test_carry_over_decides_a_direction_over_trips_too_short_alone(small_model, calibrated):
+    """Trips of one cut-off each leave both directions undecided; carried over, the answers
+    of consecutive trips decide: a delayed sensor fails, a healthy one passes, and a carry
+    ends with the decision."""
+    from o2diag.monitor import diagnose_trips
+    from o2diag.sim.params import Fault
+
+    def pieces(analysis):
+        entries = [t for t in analysis.transitions
+                   if t.evaluable and t.direction == RICH_TO_LEAN]
+        exits = [t for t in analysis.transitions
+                 if t.evaluable and t.direction == LEAN_TO_RICH]
+        return [replace(analysis, name=f"{analysis.name}/{i}", transitions=[a, b],
+                        model_estimates=[], joint_estimates=[])
+                for i, (a, b) in enumerate(zip(entries, exits, strict=False))]
+
+    _, late = _trip(small_model, 81, fault=Fault("symmetric_delay", 0.4))
+    _, fine = _trip(small_model, 82)
+    for analysis, verdict in ((late, "fault"), (fine, "ok")):
+        trips = pieces(analysis)
+        assert len(trips) >= 3
+        alone = diagnose_trips(trips, calibrated, carry_over=False)
+        assert {d["verdict"] for d in alone} == {"not_evaluated"}
+        carried = diagnose_trips(trips, calibrated, carry_over=True)
+        assert carried[0]["verdict"] == "not_evaluated" and "carried_over" not in carried[0]
+        decided = [i for i, d in enumerate(carried) if d["verdict"] != "not_evaluated"]
+        assert decided and carried[decided[0]]["verdict"] == verdict
+        assert carried[decided[0]]["carried_over"] == {RICH_TO_LEAN: decided[0],
+                                                       LEAN_TO_RICH: decided[0]}
+        if verdict == "fault":  # named by the direction(s) failed by then
+            assert carried[decided[0]]["pattern"].endswith("_delay")
+        after = decided[0] + 1
+        if after < len(trips):  # the decision ended the carry
+            assert "carried_over" not in carried[after]

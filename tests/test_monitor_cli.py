@@ -227,6 +227,12 @@ def test_parallel_diagnosis_and_recalibration_are_identical(chain, tmp_path):
         assert main(["diagnose", calibrated, *files, "--channels", cmap, "--json",
                      "--workers", "2"]) == 0
     assert buf.getvalue() == out["diagnose"]
+    # every one of these trips decides both directions, so carrying over changes nothing
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["diagnose", calibrated, *files, "--channels", cmap, "--json",
+                     "--carry-over"]) == 0
+    assert buf.getvalue() == out["diagnose"]
     again = tmp_path / "again.o2m"
     assert main(["calibrate", str(trips / "model.o2m"),
                  *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,

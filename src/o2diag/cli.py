@@ -636,6 +636,10 @@ def diagnose(
     workdir: WorkdirOpt = None,
     plots: Annotated[Path | None, typer.Option(help="Folder for a timeline per trip and the "
                                                     "fuel cut-off answers' plane.")] = None,
+    carry_over: Annotated[bool, typer.Option(
+        "--carry-over", help="A direction a trip leaves undecided hands its answers on to "
+                             "the next trip, as OBD carries an incomplete test over driving "
+                             "cycles (the trips in the order given).")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object per trip "
                                                           "(NDJSON) on stdout.")] = False,
 ) -> None:
@@ -649,7 +653,8 @@ def diagnose(
     _make_folders(workdir, plots)
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
                              _bar("diagnosing", json_out), plots, trip_pause, trip_length,
-                             records=workdir / "trips" if workdir is not None else None)
+                             records=workdir / "trips" if workdir is not None else None,
+                             carry_over=carry_over)
     # stdout is the same with or without --workdir; the workdir's copy names the records
     lines = [json.dumps({k: v for k, v in r.items() if k != "record"}, sort_keys=True,
                         allow_nan=False) for r in results]

@@ -18,7 +18,7 @@ from o2diag.jobs._shared import (
 from o2diag.monitor.calibration import Calibration
 from o2diag.monitor.config import RULES
 from o2diag.monitor.decision import trouble_codes
-from o2diag.monitor.diagnose import diagnose
+from o2diag.monitor.diagnose import diagnose_trips
 from o2diag.monitor.records import record_name, save_trip_record
 from o2diag.prep.trips import TripRule
 
@@ -55,7 +55,8 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                    workers: int | None = None, scheduler: str | None = None,
                    progress: Progress | None = None, plots: Path | None = None,
                    trip_pause: float | None = None, trip_length: float | None = None,
-                   records: Path | None = None) -> list[dict[str, Any]]:
+                   records: Path | None = None, carry_over: bool = False
+                   ) -> list[dict[str, Any]]:
     """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
     order given (taken as consecutive driving cycles of one car).
 
@@ -81,6 +82,9 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         Folder for a record of each trip (:mod:`o2diag.monitor.records`: the residual trace,
         the answers, the windows), named in each diagnosis under ``record``: what the report
         draws.
+    carry_over : bool
+        A direction a trip leaves undecided hands its answers on to the next trip
+        (:func:`o2diag.monitor.diagnose.diagnose_trips`).
     """
     model, meta, cal = load_calibrated(model_path)
     if rule is not None and rule not in RULES:
@@ -91,8 +95,8 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                               progress, trips)
     analyses = _flatten(per_file)
     paths = [str(f) for f, trips_ in zip(files, per_file, strict=True) for _ in trips_]
-    out = [{**diagnose(a, cal, rule), "path": p}
-           for a, p in zip(analyses, paths, strict=True)]
+    out = [{**d, "path": p} for d, p in
+           zip(diagnose_trips(analyses, cal, rule, carry_over), paths, strict=True)]
     codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
                           [d["verdict"] for d in out])
     if records is not None:

@@ -24,7 +24,7 @@ from o2diag.monitor.analysis import TripAnalysis, analyse_file, analyse_recordin
 from o2diag.monitor.calibration import Calibration, TransitionReference, calibrate
 from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.decision import mature, trip_false_alarm, trouble_codes
-from o2diag.monitor.diagnose import VERDICTS, diagnose
+from o2diag.monitor.diagnose import VERDICTS, diagnose, diagnose_trips
 from o2diag.monitor.evaluate import NON_SENSOR, TripLabel, evaluate_diagnoses
 from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
 from o2diag.monitor.stats import clopper_pearson, rate
@@ -49,6 +49,7 @@ __all__ = [
     "calibrate",
     "clopper_pearson",
     "diagnose",
+    "diagnose_trips",
     "evaluate_diagnoses",
     "find_transitions",
     "iumpr_denominator",

@@ -3,6 +3,7 @@ with the pattern, the reason, the windows that decided and the per-direction est
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -19,7 +20,7 @@ from o2diag.monitor.isolation import (
 )
 from o2diag.monitor.rules import CombinedRule, Decision, ModelRule
 
-__all__ = ["VERDICTS", "diagnose"]
+__all__ = ["VERDICTS", "diagnose", "diagnose_trips"]
 
 #: The verdicts of DESIGN.md §4.
 VERDICTS = ("ok", "fault", "implausible", "not_evaluated")
@@ -251,6 +252,77 @@ def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, windows: 
     if pattern is None:  # decided on an earlier look, or in the grey zone
         pattern = strongest_pattern(windows, calibration.config)
     return pattern, confidence
+
+
+def diagnose_trips(analyses: Sequence[TripAnalysis], calibration: Calibration,
+                   rule: str | None = None, carry_over: bool = False) -> list[dict[str, Any]]:
+    """The diagnoses of consecutive trips of one car, in driving order.
+
+    With ``carry_over``, a direction that a trip leaves undecided for too few windows (fewer
+    answers or stretches than a decision needs: ``sequential_min_windows``, or
+    ``maturation_last`` for the m-of-n rule) hands them on to the next trip, as OBD monitors
+    carry an incomplete test over driving cycles: that trip decides the direction on the
+    carried windows followed by its own. A direction whose windows sufficed but left its
+    running median between the boundaries starts afresh in the next trip (carrying ambiguous
+    windows on would keep later trips from deciding). A direction's carry ends when it has
+    enough windows; every carry ends at a ``fault`` or ``implausible`` verdict. The residual
+    rules (``thesis``, ``residual_events``) decide each trip alone. A diagnosis that used
+    carried windows says how many under ``carried_over``; their times are those of the trips
+    they came from.
+
+    The sequential tests were calibrated on single trips: carried windows add looks, so a
+    car's false-alarm rate per decision is somewhat above the calibrated one (off by
+    default).
+
+    Parameters
+    ----------
+    analyses : sequence of TripAnalysis
+        Trips of one car in the order driven, analysed with the calibration's configuration.
+    calibration : Calibration
+        Reference and thresholds.
+    rule : str, optional
+        Decision rule; default the configuration's.
+    carry_over : bool
+        Carry undecided directions over to the next trip.
+    """
+    name = rule or calibration.config.rule
+    config = calibration.config
+    least = (config.sequential_min_windows if config.decision == "sequential"
+             else config.maturation_last)
+    if not carry_over or not calibration.rule(name).directional:
+        return [diagnose(a, calibration, rule) for a in analyses]
+    carried: dict[str, tuple[list[Any], list[Any], list[Any]]] = {
+        d: ([], [], []) for d in DIRECTIONS}
+    out = []
+    for a in analyses:
+        counts = {d: len(c[0]) + len(c[1]) for d, c in carried.items()}
+        merged = a
+        if any(counts.values()):
+            merged = replace(
+                a, transitions=[t for c in carried.values() for t in c[0]] + a.transitions,
+                model_estimates=[e for c in carried.values() for e in c[1]]
+                + a.model_estimates,
+                joint_estimates=[e for c in carried.values() for e in c[2]]
+                + a.joint_estimates)
+        diagnosis = diagnose(merged, calibration, rule)
+        if any(counts.values()):
+            diagnosis["carried_over"] = counts
+            diagnosis["notes"].append(
+                "carried over from the previous trip(s), undecided there: " + ", ".join(
+                    f"{n} {_label(d)} windows" for d, n in counts.items() if n))
+        decided = calibration.decide(merged, name).directions
+        for d in DIRECTIONS:
+            maturity = decided[d].maturity
+            short = maturity.state == "pending" and maturity.evaluated < least
+            if diagnosis["verdict"] in ("fault", "implausible") or not short:
+                carried[d] = ([], [], [])
+            else:
+                old = carried[d]
+                carried[d] = (old[0] + [t for t in a.transitions if t.direction == d],
+                              old[1] + [e for e in a.model_estimates if e.direction == d],
+                              old[2] + [e for e in a.joint_estimates if e.direction == d])
+        out.append(diagnosis)
+    return out
 
 
 def _joint_answers(calibration: Calibration, analysis: TripAnalysis) -> list[Any]:
