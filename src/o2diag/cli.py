@@ -637,9 +637,10 @@ def diagnose(
     plots: Annotated[Path | None, typer.Option(help="Folder for a timeline per trip and the "
                                                     "fuel cut-off answers' plane.")] = None,
     carry_over: Annotated[bool, typer.Option(
-        "--carry-over", help="A direction a trip leaves undecided hands its answers on to "
-                             "the next trip, as OBD carries an incomplete test over driving "
-                             "cycles (the trips in the order given).")] = False,
+        "--carry-over", help="A direction a trip leaves undecided for too few answers "
+                             "hands them on to the next trip, as OBD carries an incomplete "
+                             "test over driving cycles (the trips in the order given).")]
+    = False,
     json_out: Annotated[bool, typer.Option("--json", help="One JSON object per trip "
                                                           "(NDJSON) on stdout.")] = False,
 ) -> None:

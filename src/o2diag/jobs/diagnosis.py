@@ -83,7 +83,7 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         the answers, the windows), named in each diagnosis under ``record``: what the report
         draws.
     carry_over : bool
-        A direction a trip leaves undecided hands its answers on to the next trip
+        A direction a trip leaves undecided for too few windows hands them on to the next trip
         (:func:`o2diag.monitor.diagnose.diagnose_trips`).
     """
     model, meta, cal = load_calibrated(model_path)
