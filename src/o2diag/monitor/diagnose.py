@@ -43,9 +43,14 @@ def diagnose(analysis: TripAnalysis, calibration: Calibration, rule: str | None 
     rule : str, optional
         Decision rule; default the configuration's (``combined``).
     """
+    rule = rule or calibration.config.rule
+    return _diagnosis(analysis, calibration, rule, calibration.decide(analysis, rule))
+
+
+def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
+               decision: Decision) -> dict[str, Any]:
+    """:func:`diagnose` with the rule's decision on the trip already made."""
     config = calibration.config
-    rule = rule or config.rule
-    decision = calibration.decide(analysis, rule)
     decided = decision.directions
     cut_answers = calibration.answers(analysis, "transitions")
     model_answers = calibration.answers(analysis, "model")
@@ -286,41 +291,40 @@ def diagnose_trips(analyses: Sequence[TripAnalysis], calibration: Calibration,
         Carry undecided directions over to the next trip.
     """
     name = rule or calibration.config.rule
+    if not carry_over or not calibration.rule(name).directional:
+        return [diagnose(a, calibration, name) for a in analyses]
     config = calibration.config
     least = (config.sequential_min_windows if config.decision == "sequential"
              else config.maturation_last)
-    if not carry_over or not calibration.rule(name).directional:
-        return [diagnose(a, calibration, rule) for a in analyses]
-    carried: dict[str, tuple[list[Any], list[Any], list[Any]]] = {
-        d: ([], [], []) for d in DIRECTIONS}
+    # per direction, the windows a trip too short to decide hands on: evaluable cut-off
+    # answers and model-based stretches (both fits)
+    fields = ("transitions", "model_estimates", "joint_estimates")
+    carried: dict[str, dict[str, list[Any]]] = {d: {f: [] for f in fields}
+                                                for d in DIRECTIONS}
     out = []
     for a in analyses:
-        counts = {d: len(c[0]) + len(c[1]) for d, c in carried.items()}
-        merged = a
-        if any(counts.values()):
-            merged = replace(
-                a, transitions=[t for c in carried.values() for t in c[0]] + a.transitions,
-                model_estimates=[e for c in carried.values() for e in c[1]]
-                + a.model_estimates,
-                joint_estimates=[e for c in carried.values() for e in c[2]]
-                + a.joint_estimates)
-        diagnosis = diagnose(merged, calibration, rule)
+        counts = {d: len(c["transitions"]) + len(c["model_estimates"])
+                  for d, c in carried.items()}
+        merged = replace(a, **{f: [x for c in carried.values() for x in c[f]] + getattr(a, f)
+                               for f in fields}) if any(counts.values()) else a
+        decision = calibration.decide(merged, name)
+        diagnosis = _diagnosis(merged, calibration, name, decision)
         if any(counts.values()):
             diagnosis["carried_over"] = counts
             diagnosis["notes"].append(
                 "carried over from the previous trip(s), undecided there: " + ", ".join(
                     f"{n} {_label(d)} windows" for d, n in counts.items() if n))
-        decided = calibration.decide(merged, name).directions
         for d in DIRECTIONS:
-            maturity = decided[d].maturity
+            maturity = decision.directions[d].maturity
             short = maturity.state == "pending" and maturity.evaluated < least
             if diagnosis["verdict"] in ("fault", "implausible") or not short:
-                carried[d] = ([], [], [])
-            else:
-                old = carried[d]
-                carried[d] = (old[0] + [t for t in a.transitions if t.direction == d],
-                              old[1] + [e for e in a.model_estimates if e.direction == d],
-                              old[2] + [e for e in a.joint_estimates if e.direction == d])
+                carried[d] = {f: [] for f in fields}
+                continue
+            own: dict[str, list[Any]] = {
+                "transitions": [t for t in a.transitions if t.evaluable],
+                "model_estimates": a.model_estimates, "joint_estimates": a.joint_estimates}
+            for f in fields:
+                carried[d][f] += [x for x in own[f] if x.direction == d]
         out.append(diagnosis)
     return out
 

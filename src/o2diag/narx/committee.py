@@ -31,6 +31,7 @@ def _fit_member(task: tuple[dict[str, Any], list[FloatArray], list[FloatArray],
                             list[FloatArray], list[FloatArray]]) -> tuple[NARX, float, float]:
     """One member, its closed-loop RMS and fit % on its held-out fold."""
     from o2diag.ident import fit_percent
+    from o2diag.narx.closed_training import squared_error
 
     params, us, ys, uv, yv = task
     member = NARX(**params).fit(us, ys, U_val=uv, y_val=yv)
@@ -42,8 +43,6 @@ def _fit_member(task: tuple[dict[str, Any], list[FloatArray], list[FloatArray],
             sims.append(np.asarray(member.simulate(u, y[:k]))[k:])
     if not meas:
         return member, float("nan"), float("nan")
-    from o2diag.narx.closed_training import squared_error
-
     y_all, s_all = np.concatenate(meas), np.concatenate(sims)
     sse = squared_error(s_all, y_all)
     if not np.isfinite(sse):  # a member that runs away on its fold scores the worst
