@@ -2,7 +2,7 @@
 
     python benchmarks/monitor_transfer.py [--rasters 0.02,0.05,0.08] [--cars 2]
         [--calibration 8] [--healthy 10] [--aged 5] [--timing least_squares|crossings]
-        [--workers 2] [--seed 5] [--out result.json]
+        [--workers 2] [--seed 5] [--train-trips N] [--out result.json]
 
 For each logging raster, ``--cars`` cars are drawn (:func:`o2diag.jobs.fleet.varied_car`:
 exhaust and mixing volumes, combustion delay, the sensor's nominal τ 0.05–0.15 s, the lean
@@ -10,9 +10,12 @@ clamp λ 1.38–16; λ refreshed every frame or every second one, quantized or n
 flag 0–0.3 s late with jitter). Per car the monitor is calibrated from that car's healthy trips
 alone plus injected must-detect copies of them (``calibrate --inject``), with the profile's
 τ_nom set to the car's sensor, and judged on new healthy, aged-within-specification and faulty
-trips of the same car (the six patterns at ΔT 0.1/0.2/0.3/0.45 s, k 2/3/4.5). One
-healthy-sensor model (trained on the default car, as ``o2diag demo``) serves every car: the
-fuel cut-off answers decide.
+trips of the same car (the six patterns at ΔT 0.1/0.2/0.3/0.45 s, k 2/3/4.5). By default one
+healthy-sensor model (trained on the default car's map and sweep, as ``o2diag demo``) serves
+every car, and the fuel cut-off answers decide. ``--train-trips N``: each car gets its own
+model, trained on N more healthy trips of that car as its logger recorded them (as a user
+trains on their own car's logs), so the model-based estimates take part where that model
+follows λ.
 
 Prints per raster: false alarms on healthy and aged trips, detection of must-detect trips
 (ΔT ≥ 0.3 s, k ≥ 3) among those with ≥ 2 evaluable answers per direction, the right
@@ -67,13 +70,15 @@ def main() -> None:
                         choices=("least_squares", "crossings"))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--train-trips", type=int, default=0,
+                        help="train a model per car on this many of its healthy trips")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
     from o2diag._parallel import map_tasks
     from o2diag.conventions import DELAY_PATTERNS
     from o2diag.io import write_recording
-    from o2diag.jobs import simulated_specs, train_model
+    from o2diag.jobs import simulate_spec, simulated_specs, train_model
     from o2diag.jobs.fleet import analyse_spec, varied_car
     from o2diag.monitor import MonitorConfig
     from o2diag.monitor.calibration import calibrate
@@ -81,17 +86,27 @@ def main() -> None:
     from o2diag.narx import load
     from o2diag.sim import simulate
 
+    def trained(car: dict[str, Any] | None, seed: int) -> tuple[Any, dict[str, Any]]:
+        with tempfile.TemporaryDirectory() as tmp:
+            files = []
+            if car is None:
+                for i, cycle in enumerate(("steady_map", "sweep")):
+                    path = Path(tmp) / f"{cycle}.mf4"
+                    write_recording(simulate(cycle, raster=0.01, random_state=seed + i), path)
+                    files.append(path)
+            else:
+                for spec in simulated_specs(args.train_trips, seed, n_aged=0, per_pattern=0,
+                                            non_sensor=0, car=car):
+                    rec, _ = simulate_spec(spec)
+                    files.append(write_recording(rec, Path(tmp) / f"{spec['name']}.mf4"))
+            train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed")
+            return load(Path(tmp) / "model.o2m")
+
     t_start = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        files = []
-        for i, cycle in enumerate(("steady_map", "sweep")):
-            path = Path(tmp) / f"{cycle}.mf4"
-            write_recording(simulate(cycle, raster=0.01, random_state=args.seed + i), path)
-            files.append(path)
-        train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed")
-        model, meta = load(Path(tmp) / "model.o2m")
-    print(f"model trained in {time.perf_counter() - t_start:.0f} s; answer timing "
-          f"{args.timing}")
+    if not args.train_trips:
+        model, meta = trained(None, args.seed)
+        print(f"model trained in {time.perf_counter() - t_start:.0f} s; answer timing "
+              f"{args.timing}")
     summary: dict[str, Any] = {}
     for raster in (float(r) for r in args.rasters.split(",")):
         rows: list[dict[str, Any]] = []
@@ -99,6 +114,12 @@ def main() -> None:
             car = varied_car(args.seed * 1000 + round(raster * 1000) * 10 + c, raster)
             config = MonitorConfig(tau_nominal=car["car"]["tau_nominal"],
                                    answer_timing=args.timing)
+            if args.train_trips:
+                t_car = time.perf_counter()
+                model, meta = trained(car, args.seed + 300 + c)
+                print(f"  raster {raster:g} car {c}: model trained on {args.train_trips} "
+                      f"trips in {time.perf_counter() - t_car:.0f} s, held-out fit "
+                      f"{meta['closed_loop_fit_percent_test']:.1f} %")
             cal_specs = simulated_specs(args.calibration, args.seed + 100 + c, n_aged=0,
                                         per_pattern=0, non_sensor=0, car=car)
             done = map_tasks(_calibration_task, cal_specs, (model, meta, config), args.workers)
