@@ -302,12 +302,14 @@ def test_calibration_holds_thresholds_above_the_must_pass_sensor(small_model, ca
     assert m_of_n.held_out["transitions"]["false_alarm_trips"]["count"] == 0
     assert m_of_n.reference.n_events[RICH_TO_LEAN] >= 40
     # the sequential default: per direction and statistic the fault boundary lies between
-    # the must-pass and the must-detect levels, its z from the false-alarm target
+    # the must-pass and the must-detect levels, its z from the false-alarm target; in f both
+    # levels carry the same scale τ_nom/τ_ref, (k − 1)·s: 0.5·s and 2·s above the centre
     seq = calibrated.thresholds["transitions"]
     for d in (RICH_TO_LEAN, LEAN_TO_RICH):
+        detect_f = seq["must_detect_tau_factor"][d]
         for key, (passing, detect) in (("extra_delay_s", (0.05, 0.3)),
                                        ("tau_factor",
-                                        (1.5, seq["must_detect_tau_factor"][d]))):
+                                        (1.0 + 0.25 * (detect_f - 1.0), detect_f))):
             test = seq["sequential"][d][key]
             assert test["mu1"] - test["mu0"] == pytest.approx(detect - passing)
             assert test["mu0"] < seq["values"][d][key] < test["mu1"]

@@ -241,3 +241,67 @@ def test_a_fault_decided_on_an_earlier_look_is_still_named():
     assert pattern_of_directions(slow, ["rich_to_lean", "lean_to_rich"], cfg) == \
         "symmetric_slow"
     assert pattern_of_directions(slow, [], cfg) is None
+
+
+def test_the_must_pass_level_of_f_is_diluted_by_the_exhaust_as_the_must_detect_one():
+    """Where the healthy answer's τ_ref is four times τ_nom (mixing, a cut-off ramped over
+    cylinders), one unit of k − 1 adds s = 0.25 to f, for an aged sensor as for a slow one:
+    the must-pass level is 1 + 0.5·s and the must-detect one 1 + 2·s above the centre, so an
+    aged sensor at the specification's limit passes and a k = 3 one fails. (With the
+    must-pass level left at 1.5, the must-detect level fell below it and no slow sensor on
+    that car could fail.)"""
+    from o2diag.monitor.thresholds import sequential_thresholds
+
+    rng = np.random.default_rng(3)
+    s = 0.25
+
+    def trip(f_centre: float, n: int = 8) -> list[AnswerWindow]:
+        return [AnswerWindow(i, d, float(i), float(rng.normal(0.0, 0.01)),
+                             float(f_centre + rng.normal(0.0, 0.03)), tau_scale=s)
+                for i in range(n) for d in DIRS]
+
+    record = sequential_thresholds("transitions", [trip(1.0) for _ in range(6)],
+                                   MonitorConfig())
+    test = SequentialTest(**record["sequential"]["rich_to_lean"]["tau_factor"])
+    assert test.mu0 == pytest.approx(1.0 + 0.5 * s, abs=0.02)
+    assert test.mu1 == pytest.approx(1.0 + 2.0 * s, abs=0.02)
+    assert not any("hardly more than the must-pass" in n for n in record["notes"])
+    aged = [w.tau_factor for w in trip(1.0 + 0.5 * s, 12) if w.direction == "rich_to_lean"]
+    slow = [w.tau_factor for w in trip(1.0 + 2.0 * s, 12) if w.direction == "rich_to_lean"]
+    assert test.run(aged, first=2)[0] == "pass"
+    assert test.run(slow, first=2)[0] == "fault"
+
+
+def test_a_heavy_tail_of_healthy_answers_raises_the_boundary_where_the_normal_one_fails():
+    """Healthy answers whose fit sometimes splits dead time and time constant the other way
+    (a tenth of them read f + 0.8, on a car whose exhaust lag is 4 τ_nom, so the must-pass
+    and must-detect levels lie 0.125 and 0.5 above the centre): the normal approximation of
+    the running median fails a healthy trip with three such answers of five; the boundary
+    from the healthy answers' own distribution does not, and a slow sensor still fails. The
+    margins survive the model file."""
+    from o2diag.monitor.decision import empirical_margins
+    from o2diag.monitor.thresholds import sequential_thresholds
+
+    rng = np.random.default_rng(5)
+
+    def trip(centre: float, n: int = 10) -> list[AnswerWindow]:
+        f = centre + rng.normal(0.0, 0.05, n) + np.where(rng.random(n) < 0.1, 0.8, 0.0)
+        return [AnswerWindow(i, d, float(i), 0.0, float(f[i]), tau_scale=0.25)
+                for i in range(n) for d in DIRS]
+
+    record = sequential_thresholds("transitions", [trip(1.0) for _ in range(8)],
+                                   MonitorConfig())
+    stored = record["sequential"]["lean_to_rich"]["tau_factor"]
+    test = SequentialTest.from_dict(stored)
+    assert len(test.tail) == record["looks"]
+    normal = replace(test, tail=())
+    healthy = [1.0, 1.8, 1.8, 1.82, 1.0, 1.01]
+    assert normal.run(healthy, first=2)[0] == "fault"
+    assert test.run(healthy, first=2)[0] != "fault"
+    assert test.run([2.2, 2.3, 2.25, 2.4, 2.3, 2.2], first=2)[0] == "fault"
+    # without margins (a file from before them) the test is the normal one
+    old = {k: v for k, v in stored.items() if k != "tail"}
+    assert SequentialTest.from_dict(old) == normal
+    # the margins shrink as windows accumulate and never lie below the data's own tail
+    margins = empirical_margins(rng.normal(0.0, 1.0, 400), 1e-4, 15)
+    assert margins[0] == pytest.approx(max(margins)) and margins[-1] < margins[0]

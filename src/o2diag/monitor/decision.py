@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DTC", "Maturity", "SequentialTest", "mature", "sequential", "trip_false_alarm",
-           "trouble_codes"]
+__all__ = ["DTC", "Maturity", "SequentialTest", "empirical_margins", "mature", "sequential",
+           "trip_false_alarm", "trouble_codes"]
 
 #: SAE J2012 codes, bank 1 sensor 1 (DESIGN.md §1).
 DTC = {"symmetric_slow": ("P0133",), "lean_to_rich_slow": ("P014D",),
@@ -184,6 +184,9 @@ class SequentialTest:
     z_fail : the median fails when (median − μ0)/sd ≥ z_fail (the false-alarm probability,
         shared out over the statistics, directions and looks)
     z_pass : the median passes when (μ1 − median)/sd ≥ z_pass (the miss probability)
+    tail : per look, the margin above μ0 that the healthy windows' own distribution gives at
+        the look's false-alarm share (:func:`empirical_margins`); the boundary is the larger
+        of it and the normal one, so a heavy tail of healthy answers cannot fail a trip
 
     The fault boundary never lies below the middle of μ0 and μ1: the apparent statistic of
     an answer is not exactly the sensor's, and a part at the must-pass limit keeps a margin
@@ -196,6 +199,10 @@ class SequentialTest:
     sigma_between: float
     z_fail: float
     z_pass: float
+    #: per look k = 1, 2, …, how far above μ0 the running median must lie for the healthy
+    #: answers' own distribution to reach it no more often than the false-alarm share
+    #: (:func:`empirical_margins`; empty: the normal approximation alone)
+    tail: tuple[float, ...] = ()
 
     def boundary(self, k: int) -> float:
         """The running median at or above which the k-th look fails.
@@ -205,7 +212,10 @@ class SequentialTest:
         k : int
             Windows so far (≥ 1).
         """
-        return max(self.mu0 + self.z_fail * self._sd(k), 0.5 * (self.mu0 + self.mu1))
+        normal = max(self.mu0 + self.z_fail * self._sd(k), 0.5 * (self.mu0 + self.mu1))
+        if 1 <= k <= len(self.tail):
+            return max(normal, self.mu0 + self.tail[k - 1])
+        return normal
 
     def _sd(self, k: int) -> float:
         return float(np.sqrt(0.5 * np.pi * self.sigma_within ** 2 / max(k, 1)
@@ -240,11 +250,70 @@ class SequentialTest:
                 return "pass", k - 1
         return "pending", None
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""
         return {"mu0": self.mu0, "mu1": self.mu1, "sigma_within": self.sigma_within,
                 "sigma_between": self.sigma_between, "z_fail": self.z_fail,
-                "z_pass": self.z_pass}
+                "z_pass": self.z_pass, "tail": list(self.tail)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> SequentialTest:
+        """Inverse of :meth:`to_dict` (a test stored before ``tail`` existed has none).
+
+        Parameters
+        ----------
+        data : mapping
+            The stored test.
+        """
+        return cls(float(data["mu0"]), float(data["mu1"]), float(data["sigma_within"]),
+                   float(data["sigma_between"]), float(data["z_fail"]), float(data["z_pass"]),
+                   tuple(float(x) for x in data.get("tail", ())))
+
+
+def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, looks: int
+                      ) -> tuple[float, ...]:
+    """Per look k = 1 … ``looks``, the margin q above the must-pass level that the lower
+    running median of k healthy windows exceeds with probability at most ``alpha``, from
+    the healthy windows' own deviations (not their normal approximation: answers whose
+    shape the fit splits differently between dead time and time constant give a heavy
+    tail). The lower median of k windows reaches q when at least k − ⌊(k − 1)/2⌋ of them do,
+    a binomial tail in the share p of deviations above q. Where the data cannot resolve
+    that share (p below one deviation in the sample), the margin is the largest deviation.
+
+    Parameters
+    ----------
+    deviations : sequence of float
+        Healthy windows' deviations from their trip's median, pooled.
+    alpha : float
+        Probability per look.
+    looks : int
+        Looks to cover.
+
+    Examples
+    --------
+    >>> m = empirical_margins(np.linspace(-1.0, 1.0, 201), 1e-3, 9)
+    >>> m[0] == 1.0, m[-1] < m[0]
+    (True, True)
+    """
+    from scipy.optimize import brentq
+    from scipy.stats import binom
+
+    dev = np.sort(np.asarray(deviations, dtype=np.float64))
+    if dev.size < 10:
+        return ()
+    out = []
+    for k in range(1, looks + 1):
+        need = k - (k - 1) // 2  # windows at or above q for the lower median to be
+
+        def excess(p: float, need: int = need, k: int = k) -> float:
+            return float(binom.sf(need - 1, k, p)) - alpha
+
+        p = brentq(excess, 1e-12, 1.0 - 1e-12) if excess(1.0 - 1e-12) > 0 else 1.0
+        if p * dev.size < 1.0:
+            out.append(float(dev[-1]))
+        else:
+            out.append(float(np.quantile(dev, 1.0 - p)))
+    return tuple(out)
 
 
 def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, SequentialTest],

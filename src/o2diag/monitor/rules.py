@@ -203,7 +203,7 @@ def _tests(record: dict[str, Any]) -> dict[str, dict[str, SequentialTest]] | Non
     seq = record.get("sequential")
     if not seq:
         return None
-    return {d: {k: SequentialTest(**{n: float(x) for n, x in t.items()})
+    return {d: {k: SequentialTest.from_dict(t)
                 for k, t in v.items()} for d, v in seq.items()}
 
 

@@ -31,7 +31,12 @@ from scipy.stats import norm
 
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.config import MonitorConfig
-from o2diag.monitor.decision import SequentialTest, mature, trip_false_alarm
+from o2diag.monitor.decision import (
+    SequentialTest,
+    empirical_margins,
+    mature,
+    trip_false_alarm,
+)
 from o2diag.monitor.reference import DIRECTIONS, AnswerWindow, detect_factor
 
 __all__ = ["MIN_SEQUENTIAL_TRIPS", "directional_thresholds", "residual_thresholds",
@@ -340,12 +345,16 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     """Per direction and statistic, the sequential test of a trip's running median
     (:class:`~o2diag.monitor.decision.SequentialTest`) from healthy trips' windows.
 
-    μ0 is the must-pass sensor (the healthy centre plus ΔT_pass, or k_pass − 1); μ1 the
+    μ0 is the must-pass sensor (the healthy centre plus ΔT_pass; for f, (k_pass − 1)·s); μ1 the
     centre plus what the specification's must-detect sensor reads (ΔT_detect; for f,
-    (k_detect − 1)·τ_nom/τ_ref), or what the injected must-detect copies show (their lower
-    quartile of trip medians) where they are given, lie above μ0 and read less. σ_w is the healthy
-    spread within a trip (a standard deviation, floored at half the estimator's grid step), σ_b
-    what the trip medians scatter beyond it (also a standard deviation). The false-alarm
+    (k_detect − 1)·s), or what the injected must-detect copies show (their lower quartile of
+    trip medians) where they are given, lie above μ0 and read less. s is the answers' median
+    ``tau_scale`` (τ_nom / max(τ_ref, τ_nom): what one unit of k − 1 adds to f where the
+    exhaust's own lag is part of the answer; 1 for the model's k̂), the same for both levels,
+    so an aged sensor in specification reads at most μ0 whatever the sensor's nominal τ and the
+    exhaust's mixing lag. σ_w is the healthy spread within a trip (a standard deviation,
+    floored at half the estimator's grid step), σ_b what the trip medians scatter beyond it
+    (also a standard deviation). The false-alarm
     probability is shared over the two directions, the two statistics and the looks (the
     windows of the longest healthy trip, Bonferroni), the miss probability gives z_pass.
 
@@ -382,11 +391,14 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     # floors: half the estimator's grid step
     every = [w for ws in per_trip for w in ws]
     detect_f = {d: detect_factor(every, d, config.must_detect_factor) for d in DIRECTIONS}
+    pass_f = {d: detect_factor(every, d, config.must_pass_factor) for d in DIRECTIONS}
     for d in DIRECTIONS:
         tests[d], values[d], iso[d] = {}, {}, {}
-        # f of a must-detect sensor: (k − 1)·τ_nom / τ_ref above the healthy answer's
+        # f of a must-pass and a must-detect sensor: (k − 1)·τ_nom / τ_ref above the healthy
+        # answer's (one scale for both: the exhaust dilutes an aged sensor's lag as much as a
+        # slow one's)
         specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay, 0.01),
-                 "tau_factor": (config.must_pass_factor - 1.0, detect_f[d] - 1.0, 0.05)}
+                 "tau_factor": (pass_f[d] - 1.0, detect_f[d] - 1.0, 0.05)}
         for key, (passing, detect, floor) in specs.items():
             if detect <= 1.2 * passing:
                 notes.append(f"{d.replace('_', '-')} {key}: a must-detect sensor reads "
@@ -424,7 +436,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                                  f"{level:.3g}, within the must-pass level: this statistic "
                                  "does not see the fault there; the specification's "
                                  "must-detect level is used")
-            test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass)
+            tail = empirical_margins(within, config.false_alarm / (4 * looks), looks)
+            test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail)
             tests[d][key] = test.to_dict()
             values[d][key] = test.boundary(looks)
             iso[d][key] = 0.5 * (test.mu0 + test.mu1)
