@@ -8,11 +8,12 @@ For each logging raster, ``--cars`` cars are drawn (:func:`o2diag.jobs.fleet.var
 exhaust and mixing volumes, combustion delay, the sensor's nominal τ 0.05–0.15 s, the lean
 clamp λ 1.38–16; λ refreshed every frame or every second one, quantized or not, the cut-off
 flag 0–0.3 s late with jitter). Per car the monitor is calibrated from that car's healthy trips
-alone plus injected must-detect copies of them (``calibrate --inject``), with the profile's
-τ_nom set to the car's sensor, and judged on new healthy, aged-within-specification and faulty
-trips of the same car (the six patterns at ΔT 0.1/0.2/0.3/0.45 s, k 2/3/4.5). By default one
-healthy-sensor model (trained on the default car's map and sweep, as ``o2diag demo``) serves
-every car, and the fuel cut-off answers decide. ``--train-trips N``: each car gets its own
+alone plus injected must-detect and worst-acceptable copies of them (``calibrate --inject``),
+with the profile's τ_nom set to the car's sensor, and judged on new healthy,
+aged-within-specification and faulty trips of the same car (the six patterns at
+ΔT 0.1/0.2/0.3/0.45 s, k 2/3/4.5). By default one healthy-sensor model (trained on the
+default car's map and sweep, as ``o2diag demo``) serves every car, and the fuel cut-off
+answers decide. ``--train-trips N``: each car gets its own
 model, trained on N more healthy trips of that car as its logger recorded them (as a user
 trains on their own car's logs), so the model-based estimates take part where that model
 follows λ.
@@ -39,15 +40,14 @@ FACTORS = (2.0, 3.0, 4.5)
 def _calibration_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
                       config: Any) -> tuple[Any, list[Any]]:
     from o2diag.jobs import simulate_spec
-    from o2diag.jobs.injection import must_detect_faults
+    from o2diag.jobs.injection import injected_copy, threshold_parts
     from o2diag.monitor.analysis import analyse_recording
-    from o2diag.prep.inject import inject_fault
 
     rec, _ = simulate_spec(spec)
     healthy = analyse_recording(spec["name"], rec, model, meta, config)
-    injected = [analyse_recording(f"{spec['name']} + {f.pattern}",
-                                  inject_fault(rec, f, config.tau_nominal), model, meta, config)
-                for f in must_detect_faults(config)]
+    injected = [analyse_recording(f"{spec['name']} + {label}", copy, model, meta, config)
+                for copy, label in (injected_copy(rec, f, config)
+                                    for f in threshold_parts(config))]
     return healthy, injected
 
 

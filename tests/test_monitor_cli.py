@@ -260,16 +260,21 @@ def test_a_committee_trains_calibrates_and_diagnoses_like_one_network(trips, tmp
 
 def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_path, capsys):
     """`calibrate --inject`: copies of the healthy trips with the six must-detect faults
-    place the cut-off rule's thresholds between the healthy answers and theirs, and the
-    calibrated model still passes the healthy trip and finds both faults."""
+    place the cut-off rule's thresholds between the healthy answers and theirs, a
+    worst-acceptable copy of each passes, and the calibrated model still passes the healthy
+    trip and finds both faults."""
     trips, cmap, _, _ = chain
     target = tmp_path / "injected.o2m"
     assert main(["calibrate", str(trips / "model.o2m"),
                  *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,
                  "--inject", "-o", str(target), "--json"]) == 0
     cal = json.loads(capsys.readouterr().out)
-    assert cal["trips"]["faulty"] == 3 * 6  # three healthy trips, six patterns each
-    assert any("injected copies" in n for n in cal["notes"])
+    # three healthy trips, six patterns and a worst-acceptable part each
+    assert cal["trips"]["faulty"] == 3 * 7
+    assert any("injected copies" in n and "worst-acceptable" in n for n in cal["notes"])
+    for rule in ("transitions", "combined"):
+        assert cal["held_out"][rule]["must_pass_copies_failed"] == {
+            **cal["held_out"][rule]["must_pass_copies_failed"], "count": 0, "n": 3}
     th = cal["thresholds"]["transitions"]
     bounds = {b for d in th["bound_by"].values() for b in d.values()}
     assert "between healthy and injected" in bounds

@@ -305,3 +305,39 @@ def test_a_heavy_tail_of_healthy_answers_raises_the_boundary_where_the_normal_on
     # the margins shrink as windows accumulate and never lie below the data's own tail
     margins = empirical_margins(rng.normal(0.0, 1.0, 400), 1e-4, 15)
     assert margins[0] == pytest.approx(max(margins)) and margins[-1] < margins[0]
+
+
+def test_worst_acceptable_copies_set_the_must_pass_level_and_are_reported():
+    """Injected copies at the specification's must-pass limit (``must_pass``) that read more
+    than the analytic must-pass level (here ΔT̂ 0.19 s where ΔT_pass is 0.05 s: on a fast
+    sensor the model takes the lag for a delay) raise μ0 to what they read, so a part at that limit
+    passes; the calibration reports each rule's failures on them, and they are not counted
+    as faults to detect."""
+    from o2diag.prep.inject import MUST_PASS
+
+    rng = np.random.default_rng(11)
+    config = MonitorConfig()
+    healthy = _healthy(8)
+
+    def worst(i: int) -> TripAnalysis:
+        return _trip(f"w{i}", {d: list(0.19 + rng.normal(0.0, 0.01, 8)) for d in DIRS},
+                     {d: list(1.5 + rng.normal(0.0, 0.05, 8)) for d in DIRS},
+                     injected=MUST_PASS)
+
+    copies = [worst(i) for i in range(8)]
+    plain = ModelRule(config).fit(healthy)
+    assert plain.tests is not None
+    assert sum(bool(plain.decide(a).faults) for a in copies) >= 6  # they fail without
+    with_parts = ModelRule(config).fit(healthy, copies)
+    tests = with_parts.tests
+    assert tests is not None
+    mu0 = tests["rich_to_lean"]["extra_delay_s"].mu0
+    assert 0.18 < mu0 < 0.2
+    assert tests["rich_to_lean"]["extra_delay_s"].mu1 == pytest.approx(0.3, abs=0.03)
+    assert not any(with_parts.decide(worst(i)).faults for i in range(8, 16))
+    late = _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],
+                          "lean_to_rich": [0.0, 0.01, -0.01, 0.0, 0.02, 0.0]}, form="delay")
+    assert set(with_parts.decide(late).faults) == {"rich_to_lean"}
+    cal = calibrate(healthy, config, copies)
+    assert cal.held_out["model"]["must_pass_copies_failed"]["count"] == 0
+    assert cal.held_out["model"]["must_pass_copies_failed"]["n"] == 8

@@ -69,9 +69,11 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
         notes).
     inject : bool
         Also make threshold parts from the healthy logs: copies of every healthy trip with
-        each of the six patterns injected at the must-detect severity
-        (:func:`o2diag.jobs.injection.injected_analyses`); the directional thresholds then
-        sit between the healthy answers and the copies' instead of at the grey zone's middle.
+        each of the six patterns injected at the must-detect severity, and one with the
+        worst acceptable sensor (ΔT_pass and k_pass in both directions;
+        :func:`o2diag.jobs.injection.threshold_parts`); the directional thresholds then sit
+        between the healthy and worst-acceptable answers and the must-detect copies' instead
+        of at the grey zone's middle.
     """
     from o2diag.narx import load, save
 
@@ -94,16 +96,18 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
             f"for more than {trips.pause:g} s); give more logs, or cut a long drive into "
             "pieces with --trip-length SECONDS")
     if inject:
-        from o2diag.jobs.injection import injected_analyses, must_detect_faults
+        from o2diag.jobs.injection import injected_analyses, threshold_parts
 
-        faults = must_detect_faults(config)
+        faults = threshold_parts(config)
         copies = [a for a, _ in injected_analyses(healthy, model, meta, config, faults, cmap,
                                                   trips, workers, scheduler, progress)]
         bad = [*bad, *copies]
         injected_note = (f"{len(copies)} injected copies of the healthy trips (six patterns at "
                          f"ΔT {config.must_detect_delay:g} s / k "
-                         f"{config.must_detect_factor:g}, on φ = 1/λ at the log's raster) "
-                         "place the directional thresholds")
+                         f"{config.must_detect_factor:g}, and a worst-acceptable part at ΔT "
+                         f"{config.must_pass_delay:g} s with k {config.must_pass_factor:g} in "
+                         "both directions, on φ = 1/λ at the log's raster) place the "
+                         "directional thresholds")
     notes = [f"channel map: {map_note}", *_cut_off_notes(good)]
     if inject:
         notes.append(injected_note)

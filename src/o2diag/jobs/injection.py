@@ -16,7 +16,8 @@ from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.config import MonitorConfig
 from o2diag.prep.trips import TripRule
 
-__all__ = ["inject_files", "injected_analyses", "must_detect_faults"]
+__all__ = ["inject_files", "injected_analyses", "injected_copy", "must_detect_faults",
+           "threshold_parts"]
 
 _log = logging.getLogger(__name__)
 
@@ -79,9 +80,25 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
                       "answers, where the controller is frozen)"]}
 
 
+def threshold_parts(config: MonitorConfig) -> list[Any]:
+    """What ``calibrate --inject`` injects into every healthy trip: the six patterns at the
+    must-detect severities (:func:`must_detect_faults`) and one worst-acceptable part,
+    :data:`~o2diag.prep.inject.MUST_PASS` (ΔT_pass and k_pass in both directions,
+    :func:`~o2diag.prep.inject.inject_must_pass`).
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Its must-pass and must-detect severities.
+    """
+    from o2diag.prep.inject import MUST_PASS
+
+    return [*must_detect_faults(config), MUST_PASS]
+
+
 def must_detect_faults(config: MonitorConfig) -> list[Any]:
     """The six patterns at the configuration's must-detect severities (ΔT, k), from the start
-    of each trip: the threshold parts ``calibrate --inject`` makes.
+    of each trip: the unacceptable threshold parts ``calibrate --inject`` makes.
 
     Parameters
     ----------
@@ -99,7 +116,6 @@ def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorC
                    channel_map: Any, trips: TripRule | None, faults: Sequence[Any]
                    ) -> list[tuple[TripAnalysis, Any]]:
     from o2diag.monitor.analysis import analyse_recording
-    from o2diag.prep.inject import inject_fault
     from o2diag.prep.trips import load_trips, trip_name
 
     parts = load_trips(path, channel_map, (), trips, native="lambda_sensor")  # its own step
@@ -107,11 +123,34 @@ def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorC
     out = []
     for trip, (rec,) in parts:
         for fault in faults:
-            faulted = inject_fault(rec, fault, config.tau_nominal)
-            faulted.metadata["file"] = f"{file} + {fault.pattern}:{fault.severity:g}"
-            name = f"{trip_name(file, trip, len(parts))} + {fault.pattern}:{fault.severity:g}"
+            faulted, label = injected_copy(rec, fault, config)
+            faulted.metadata["file"] = f"{file} + {label}"
+            name = f"{trip_name(file, trip, len(parts))} + {label}"
             out.append((analyse_recording(name, faulted, model, meta, config), fault))
     return out
+
+
+def injected_copy(recording: Any, fault: Any, config: MonitorConfig) -> tuple[Any, str]:
+    """A copy of a healthy trip with ``fault`` injected (a Fault, or
+    :data:`~o2diag.prep.inject.MUST_PASS` for the worst-acceptable part), and its label.
+
+    Parameters
+    ----------
+    recording : Recording
+        The trip, on the log's own raster.
+    fault : Fault or str
+        What to inject.
+    config : MonitorConfig
+        τ_nom and the must-pass severities.
+    """
+    from o2diag.prep.inject import MUST_PASS, inject_fault, inject_must_pass
+
+    if fault == MUST_PASS:
+        return (inject_must_pass(recording, config.must_pass_delay, config.must_pass_factor,
+                                 config.tau_nominal),
+                f"{MUST_PASS}:{config.must_pass_delay:g}s/{config.must_pass_factor:g}")
+    return (inject_fault(recording, fault, config.tau_nominal),
+            f"{fault.pattern}:{fault.severity:g}")
 
 
 def injected_analyses(files: Sequence[str | Path], model: Any, meta: dict[str, Any],

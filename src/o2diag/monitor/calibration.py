@@ -53,6 +53,7 @@ from o2diag.monitor.rules import (
     rule_from_dict,
 )
 from o2diag.monitor.stats import rate
+from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["DIRECTIONS", "AnswerWindow", "Calibration", "TransitionReference",
            "TransitionWindow", "calibrate", "fit_rules"]
@@ -300,4 +301,25 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
                 f"the model rule false-alarmed on {count} of {len(healthy)} held-out healthy "
                 f"trips (p = {p:.2g} at the {config.false_alarm:g} target): the combined "
                 "rule decides by the fuel cut-off answers alone")
+    worst = [a for a in faulty if a.injected == MUST_PASS]
+    if worst:
+        # the worst-acceptable parts must pass: each rule's faults on them are reported, and
+        # model-based estimates that fail them do not supplement the cut-off answers
+        failed = {name: sum(bool(rule.decide(a).faults) for a in worst)
+                  for name, rule in rules.items()}
+        for name in rules:
+            cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(failed[name],
+                                                                                len(worst))
+        combined = rules["combined"]
+        assert isinstance(combined, CombinedRule)
+        count = failed["model"]
+        p = float(binom.sf(count - 1, len(worst), config.false_alarm)) if count else 1.0
+        if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL \
+                and combined.model_left_out is None:
+            combined.without_model(
+                f"the model rule failed {count} of {len(worst)} worst-acceptable copies of "
+                f"the healthy trips (ΔT {config.must_pass_delay:g} s and k "
+                f"{config.must_pass_factor:g} injected in both directions; p = {p:.2g} at "
+                f"the {config.false_alarm:g} target): the combined rule decides by the fuel "
+                "cut-off answers alone")
     return cal

@@ -157,6 +157,7 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
         ``values`` (per direction ``extra_delay_s`` and ``tau_factor``), what bound them, the
         figures behind them and notes.
     """
+    faulty, faulty_patterns = _must_detect(faulty, faulty_patterns)
     m, n = config.maturation_failing, config.maturation_last
     spread_of = _within_trip if within_trip else _pooled
     tails: dict[str, tuple[_Tail, _Tail]] = {}
@@ -274,6 +275,39 @@ def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
     return out
 
 
+def _passing_levels(faulty: Sequence[Sequence[AnswerWindow]],
+                    patterns: Sequence[str | None] | None) -> dict[str, dict[str, float]]:
+    """Per direction and statistic, the upper quartile of the trip medians of the
+    worst-acceptable copies (:data:`~o2diag.prep.inject.MUST_PASS`): what a part the
+    monitor must pass reads on these trips."""
+    from o2diag.prep.inject import MUST_PASS
+
+    out: dict[str, dict[str, float]] = {}
+    if not patterns:
+        return out
+    for d in DIRECTIONS:
+        for key in ("extra_delay_s", "tau_factor"):
+            meds = [float(np.median(v)) for ws, p in zip(faulty, patterns, strict=True)
+                    if p == MUST_PASS
+                    and (v := [w.extra_delay if key == "extra_delay_s" else w.tau_factor
+                               for w in ws if w.direction == d])]
+            if len(meds) >= 2:
+                out.setdefault(d, {})[key] = float(np.quantile(meds, 0.75))
+    return out
+
+
+def _must_detect(faulty: Sequence[Sequence[AnswerWindow]],
+                 patterns: Sequence[str | None] | None
+                 ) -> tuple[list[Sequence[AnswerWindow]], list[str | None] | None]:
+    """The faulty trips without the worst-acceptable copies (which must pass)."""
+    from o2diag.prep.inject import MUST_PASS
+
+    if not patterns:
+        return list(faulty), None if patterns is None else list(patterns)
+    keep = [i for i, p in enumerate(patterns) if p != MUST_PASS]
+    return [faulty[i] for i in keep], [patterns[i] for i in keep]
+
+
 def _best_share(per_trip: Sequence[Sequence[AnswerWindow]], config: MonitorConfig,
                 values: Callable[[float], Values]) -> tuple[float, str]:
     """The split of the false-alarm budget between the statistics that detects the most
@@ -383,6 +417,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                      for d in DIRECTIONS), default=0))
     z_fail = float(norm.isf(config.false_alarm / (4 * looks)))
     z_pass = float(norm.isf(config.miss_probability))
+    passing_levels = _passing_levels(faulty, faulty_patterns)
+    faulty, faulty_patterns = _must_detect(faulty, faulty_patterns)
     levels = _injected_levels(faulty, faulty_patterns)
     tests: dict[str, dict[str, dict[str, float]]] = {}
     values: dict[str, dict[str, float]] = {}
@@ -424,7 +460,17 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
             # f is centred at 1 by its reference, e at 0: the centre carries that offset
             mu0 = center + passing
             mu1 = center + detect
+            worst = passing_levels.get(d, {}).get(key)
+            if worst is not None and worst > mu0:
+                # the worst-acceptable copies read more than the specification's must-pass
+                # part on these answers (a delay leaks into f where the answer is clamped
+                # early or the cut-off ramps): a part the monitor must pass sets μ0
+                notes.append(f"{d.replace('_', '-')} {key}: the worst-acceptable copies read "
+                             f"{worst:.3g}, above the must-pass level {mu0:.3g}; μ0 is theirs")
+                mu0 = worst
             level = levels.get(d, {}).get(key)
+            if mu1 <= mu0:  # the specification's fault reads no more than the part that passes
+                mu1 = mu0 + (detect - passing)
             if level is not None:
                 if level > mu0:
                     # the copies set μ1 where they read less than the specification's fault
@@ -453,4 +499,5 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     return {"rule": rule, "values": values, "isolation_values": iso, "sequential": tests,
             "looks": looks, "false_alarm_target": config.false_alarm,
             "miss_probability": config.miss_probability, "injected_levels": levels,
+            "passing_levels": passing_levels,
             "must_detect_tau_factor": detect_f, "notes": notes}

@@ -29,7 +29,11 @@ from o2diag.exceptions import ParameterError
 from o2diag.recording import Recording, Segment
 from o2diag.sim.params import Fault
 
-__all__ = ["faulted_phi", "inject_fault", "lambda_quantum", "refresh_mask"]
+__all__ = ["MUST_PASS", "faulted_phi", "inject_fault", "inject_must_pass", "lambda_quantum",
+           "refresh_mask"]
+
+#: The ``injected`` label of a worst-acceptable copy (:func:`inject_must_pass`).
+MUST_PASS = "must_pass"
 
 FloatArray = NDArray[np.float64]
 
@@ -194,3 +198,32 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
                          "onset": fault.onset, "tau_nominal": tau_nominal,
                          "quantum": quantum, "on": "phi = 1/lambda"}}
     return Recording(segments, recording.units, meta, recording.raster, recording.origin)
+
+
+def inject_must_pass(recording: Recording, delay: float, factor: float,
+                     tau_nominal: float = 0.075, channel: str = "lambda_sensor") -> Recording:
+    """A worst-acceptable copy of a healthy trip: the sensor at the specification's
+    must-pass limit in both directions at once, an extra dead time ``delay`` and a lag that
+    makes its time constant ``factor`` · τ_nom (two :func:`inject_fault` passes), labelled
+    :data:`MUST_PASS`. A threshold part for the healthy side: a monitor must pass it.
+
+    Parameters
+    ----------
+    recording : Recording
+        A log of a healthy sensor, on the log's own raster.
+    delay : float
+        ΔT_pass. [s]
+    factor : float
+        k_pass against the nominal sensor. [-]
+    tau_nominal : float
+        τ_nom. [s]
+    channel : str
+        The λ channel.
+    """
+    from o2diag.sim.params import Fault
+
+    out = inject_fault(recording, Fault("symmetric_delay", delay), tau_nominal, channel)
+    out = inject_fault(out, Fault("symmetric_slow", factor), tau_nominal, channel)
+    out.metadata["injected"] = {**out.metadata["injected"], "pattern": MUST_PASS,
+                                "severity": {"extra_delay_s": delay, "tau_factor": factor}}
+    return out
