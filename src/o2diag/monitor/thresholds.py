@@ -386,11 +386,15 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     ``tau_scale`` (τ_nom / max(τ_ref, τ_nom): what one unit of k − 1 adds to f where the
     exhaust's own lag is part of the answer; 1 for the model's k̂), the same for both levels,
     so an aged sensor in specification reads at most μ0 whatever the sensor's nominal τ and the
-    exhaust's mixing lag. σ_w is the healthy spread within a trip (a standard deviation,
-    floored at half the estimator's grid step), σ_b what the trip medians scatter beyond it
-    (also a standard deviation). The false-alarm
-    probability is shared over the two directions, the two statistics and the looks (the
-    windows of the longest healthy trip, Bonferroni), the miss probability gives z_pass.
+    exhaust's mixing lag. Where worst-acceptable copies (:data:`~o2diag.prep.inject.MUST_PASS`)
+    read more (the upper quartile of their trip medians), μ0 is theirs; they are no faults to
+    detect. σ_w is the healthy spread within a trip (a standard deviation, floored at half the
+    estimator's grid step), σ_b what the trip medians scatter beyond it (also a standard
+    deviation). The false-alarm probability is shared over the two directions, the two
+    statistics and the looks (the windows of the longest healthy trip, Bonferroni), the miss
+    probability gives z_pass; per look, the boundary is also at least the margin the healthy
+    windows' own distribution gives at that share
+    (:func:`~o2diag.monitor.decision.empirical_margins`).
 
     Parameters
     ----------
