@@ -307,37 +307,52 @@ def test_a_heavy_tail_of_healthy_answers_raises_the_boundary_where_the_normal_on
     assert margins[0] == pytest.approx(max(margins)) and margins[-1] < margins[0]
 
 
-def test_worst_acceptable_copies_set_the_must_pass_level_and_are_reported():
+def test_worst_acceptable_copies_set_the_cut_off_tests_must_pass_level_and_judge_the_model():
     """Injected copies at the specification's must-pass limit (``must_pass``) that read more
-    than the analytic must-pass level (here ΔT̂ 0.19 s where ΔT_pass is 0.05 s: on a fast
-    sensor the model takes the lag for a delay) raise μ0 to what they read, so a part at that limit
-    passes; the calibration reports each rule's failures on them, and they are not counted
-    as faults to detect."""
+    than the analytic must-pass level (here e 0.19 s where ΔT_pass is 0.05 s: on a clamped,
+    ramped answer the injected lag reads as delay) raise the cut-off test's μ0 to what they
+    read, so a part at that limit passes and a must-detect delay still fails; they are no
+    faults to detect. The model rule keeps its levels (its one-statistic fits read such parts
+    far above the limit), and the calibration reports and warns how many it fails."""
+    from o2diag.jobs.calibration import calibration_warnings
+    from o2diag.monitor.thresholds import sequential_thresholds
     from o2diag.prep.inject import MUST_PASS
 
     rng = np.random.default_rng(11)
     config = MonitorConfig()
-    healthy = _healthy(8)
 
-    def worst(i: int) -> TripAnalysis:
+    def windows(e: float, f: float, n: int = 8) -> list[AnswerWindow]:
+        return [AnswerWindow(i, d, float(i), float(e + rng.normal(0.0, 0.01)),
+                             float(f + rng.normal(0.0, 0.03))) for i in range(n) for d in DIRS]
+
+    healthy = [windows(0.0, 1.0) for _ in range(6)]
+    worst = [windows(0.19, 1.3) for _ in range(6)]
+    plain = sequential_thresholds("transitions", healthy, config)
+    parts = sequential_thresholds("transitions", healthy, config, worst, [MUST_PASS] * 6)
+    before = SequentialTest.from_dict(plain["sequential"]["rich_to_lean"]["extra_delay_s"])
+    after = SequentialTest.from_dict(parts["sequential"]["rich_to_lean"]["extra_delay_s"])
+    assert before.mu0 == pytest.approx(0.05, abs=0.01) and 0.18 < after.mu0 < 0.2
+    assert after.mu1 == pytest.approx(0.3, abs=0.01)
+    assert parts["injected_levels"] == {}  # no fault to detect among them
+    new = [w.extra_delay for w in windows(0.19, 1.3) if w.direction == "rich_to_lean"]
+    assert before.run(new, first=2)[0] == "fault" and after.run(new, first=2)[0] != "fault"
+    late = [w.extra_delay for w in windows(0.31, 1.0) if w.direction == "rich_to_lean"]
+    assert after.run(late, first=2)[0] == "fault"
+
+    # the model rule: copies reading ΔT̂ 0.19 s fail it, and it keeps its levels
+    def copy(i: int) -> TripAnalysis:
         return _trip(f"w{i}", {d: list(0.19 + rng.normal(0.0, 0.01, 8)) for d in DIRS},
                      {d: list(1.5 + rng.normal(0.0, 0.05, 8)) for d in DIRS},
                      injected=MUST_PASS)
 
-    copies = [worst(i) for i in range(8)]
-    plain = ModelRule(config).fit(healthy)
-    assert plain.tests is not None
-    assert sum(bool(plain.decide(a).faults) for a in copies) >= 6  # they fail without
-    with_parts = ModelRule(config).fit(healthy, copies)
-    tests = with_parts.tests
-    assert tests is not None
-    mu0 = tests["rich_to_lean"]["extra_delay_s"].mu0
-    assert 0.18 < mu0 < 0.2
-    assert tests["rich_to_lean"]["extra_delay_s"].mu1 == pytest.approx(0.3, abs=0.03)
-    assert not any(with_parts.decide(worst(i)).faults for i in range(8, 16))
-    late = _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],
-                          "lean_to_rich": [0.0, 0.01, -0.01, 0.0, 0.02, 0.0]}, form="delay")
-    assert set(with_parts.decide(late).faults) == {"rich_to_lean"}
-    cal = calibrate(healthy, config, copies)
-    assert cal.held_out["model"]["must_pass_copies_failed"]["count"] == 0
-    assert cal.held_out["model"]["must_pass_copies_failed"]["n"] == 8
+    copies = [copy(i) for i in range(8)]
+    trips = _healthy(8)
+    alone, judged = ModelRule(config).fit(trips), ModelRule(config).fit(trips, copies)
+    assert alone.tests is not None and judged.tests is not None
+    assert judged.tests["rich_to_lean"]["extra_delay_s"] == alone.tests["rich_to_lean"][
+        "extra_delay_s"]
+    cal = calibrate(trips, config, copies)
+    failed = cal.held_out["model"]["must_pass_copies_failed"]
+    assert failed["n"] == 8 and failed["count"] >= 6
+    assert any("worst-acceptable copies" in w and w.startswith("model")
+               for w in calibration_warnings(cal, 8))

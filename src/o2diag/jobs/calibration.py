@@ -198,6 +198,13 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
             out.append(f"{rule}: J_mu {v['J_mu']:.3f} / J_sigma {v['J_sigma']:.3f} λ are wider "
                        f"than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on these "
                        "trips is that large, and few faults will cross them")
+    for name in ("transitions", "model", "combined"):
+        worst = cal.held_out.get(name, {}).get("must_pass_copies_failed")
+        if worst and worst["count"]:
+            out.append(f"{name}: {worst['count']} of {worst['n']} worst-acceptable copies of the "
+                       f"healthy trips (ΔT {cfg.must_pass_delay:g} s and k "
+                       f"{cfg.must_pass_factor:g} in both directions) fail: a sensor at the "
+                       "specification's limit can be called faulty")
     if n_healthy < FEW_TRIPS:
         out.append(f"{n_healthy} healthy trips: 0 false alarms in {n_healthy} bounds the "
                    f"per-trip rate only at ≈ {min(1.0, 3 / n_healthy):.2f} (95 %); "

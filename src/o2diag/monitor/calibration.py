@@ -305,14 +305,9 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
     if worst:
         # the worst-acceptable parts must pass: each rule's faults on them are reported, and
         # model-based estimates that fail them do not supplement the cut-off answers
-        failed = {name: sum(bool(rule.decide(a).faults) for a in worst)
-                  for name, rule in rules.items()}
-        for name in rules:
-            cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(failed[name],
-                                                                                len(worst))
         combined = rules["combined"]
         assert isinstance(combined, CombinedRule)
-        count = failed["model"]
+        count = sum(bool(model.decide(a).faults) for a in worst)
         p = float(binom.sf(count - 1, len(worst), config.false_alarm)) if count else 1.0
         if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL \
                 and combined.model_left_out is None:
@@ -322,4 +317,7 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
                 f"{config.must_pass_factor:g} injected in both directions; p = {p:.2g} at "
                 f"the {config.false_alarm:g} target): the combined rule decides by the fuel "
                 "cut-off answers alone")
+        for name, rule in rules.items():  # the combined rule as it now decides
+            cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(
+                sum(bool(rule.decide(a).faults) for a in worst), len(worst))
     return cal

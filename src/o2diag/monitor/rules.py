@@ -38,6 +38,7 @@ from o2diag.monitor.thresholds import (
     sequential_thresholds,
     window_failures,
 )
+from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["Decision", "DirectionDecision", "DirectionThresholds", "ResidualThresholds",
            "Rule", "make_rule", "rule_from_dict"]
@@ -395,6 +396,11 @@ class ModelRule(_DirectionalRule):
 
     def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
             ) -> ModelRule:
+        # worst-acceptable copies do not set this rule's levels: each one-statistic fit takes
+        # their delay for lag and their lag for delay (k̂ well above k_pass), so their level
+        # would move μ0 most of the way to the fault (a DFCO-off fleet: must-detect trips found
+        # 54 → 38 of 60); they judge the rule instead (calibrate's must_pass_copies_failed)
+        faulty = [a for a in faulty if a.injected != MUST_PASS]
         try:
             self.reference = ModelReference.fit([e for a in healthy
                                                  for e in a.model_estimates])
