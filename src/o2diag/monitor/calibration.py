@@ -241,6 +241,22 @@ class Calibration:
                                  f"({type(exc).__name__}: {exc})") from None
 
 
+def _model_left_out(rules: dict[str, Rule], config: MonitorConfig, count: int, n: int,
+                    what: str) -> None:
+    """Leave the model-based estimates out of the combined rule where the model rule failed
+    ``count`` of ``n`` trips it had to pass, more than the false-alarm target makes
+    plausible, on a car with cut-off answers (a car without them keeps them, its only
+    evidence). ``what`` says what it did, for the note."""
+    combined, model, ref = rules["combined"], rules["model"], rules["transitions"]
+    assert isinstance(combined, CombinedRule)
+    p = float(binom.sf(count - 1, n, config.false_alarm)) if count else 1.0
+    if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL \
+            and combined.model_left_out is None:
+        combined.without_model(f"the model rule {what} (p = {p:.2g} at the "
+                               f"{config.false_alarm:g} target): the combined rule decides by "
+                               "the fuel cut-off answers alone")
+
+
 def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = None,
               faulty: Sequence[TripAnalysis] = (), folds: int = 5,
               model_fit: float | None = None) -> Calibration:
@@ -290,34 +306,24 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
         cal.held_out = {name: {"folds": k, "false_alarm_trips": rate(alarms[name],
                                                                     len(healthy))}
                         for name in rules}
-        combined = rules["combined"]
-        assert isinstance(combined, CombinedRule)
         # more false alarms than the target makes plausible: the model-based estimates do
         # not supplement the cut-off answers (a car without them keeps them)
-        count = alarms["model"]
-        p = float(binom.sf(count - 1, len(healthy), config.false_alarm)) if count else 1.0
-        if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL:
-            combined.without_model(
-                f"the model rule false-alarmed on {count} of {len(healthy)} held-out healthy "
-                f"trips (p = {p:.2g} at the {config.false_alarm:g} target): the combined "
-                "rule decides by the fuel cut-off answers alone")
+        _model_left_out(rules, config, alarms["model"], len(healthy),
+                        f"false-alarmed on {alarms['model']} of {len(healthy)} held-out "
+                        "healthy trips")
     worst = [a for a in faulty if a.injected == MUST_PASS]
     if worst:
         # the worst-acceptable parts must pass: each rule's faults on them are reported, and
         # model-based estimates that fail them do not supplement the cut-off answers
-        combined = rules["combined"]
-        assert isinstance(combined, CombinedRule)
-        count = sum(bool(model.decide(a).faults) for a in worst)
-        p = float(binom.sf(count - 1, len(worst), config.false_alarm)) if count else 1.0
-        if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL \
-                and combined.model_left_out is None:
-            combined.without_model(
-                f"the model rule failed {count} of {len(worst)} worst-acceptable copies of "
-                f"the healthy trips (ΔT {config.must_pass_delay:g} s and k "
-                f"{config.must_pass_factor:g} injected in both directions; p = {p:.2g} at "
-                f"the {config.false_alarm:g} target): the combined rule decides by the fuel "
-                "cut-off answers alone")
-        for name, rule in rules.items():  # the combined rule as it now decides
-            cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(
-                sum(bool(rule.decide(a).faults) for a in worst), len(worst))
+        failed = {name: sum(bool(rule.decide(a).faults) for a in worst)
+                  for name, rule in rules.items() if name != "combined"}
+        _model_left_out(rules, config, failed["model"], len(worst),
+                        f"failed {failed['model']} of {len(worst)} worst-acceptable copies of "
+                        f"the healthy trips, ΔT {config.must_pass_delay:g} s and k "
+                        f"{config.must_pass_factor:g} injected in both directions")
+        # the combined rule as it now decides
+        failed["combined"] = sum(bool(rules["combined"].decide(a).faults) for a in worst)
+        for name in rules:
+            cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(failed[name],
+                                                                                len(worst))
     return cal

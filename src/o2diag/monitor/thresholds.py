@@ -38,6 +38,7 @@ from o2diag.monitor.decision import (
     trip_false_alarm,
 )
 from o2diag.monitor.reference import DIRECTIONS, AnswerWindow, detect_factor
+from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["MIN_SEQUENTIAL_TRIPS", "directional_thresholds", "residual_thresholds",
            "sequential_thresholds", "window_failures"]
@@ -252,27 +253,36 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
             "must_detect_tau_factor": detect_f, "notes": notes}
 
 
-def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
-                     patterns: Sequence[str | None] | None) -> dict[str, dict[str, float]]:
-    """Per direction and statistic, the lower quartile of the trip medians of the injected
-    copies whose pattern acts there (delay patterns on e, slow ones on f)."""
+def _copy_levels(faulty: Sequence[Sequence[AnswerWindow]],
+                 patterns: Sequence[str | None] | None,
+                 acts: Callable[[str | None, str, str], bool], quantile: float
+                 ) -> dict[str, dict[str, float]]:
+    """Per direction and statistic, a quantile of the trip medians of the injected copies
+    for which ``acts(pattern, direction, kind)`` holds (kind ``delay`` for e, ``slow`` for
+    f), where at least two copies give one."""
     if not patterns:
         return {}
     out: dict[str, dict[str, float]] = {}
     for d in DIRECTIONS:
         for key, kind in (("extra_delay_s", "delay"), ("tau_factor", "slow")):
-            meds = []
-            for ws, pattern in zip(faulty, patterns, strict=True):
-                if pattern is None or not pattern.endswith(kind) or not (
-                        pattern.startswith("symmetric") or pattern.startswith(d)):
-                    continue
-                v = [w.extra_delay if key == "extra_delay_s" else w.tau_factor
-                     for w in ws if w.direction == d]
-                if v:
-                    meds.append(float(np.median(v)))
+            meds = [float(np.median(v)) for ws, p in zip(faulty, patterns, strict=True)
+                    if acts(p, d, kind)
+                    and (v := [w.extra_delay if key == "extra_delay_s" else w.tau_factor
+                               for w in ws if w.direction == d])]
             if len(meds) >= 2:
-                out.setdefault(d, {})[key] = float(np.quantile(meds, 0.25))
+                out.setdefault(d, {})[key] = float(np.quantile(meds, quantile))
     return out
+
+
+def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
+                     patterns: Sequence[str | None] | None) -> dict[str, dict[str, float]]:
+    """Per direction and statistic, the lower quartile of the trip medians of the injected
+    copies whose pattern acts there (delay patterns on e, slow ones on f)."""
+    def acts(p: str | None, d: str, kind: str) -> bool:
+        return p is not None and p.endswith(kind) and (p.startswith("symmetric")
+                                                       or p.startswith(d))
+
+    return _copy_levels(faulty, patterns, acts, 0.25)
 
 
 def _passing_levels(faulty: Sequence[Sequence[AnswerWindow]],
@@ -280,28 +290,13 @@ def _passing_levels(faulty: Sequence[Sequence[AnswerWindow]],
     """Per direction and statistic, the upper quartile of the trip medians of the
     worst-acceptable copies (:data:`~o2diag.prep.inject.MUST_PASS`): what a part the
     monitor must pass reads on these trips."""
-    from o2diag.prep.inject import MUST_PASS
-
-    out: dict[str, dict[str, float]] = {}
-    if not patterns:
-        return out
-    for d in DIRECTIONS:
-        for key in ("extra_delay_s", "tau_factor"):
-            meds = [float(np.median(v)) for ws, p in zip(faulty, patterns, strict=True)
-                    if p == MUST_PASS
-                    and (v := [w.extra_delay if key == "extra_delay_s" else w.tau_factor
-                               for w in ws if w.direction == d])]
-            if len(meds) >= 2:
-                out.setdefault(d, {})[key] = float(np.quantile(meds, 0.75))
-    return out
+    return _copy_levels(faulty, patterns, lambda p, d, kind: p == MUST_PASS, 0.75)
 
 
 def _must_detect(faulty: Sequence[Sequence[AnswerWindow]],
                  patterns: Sequence[str | None] | None
                  ) -> tuple[list[Sequence[AnswerWindow]], list[str | None] | None]:
     """The faulty trips without the worst-acceptable copies (which must pass)."""
-    from o2diag.prep.inject import MUST_PASS
-
     if not patterns:
         return list(faulty), None if patterns is None else list(patterns)
     keep = [i for i, p in enumerate(patterns) if p != MUST_PASS]
@@ -422,8 +417,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     z_fail = float(norm.isf(config.false_alarm / (4 * looks)))
     z_pass = float(norm.isf(config.miss_probability))
     passing_levels = _passing_levels(faulty, faulty_patterns)
-    faulty, faulty_patterns = _must_detect(faulty, faulty_patterns)
-    levels = _injected_levels(faulty, faulty_patterns)
+    levels = _injected_levels(faulty, faulty_patterns)  # never the worst-acceptable copies
     tests: dict[str, dict[str, dict[str, float]]] = {}
     values: dict[str, dict[str, float]] = {}
     iso: dict[str, dict[str, float]] = {}

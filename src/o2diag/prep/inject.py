@@ -220,8 +220,6 @@ def inject_must_pass(recording: Recording, delay: float, factor: float,
     channel : str
         The λ channel.
     """
-    from o2diag.sim.params import Fault
-
     out = inject_fault(recording, Fault("symmetric_delay", delay), tau_nominal, channel)
     out = inject_fault(out, Fault("symmetric_slow", factor), tau_nominal, channel)
     out.metadata["injected"] = {**out.metadata["injected"], "pattern": MUST_PASS,
