@@ -3,7 +3,7 @@ pieces, the monitor calibrated on every other piece (with injected threshold par
 the others as logged and with each of the six patterns injected at the must-detect severity.
 
     python benchmarks/bmw_monitor_split.py [--piece 150] [--decision sequential] [--no-inject]
-        [--timing crossings] [--carry-over]
+        [--timing crossings] [--carry-over] [-v]
 
 Trains the healthy-sensor model on the whole log with ``examples/bmw_mhd.toml`` (as the user
 guide's walk-through), writes the pieces as MF4, calibrates on the odd ones, judges the even
@@ -32,6 +32,8 @@ def main() -> None:
                                                                       "crossings"))
     parser.add_argument("--carry-over", action="store_true",
                         help="diagnose the pieces in driving order with carry-over")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="every verdict's reason and rise share")
     args = parser.parse_args()
     if not LOG.exists():
         raise SystemExit(f"{LOG} is missing (the shared logs sit beside the repository)")
@@ -62,7 +64,7 @@ def main() -> None:
             print(f"  {rule}: {json.dumps(res['thresholds'][rule]['values'])}")
         for note in res["notes"]:
             print("  note:", note)
-        for rule in ("transitions", "model"):
+        for rule in ("transitions", "model", "combined"):
             for note in res["thresholds"][rule].get("notes", []):
                 print(f"  {rule}: {note}")
         print("  reference answers:", res["data"].get("transitions"))
@@ -93,6 +95,10 @@ def main() -> None:
               f"of {len(faulty)} found, {right} with the right pattern")
         for p, v in by.items():
             print(f"  {p:20s} {v}")
+        if args.verbose:
+            for d in (*healthy, *faulty):
+                print(f"  {d['name']}: {d['verdict']} {d['pattern']} — {d['reason']}; "
+                      f"rise share {json.dumps(d['rise_share'])}")
     print(f"{time.perf_counter() - t0:.0f} s")
 
 

@@ -137,11 +137,20 @@ def main() -> None:
             for analysis, label in map_tasks(analyse_spec, specs, (model, meta, config),
                                              args.workers):
                 d = diagnose(analysis, cal)
+                by_share = any(v.get("source") == "asymmetry"
+                               for v in d["directions"].values())
                 rows.append({"car": c, "fault": label.fault, "severity": label.severity,
                              "aged": label.aged, "verdict": d["verdict"],
                              "pattern": d["pattern"], "answers": _answers(analysis),
-                             "denominator": bool(analysis.iumpr.get("denominator"))})
+                             "denominator": bool(analysis.iumpr.get("denominator")),
+                             "rise_share": ("decided" if by_share else "named"
+                                            if "by the rise share" in d["reason"] else None)})
             print(f"  raster {raster:g} car {c}: {json.dumps(car)}")
+            share_note = [n for n in cal.thresholds["combined"]["notes"] if "rise-share" in n]
+            mine = [r for r in rows if r["car"] == c]
+            print(f"    {share_note[0] if share_note else 'no rise-share test'}; it decided "
+                  f"{sum(r['rise_share'] == 'decided' for r in mine)} and named "
+                  f"{sum(r['rise_share'] == 'named' for r in mine)} of {len(mine)} trips")
         healthy_rows = [r for r in rows if r["fault"] is None and not r["aged"]]
         aged_rows = [r for r in rows if r["fault"] is None and r["aged"]]
 

@@ -111,10 +111,11 @@ def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
     assert rule.calibrated
     tests = rule.tests
     assert tests is not None
-    # the boundary follows the stated false-alarm probability over 2 × 2 statistics × looks
+    # the boundary follows the stated false-alarm probability, less the rise-share test's
+    # share, over 2 × 2 statistics × looks
     looks = rule.record["looks"]
     assert tests["rich_to_lean"]["extra_delay_s"].z_fail == pytest.approx(
-        norm.isf(config.false_alarm / (4 * looks)))
+        norm.isf(config.false_alarm * (1 - config.asymmetry_share) / (4 * looks)))
     for a in _healthy(20, seed=7):
         assert not rule.decide(a).faults
     late = _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.io.fallbacks import fuel_cut_source
+from o2diag.monitor.asymmetry import RiseShare, rise_share
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.estimation import stretch_estimates
 from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
@@ -56,6 +57,8 @@ class TripAnalysis:
         the direction: :func:`~o2diag.monitor.estimation.estimate_fault_parameters_jointly`)
     injected : the fault pattern injected into this copy of a recorded trip
         (:func:`o2diag.prep.inject.inject_fault`), None for a trip as logged
+    rise_share : how the reading moved in closed loop (:func:`~o2diag.monitor.asymmetry.
+        rise_share`), None where it hardly did
     """
 
     name: str
@@ -76,6 +79,7 @@ class TripAnalysis:
     model_estimates: list[ModelEstimate] = field(default_factory=list)
     injected: str | None = None
     joint_estimates: list[ModelEstimate] = field(default_factory=list)
+    rise_share: RiseShare | None = None
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -322,7 +326,8 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         fuel_cut_source=fuel_cut_source(fine), logger=recording.metadata.get("logger"),
         model_estimates=stretch_estimates(*stretches),
         injected=(recording.metadata.get("injected") or {}).get("pattern"),
-        joint_estimates=stretch_estimates(*stretches, jointly=True))
+        joint_estimates=stretch_estimates(*stretches, jointly=True),
+        rise_share=rise_share(answers or fine, config, output))
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,

@@ -36,6 +36,7 @@ from scipy.stats import binom
 
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.asymmetry import RiseShareTest
 from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.reference import (
     DIRECTIONS,
@@ -88,7 +89,7 @@ def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
         if name == "combined":
             trans, model = rules["transitions"], rules["model"]
             assert isinstance(trans, TransitionsRule) and isinstance(model, ModelRule)
-            rules[name] = CombinedRule(config).parts(trans, model)
+            rules[name] = CombinedRule(config).parts(trans, model).fit_asymmetry(healthy)
         elif name == "model" and model_fit is not None and model_fit < config.model_min_fit:
             weak = ModelRule(config)
             weak.record["notes"] = [
@@ -230,6 +231,13 @@ class Calibration:
                     combined = CombinedRule(config).parts(trans, model)
                     why = (entry or {}).get("model_left_out")
                     rules[name] = combined if why is None else combined.without_model(why)
+                    stored_test = (entry or {}).get("asymmetry")
+                    if stored_test is not None:  # a calibration made before it has none
+                        combined.with_asymmetry(RiseShareTest.from_dict(stored_test))
+                    else:
+                        why = [n for n in (entry or {}).get("notes", [])
+                               if n.startswith("rise-share test")]
+                        combined.with_asymmetry(None, why[0] if why else None)
                     continue
                 rules[name] = rule_from_dict(name, config,
                                              None if entry is None else dict(entry),

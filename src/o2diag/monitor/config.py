@@ -85,6 +85,12 @@ class MonitorConfig:
         λ̂ took over the longest fault tried (and that span after them) take no part in the
         estimates: no delay or lag of λ̂ makes them, the model is off there (``inf``: keep
         every sample) [-]
+    asymmetry_band : the rise-share test (:mod:`o2diag.monitor.asymmetry`) counts the
+        reading's steps where the set point lies within this of λ 1 and the reading within
+        this of the set point (closed-loop control near stoichiometry) [-]
+    asymmetry_block : closed-loop time per block of the rise-share test [s]
+    asymmetry_share : the rise-share test's share of the per-trip false-alarm target; the
+        directional rules' tests take the rest (0: the test is off) [-]
     bootstrap : resamples behind the isolation confidence [-]
     random_state : seed of the bootstrap
     """
@@ -122,6 +128,9 @@ class MonitorConfig:
     model_detrend: float = 5.0
     model_mismatch_limit: float = 0.05
     model_min_fit: float = 50.0
+    asymmetry_band: float = 0.1
+    asymmetry_block: float = 20.0
+    asymmetry_share: float = 0.1
     bootstrap: int = 200
     random_state: int = 0
 
@@ -146,15 +155,25 @@ class MonitorConfig:
         if not 0 < self.false_alarm < 0.5:
             raise ParameterError(f"false-alarm probability {self.false_alarm} must be "
                                  "within (0, 0.5)")
+        if not 0 <= self.asymmetry_share < 1:
+            raise ParameterError(f"asymmetry_share {self.asymmetry_share} must be within "
+                                 "[0, 1)")
         if not 0 < self.levels[0] < self.levels[1] < 1:
             raise ParameterError(f"levels {self.levels} must be 0 < a < b < 1")
         if not (self.must_pass_delay < self.must_detect_delay
                 and 1 <= self.must_pass_factor < self.must_detect_factor):
             raise ParameterError("must-pass severities must lie below the must-detect ones")
         for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch",
-                     "settle", "min_span", "model_mismatch_limit"):
+                     "settle", "min_span", "model_mismatch_limit", "asymmetry_band",
+                     "asymmetry_block"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
+
+    @property
+    def directional_false_alarm(self) -> float:
+        """The per-trip false-alarm probability the directional rules' tests are set for:
+        the target less the rise-share test's share [-]."""
+        return self.false_alarm * (1.0 - self.asymmetry_share)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""

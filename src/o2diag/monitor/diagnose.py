@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.asymmetry import RiseShareTest
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
 from o2diag.monitor.isolation import (
     estimates,
@@ -87,9 +88,21 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                               list(DIRECTIONS) if where == "symmetric" else [where])
             if form is not None:
                 pattern = f"{where}_{form}"
+        by_share = _share_pattern(calibration, rule, analysis, faults, pattern)
+        if by_share is not None:
+            pattern, confidence = by_share, None
         m, n = config.maturation_failing, config.maturation_last
         parts = []
         for d, dd in faults.items():
+            if dd.source == "asymmetry":
+                t = float(analysis.trace.time[-1]) if analysis.trace.time.size else 0.0
+                deciding.append({"direction": d, "window": None, "source": "asymmetry",
+                                 "time": t, "failed": True})
+                detected_at = t if detected_at is None else min(detected_at, t)
+                words = _share_words(calibration, rule, analysis, d)
+                parts.append(f"the {_label(d)} rise share in closed loop lies beyond the "
+                             f"rise-share test's boundary ({words})")
+                continue
             at = int(dd.maturity.decided_at)  # type: ignore[arg-type]
             span = range(0 if dd.method == "sequential" else max(0, at - n + 1), at + 1)
             deciding += [{"direction": d, "window": i, "source": dd.source,
@@ -110,6 +123,10 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         reason = "; ".join(parts)
         if pattern is None:
             reason += "; the answers do not name a pattern"
+        elif by_share is not None:
+            where = pattern.rsplit("_", 1)[0]
+            reason += (f"; named slow {_label(where)} by the rise share in closed loop "
+                       f"({_share_words(calibration, rule, analysis, where)})")
         elif joint is not None:
             reason += ("; the pattern's directions from the stretches with both directions "
                        "fitted together")
@@ -207,7 +224,66 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                         "fuel_cut_source": analysis.fuel_cut_source},
         "model_estimates": _model_summary(analysis, calibration.rules["model"].calibrated,
                                           model_answers, joint_answers),
+        "rise_share": _share_summary(calibration, rule, analysis),
     }
+
+
+def _share_test(calibration: Calibration, rule: str) -> RiseShareTest | None:
+    combined = calibration.rules.get(rule)
+    return combined.asymmetry if isinstance(combined, CombinedRule) else None
+
+
+def _share_pattern(calibration: Calibration, rule: str, analysis: TripAnalysis,
+                   faults: dict[str, Any], pattern: str | None) -> str | None:
+    """The slow pattern the rise share names for a fault: the direction the share failed
+    where it alone found the fault, else the one it reads slow
+    (:meth:`~o2diag.monitor.asymmetry.RiseShareTest.slower`) where the pattern named
+    otherwise is that direction's, symmetric or none (a delay does not move the share, a lag
+    in both directions neither). None: the name stands (or is already that)."""
+    test = _share_test(calibration, rule)
+    if test is None or analysis.rise_share is None:
+        return None
+    alone = [d for d, dd in faults.items() if dd.source == "asymmetry"]
+    named: str | None = None
+    if alone and len(alone) == len(faults):
+        named = f"{alone[0]}_slow" if len(alone) == 1 else None
+    else:
+        slow = test.slower(analysis.rise_share)
+        where = None if pattern is None else pattern.rsplit("_", 1)[0]
+        if slow is not None and where in (None, "symmetric", slow):
+            named = f"{slow}_slow"
+    return None if named == pattern else named
+
+
+def _share_words(calibration: Calibration, rule: str, analysis: TripAnalysis,
+                 direction: str) -> str:
+    test = _share_test(calibration, rule)
+    share = analysis.rise_share
+    if test is None or share is None or direction not in DIRECTIONS:
+        return "no rise share"
+    m = max(share.block_shares().size, 1)
+    return (f"share {share.share:.3f} of {share.steps} steps against the healthy "
+            f"{test.centre:.3f}: {test.deviation(share, direction):+.3f} toward a slow "
+            f"sensor, boundary {test.boundary(direction, m):.3f}")
+
+
+def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
+                   ) -> dict[str, Any] | None:
+    """The trip's rise share against the test, per direction (None without either)."""
+    test = _share_test(calibration, rule)
+    share = analysis.rise_share
+    if share is None:
+        return None
+    out: dict[str, Any] = {"share": share.share, "steps": share.steps,
+                           "blocks": int(share.block_shares().size)}
+    if test is not None:
+        m = max(share.block_shares().size, 1)
+        fails = test.decide(share)
+        out["directions"] = {d: {"deviation": test.deviation(share, d),
+                                 "boundary": test.boundary(d, m),
+                                 "informative": test.informative(d), "failed": fails[d]}
+                             for d in DIRECTIONS}
+    return out
 
 
 #: How a reason names the source of a direction's windows.

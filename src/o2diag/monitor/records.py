@@ -22,6 +22,7 @@ import numpy as np
 from o2diag._files import atomic_path
 from o2diag.exceptions import FileFormatError
 from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.asymmetry import RiseShare
 from o2diag.monitor.reference import ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
 from o2diag.monitor.transitions import Transition
@@ -32,7 +33,8 @@ __all__ = ["RECORD_VERSION", "load_trip_record", "record_name", "save_trip_recor
 #: Layout version of a trip record.
 RECORD_VERSION = 1
 _TRACE = ("time", "segment", "measured", "predicted", "residual", "in_range")
-_LISTS = ("transitions", "trace", "steady", "events", "model_estimates", "joint_estimates")
+_LISTS = ("transitions", "trace", "steady", "events", "model_estimates", "joint_estimates",
+          "rise_share")
 
 
 def record_name(analysis: TripAnalysis) -> str:
@@ -75,7 +77,9 @@ def save_trip_record(analysis: TripAnalysis, path: str | os.PathLike[str]) -> Pa
            "model_estimates": [asdict(e) for e in analysis.model_estimates],
            "joint_estimates": [asdict(e) for e in analysis.joint_estimates],
            "steady": [asdict(w) for w in analysis.steady],
-           "events": [asdict(w) for w in analysis.events]}
+           "events": [asdict(w) for w in analysis.events],
+           "rise_share": (None if analysis.rise_share is None
+                          else analysis.rise_share.to_dict())}
     arrays: dict[str, Any] = {name: np.asarray(getattr(tr, name)) for name in _TRACE}
     target = Path(path)
     arrays["record"] = np.array(json.dumps(_nan_free(doc), sort_keys=True))
@@ -118,8 +122,10 @@ def load_trip_record(path: str | os.PathLike[str]) -> TripAnalysis:
         model, joint = ([ModelEstimate(**{k: nan(v) for k, v in e.items()})
                          for e in doc.get(key, [])]
                         for key in ("model_estimates", "joint_estimates"))
+        share = doc.get("rise_share")  # a record written before it has none
         return TripAnalysis(transitions=transitions, trace=trace, steady=steady,
                             events=events, model_estimates=model, joint_estimates=joint,
+                            rise_share=None if share is None else RiseShare.from_dict(share),
                             **rest)
     except (KeyError, TypeError) as exc:
         raise FileFormatError(f"{path}: malformed trip record ({exc})") from None

@@ -11,7 +11,9 @@ windows, their failures and the maturation per direction, from
 - ``model``: ΔT̂ and k̂ through the healthy-sensor model on each stretch of the trip
   (:func:`~o2diag.monitor.estimation.stretch_estimates`), against the healthy trips' own bias.
 - ``combined``: per direction, the fuel cut-off answers where they decide (pass or fault),
-  the model-based estimates where they do not (too few or no cut-offs).
+  the model-based estimates where they do not (too few or no cut-offs); a direction also
+  fails where the reading's rise share in closed loop says the sensor is slow there
+  (:mod:`o2diag.monitor.asymmetry`).
 - ``thesis`` and ``residual_events``: eq. 5.4 on steady or event windows of the residual (not
   directional).
 """
@@ -24,6 +26,7 @@ from typing import Any, ClassVar, Protocol
 
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.analysis import TripAnalysis
+from o2diag.monitor.asymmetry import RiseShareTest
 from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.decision import Maturity, SequentialTest, mature, sequential
 from o2diag.monitor.reference import (
@@ -472,7 +475,9 @@ class CombinedRule:
     """Per direction, the fuel cut-off answers where they decide, the model-based estimates
     where they do not. Where the car has cut-off answers, the model-based estimates
     supplement them only if they held on the held-out healthy trips
-    (:meth:`without_model`, set by :func:`~o2diag.monitor.calibration.calibrate`).
+    (:meth:`without_model`, set by :func:`~o2diag.monitor.calibration.calibrate`). A
+    direction fails too where the rise-share test (:class:`~o2diag.monitor.asymmetry.
+    RiseShareTest`, on its share of the false-alarm target) fails the trip there.
 
     Parameters
     ----------
@@ -489,6 +494,9 @@ class CombinedRule:
         self.model = ModelRule(config)
         #: why the model-based estimates do not supplement the cut-off answers (None: they do)
         self.model_left_out: str | None = None
+        #: the rise-share test (None: too few healthy trips moved in closed loop, or off)
+        self.asymmetry: RiseShareTest | None = None
+        self._asymmetry_note = "not calibrated"
 
     @property
     def calibrated(self) -> bool:
@@ -510,8 +518,56 @@ class CombinedRule:
                  "model-based estimates where they do not"]
         if self.model_left_out is not None and self.transitions.calibrated:
             notes.append(self.model_left_out)
+        notes.append(self._asymmetry_note)
         return {"rule": self.name, "values": values, "notes": notes,
-                "model_left_out": self.model_left_out}
+                "model_left_out": self.model_left_out,
+                "asymmetry": None if self.asymmetry is None else self.asymmetry.to_dict()}
+
+    def fit_asymmetry(self, healthy: Sequence[TripAnalysis]) -> CombinedRule:
+        """Learn the rise-share test from the healthy trips (not from injected copies: each
+        trip's own shifts stand for them).
+
+        Parameters
+        ----------
+        healthy : sequence of TripAnalysis
+            Trips with a sensor within specification.
+        """
+        try:
+            test = RiseShareTest.fit([a.rise_share for a in healthy], self.config)
+        except ParameterError as exc:
+            return self.with_asymmetry(None, f"rise-share test: {exc}; it does not decide")
+        return self.with_asymmetry(test)
+
+    def with_asymmetry(self, test: RiseShareTest | None, why: str | None = None
+                       ) -> CombinedRule:
+        """Use a rise-share test (a stored one, or None with the reason).
+
+        Parameters
+        ----------
+        test : RiseShareTest or None
+        why : str, optional
+            Why there is none.
+        """
+        self.asymmetry = test
+        if test is None:
+            self._asymmetry_note = why or "rise-share test: not calibrated"
+            return self
+        said = []
+        for d in DIRECTIONS:
+            where = d.replace("_", "-")
+            if test.informative(d):
+                said.append(f"{where} fails at a deviation of {test.boundary(d):.3f} "
+                            f"(a worst-acceptable part shifts it {test.pass_level[d]:.3f}, a "
+                            f"must-detect one {test.detect_level[d]:.3f})")
+            else:
+                said.append(f"{where} does not decide (a must-detect part shifts it "
+                            f"{test.detect_level[d]:.3f}, within the boundary "
+                            f"{test.boundary(d):.3f})")
+        self._asymmetry_note = (f"rise-share test, from {test.trips} healthy trips (centre "
+                                f"{test.centre:.3f}, z = {test.z:.2f} on its "
+                                f"{self.config.asymmetry_share:g} of the false-alarm target): "
+                                + "; ".join(said))
+        return self
 
     def without_model(self, why: str) -> CombinedRule:
         """Decide by the fuel cut-off answers alone where the car has them (the model-based
@@ -530,7 +586,7 @@ class CombinedRule:
             ) -> CombinedRule:
         self.transitions.fit(healthy, faulty)
         self.model.fit(healthy, faulty)
-        return self
+        return self.fit_asymmetry(healthy)
 
     def parts(self, transitions: TransitionsRule, model: ModelRule) -> CombinedRule:
         """Use rules already fitted on the same trips (the calibration fits each once).
@@ -547,6 +603,11 @@ class CombinedRule:
         second = self.model.decide(analysis).directions
         out = {d: (first[d] if first[d].maturity.state != "pending" or not
                    self.uses_model else second[d]) for d in DIRECTIONS}
+        if self.asymmetry is not None:
+            for d, slow in self.asymmetry.decide(analysis.rise_share).items():
+                if slow and out[d].maturity.state != "fault":
+                    out[d] = DirectionDecision([], [], Maturity("fault", 0, 1, 1),
+                                               "asymmetry", "rise_share")
         return Decision(self.name, out)
 
     def to_dict(self) -> dict[str, Any]:

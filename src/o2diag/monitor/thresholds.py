@@ -175,7 +175,7 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
                                                     max(meds_e, default=0.0)],
                      "tau_factor_trip_medians": [min(meds_f, default=1.0),
                                                  max(meds_f, default=1.0)]}
-    p_total = _solve_window_probability(config.false_alarm, counts, m, n)
+    p_total = _solve_window_probability(config.directional_false_alarm, counts, m, n)
 
     floor_delay = 0.5 * (config.must_pass_delay + config.must_detect_delay)
     # the grey zone's middle in f, where a must-detect sensor reads (k − 1)·τ_nom/τ_ref
@@ -246,7 +246,7 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
             "trip_false_alarm_must_pass": trip_final,
             "window_failure_probability": p_total,
             "share_extra_delay": share, "windows_per_trip": counts,
-            "maturation": [m, n], "false_alarm_target": config.false_alarm,
+            "maturation": [m, n], "false_alarm_target": config.directional_false_alarm,
             "noise_scale": {d: {"extra_delay_s": te.scale, "tau_factor": tf.scale}
                             for d, (te, tf) in tails.items()},
             "healthy_trips": spread, "injected_levels": parts,
@@ -414,7 +414,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     looks = max(config.maturation_last,
                 max((sum(w.direction == d for w in ws) for ws in per_trip
                      for d in DIRECTIONS), default=0))
-    z_fail = float(norm.isf(config.false_alarm / (4 * looks)))
+    alpha = config.directional_false_alarm  # the rise-share test has the rest
+    z_fail = float(norm.isf(alpha / (4 * looks)))
     z_pass = float(norm.isf(config.miss_probability))
     passing_levels = _passing_levels(faulty, faulty_patterns)
     levels = _injected_levels(faulty, faulty_patterns)  # never the worst-acceptable copies
@@ -480,22 +481,23 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                                  f"{level:.3g}, within the must-pass level: this statistic "
                                  "does not see the fault there; the specification's "
                                  "must-detect level is used")
-            tail = empirical_margins(within, config.false_alarm / (4 * looks), looks)
+            tail = empirical_margins(within, alpha / (4 * looks), looks)
             test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail)
             tests[d][key] = test.to_dict()
             values[d][key] = test.boundary(looks)
             iso[d][key] = 0.5 * (test.mu0 + test.mu1)
     notes.append(f"sequential test of each trip's running median per direction and statistic: "
                  f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
-                 f"deviations (false alarm {config.false_alarm:g} per trip shared over 2 "
-                 f"directions, 2 statistics and {looks} looks), pass when it lies z = "
+                 f"deviations (false alarm {alpha:g} per trip, the target less the "
+                 f"rise-share test's share, shared over 2 directions, 2 statistics and "
+                 f"{looks} looks), pass when it lies z = "
                  f"{z_pass:.2f} below the must-detect level (miss "
                  f"{config.miss_probability:g}); the values shown are the boundary after "
                  f"{looks} windows")
     if levels:
         notes.append("must-detect levels from the injected copies of the healthy trips")
     return {"rule": rule, "values": values, "isolation_values": iso, "sequential": tests,
-            "looks": looks, "false_alarm_target": config.false_alarm,
+            "looks": looks, "false_alarm_target": alpha,
             "miss_probability": config.miss_probability, "injected_levels": levels,
             "passing_levels": passing_levels,
             "must_detect_tau_factor": detect_f, "notes": notes}

@@ -414,6 +414,25 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
         out += _table(["trip", "stretches", "left out [s]", "R→L ΔT̂ [s]", "R→L k̂", "R→L n",
                        "L→R ΔT̂ [s]", "L→R k̂", "L→R n", "R→L ΔT̂ both [s]", "R→L k̂ both",
                        "L→R ΔT̂ both [s]", "L→R k̂ both"], model_rows, left=1)
+    share_rows = []
+    for a, d in zip(analyses, diagnoses, strict=True):
+        rs = d.get("rise_share") or {}  # absent in diagnoses written before it
+        dirs = rs.get("directions")
+        if not dirs:
+            continue
+        share_rows.append((a.name, rs["share"], rs["steps"], rs["blocks"],
+                           *(dirs[x][k] for x in ("rich_to_lean", "lean_to_rich")
+                             for k in ("deviation", "boundary")),
+                           ", ".join(x.replace("_", "-") for x in ("rich_to_lean", "lean_to_rich")
+                                     if dirs[x]["failed"]) or "none"))
+    if share_rows:
+        out += ("<p>Rise share in closed loop: the share of the reading's moving steps that "
+                "rise in φ = 1/λ, and per direction its deviation toward a sensor slow there "
+                "against the rise-share test's boundary (a one-sided lag stretches the moves "
+                "in its direction; a dead time, or a lag in both directions, does not move "
+                "the share).</p>")
+        out += _table(["trip", "share", "steps", "blocks", "R→L deviation", "R→L boundary",
+                       "L→R deviation", "L→R boundary", "fails"], share_rows, left=1)
     for a, d in zip(analyses, diagnoses, strict=True):
         img = plot_trip_timeline(a, d, cal.transition_windows(a),
                                  cal.thresholds["transitions"]["values"],
