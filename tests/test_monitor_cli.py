@@ -287,6 +287,17 @@ def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_pa
                  "--channels", cmap, "--json"]) == 0
     verdicts = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
     assert [v["verdict"] for v in verdicts] == ["ok", "fault", "fault"]
+    # the rise-share test is stored with the combined rule, and each diagnosis shows it
+    share = cal["thresholds"]["combined"]["asymmetry"]
+    assert share is not None and share["trips"] == 3
+    for v in verdicts:
+        assert v["rise_share"]["steps"] > 0
+        assert set(v["rise_share"]["directions"]) == {"rich_to_lean", "lean_to_rich"}
+    # the text output says what it decides
+    assert main(["calibrate", str(trips / "model.o2m"),
+                 *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,
+                 "-o", str(tmp_path / "text.o2m")]) == 0
+    assert "  combined: rise-share test, from 3 healthy trips" in capsys.readouterr().out
 
 
 def test_evaluate_with_injected_faults_gives_the_severity_curve(chain, capsys):

@@ -604,6 +604,9 @@ def calibrate(
             typer.echo(f"  {rule_name} ({what}), {d.replace('_', '-')}: {how} extra "
                        f"dead time ≥ {v['extra_delay_s']:.3f} s or time-constant factor ≥ "
                        f"{v['tau_factor']:.2f}")
+    for note in result["thresholds"]["combined"].get("notes", []):
+        if note.startswith("rise-share test"):
+            typer.echo(f"  combined: {note}")
     for rule_name in ("thesis", "residual_events"):
         v = result["thresholds"][rule_name]["values"]
         if v["J_mu"] is None:
