@@ -119,15 +119,15 @@ def closed_loop_mask(recording: Recording, config: MonitorConfig,
     The engine runs (``engine_speed`` above 400 rpm where logged), warm and with the sensor
     ready (as the other rules' enable conditions), the set point (where logged, else λ 1)
     within ``config.asymmetry_band`` of 1 and the reading within that band of it, and no
-    fuel cut-off from 1 s before one to ``config.settle`` + 3 s after it (the purge and the
-    controller's return).
+    fuel cut-off from ``config.answer_pre`` before one to ``config.event_window`` after it
+    (the answers to it, the purge and the controller's return).
 
     Parameters
     ----------
     recording : Recording
         The trip.
     config : MonitorConfig
-        ``asymmetry_band``, ``settle``, ``coolant_min``.
+        ``asymmetry_band``, ``answer_pre``, ``event_window``, ``coolant_min``.
     lambda_channel : str
         The reading.
     """
@@ -136,7 +136,7 @@ def closed_loop_mask(recording: Recording, config: MonitorConfig,
     for seg in recording.segments:
         lam = np.asarray(seg.data[lambda_channel], dtype=float)
         t = seg.time
-        ok = np.isfinite(lam)
+        ok = np.isfinite(lam) & (lam > 0)
         ref = (np.asarray(seg.data["lambda_setpoint"], dtype=float)
                if "lambda_setpoint" in seg.data else np.ones_like(lam))
         ok &= np.isfinite(ref) & (np.abs(ref - 1.0) <= band)
@@ -153,7 +153,7 @@ def closed_loop_mask(recording: Recording, config: MonitorConfig,
             for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1),
                             strict=True):
                 start, stop = float(t[a]), float(t[b - 1])
-                ok &= ~((t >= start - 1.0) & (t <= stop + config.settle + 3.0))
+                ok &= ~((t >= start - config.answer_pre) & (t <= stop + config.event_window))
         out.append(ok)
     return out
 
@@ -168,7 +168,7 @@ def _counts(recording: Recording, masks: Sequence[NDArray[np.bool_]], block: flo
         lam = np.asarray(seg.data[lambda_channel], dtype=float)
         if lam.size < 2:
             continue
-        phi = 1.0 / np.where(ok & (lam > 0), lam, 1.0)
+        phi = 1.0 / np.where(ok, lam, 1.0)
         step = np.diff(phi)
         both = ok[1:] & ok[:-1]
         dt = np.diff(seg.time)
