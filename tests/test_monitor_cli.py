@@ -154,7 +154,8 @@ def test_report_is_self_contained(chain, tmp_path):
 
     page = _report(chain, tmp_path).read_text(encoding="utf-8")
     for section in ("Data", "Model card", "Monitor calibration", "Residuals and decisions",
-                    "Trips", "Evaluation", "Fig 5.6", "Fig 5.7", "faulty_delay.csv"):
+                    "Trips", "Evaluation", "Fig 5.6", "Fig 5.7", "faulty_delay.csv",
+                    "Rise share in closed loop"):
         assert section in page, section
     refs = re.findall(r"""(?:src|href)\s*=\s*['"]([^'"]*)['"]""", page)
     outside = [r[:40] for r in refs if not r.startswith(("data:", "#"))]
