@@ -165,3 +165,19 @@ def test_the_combined_rule_finds_and_names_a_one_sided_slow_part_on_the_bmw_log(
         assert d["directions"]["lean_to_rich"]["source"] == "asymmetry"
         rs = d["rise_share"]["directions"]["lean_to_rich"]
         assert rs["failed"] and rs["deviation"] > rs["boundary"]
+
+
+def test_a_gap_splits_the_count_but_not_the_share():
+    """Two segments (a logger pause) count as the one recording less the step across the
+    gap; blocks run on over the gap in closed-loop time."""
+    rec = _closed_loop(6)
+    seg = rec.segments[0]
+    half = seg.n_samples // 2
+    parts = [Segment(seg.time[s] + pause, {k: v[s] for k, v in seg.data.items()})
+             for s, pause in ((slice(0, half), 0.0), (slice(half, None), 10.0))]
+    split = Recording(parts, UNITS, {}, rec.raster)
+    one, two = rise_share(rec, CONFIG), rise_share(split, CONFIG)
+    assert one is not None and two is not None
+    assert one.steps - two.steps in (0, 1)
+    assert two.share == pytest.approx(one.share, abs=1e-3)
+    assert len(two.rises) == len(one.rises)
