@@ -12,7 +12,7 @@ What one unit of slowness does to the share depends on the car (how fast the gas
 moves against the sensor's lag, how much of the reading's motion is noise after the
 sensor): each trip measures it on itself, with the lag of a worst-acceptable part (k_pass)
 and of a must-detect part (k_detect) added to its own reading in one direction, as a
-fault-simulation box would (:func:`o2diag.prep.inject.inject_fault`). Those shifts set the
+fault-simulation box would (:func:`o2diag.prep.inject.inject_slow`). Those shifts set the
 test's must-pass and must-detect levels; the healthy trips' own shares set its centre and
 spread (within a trip, over blocks of closed-loop time, and between trips).
 
@@ -35,9 +35,8 @@ from scipy.stats import norm
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, LEAN_TO_RICH
-from o2diag.prep.inject import inject_fault
+from o2diag.prep.inject import inject_slow
 from o2diag.recording import Recording
-from o2diag.sim.params import Fault
 
 __all__ = ["RiseShare", "RiseShareTest", "closed_loop_mask", "rise_share"]
 
@@ -84,6 +83,11 @@ class RiseShare:
         """Rising steps among the moving ones [-]."""
         n = self.steps
         return float(sum(self.rises)) / n if n else float("nan")
+
+    @property
+    def blocks(self) -> int:
+        """Blocks with enough moving steps to count, m [-]."""
+        return int(self.block_shares().size)
 
     def block_shares(self) -> FloatArray:
         """Each block's share, for the blocks with enough moving steps [-]."""
@@ -214,15 +218,14 @@ def rise_share(recording: Recording, config: MonitorConfig,
     falls:
 
     >>> from o2diag.recording import Recording, Segment
-    >>> from o2diag.prep.inject import inject_fault
-    >>> from o2diag.sim.params import Fault
+    >>> from o2diag.prep.inject import inject_slow
     >>> t = np.arange(0.0, 120.0, 0.02)
     >>> lam = 1.0 + 0.03 * np.sin(2 * np.pi * 0.8 * t)
     >>> rec = Recording([Segment(t, {"lambda_sensor": lam})], {"lambda_sensor": "-"}, {}, 0.02)
     >>> config = MonitorConfig()
     >>> round(rise_share(rec, config).share, 2)
     0.5
-    >>> slow = inject_fault(rec, Fault("lean_to_rich_slow", 3.0))
+    >>> slow = inject_slow(rec, "lean_to_rich", 3.0)
     >>> rise_share(slow, config).share > 0.55
     True
     """
@@ -237,8 +240,7 @@ def rise_share(recording: Recording, config: MonitorConfig,
     shifts: dict[str, dict[str, float]] = {"pass": {}, "detect": {}}
     for level, k in (("pass", config.must_pass_factor), ("detect", config.must_detect_factor)):
         for d in DIRECTIONS:
-            copy = inject_fault(recording, Fault(f"{d}_slow", k), config.tau_nominal,
-                                lambda_channel)
+            copy = inject_slow(recording, d, k, config.tau_nominal, lambda_channel)
             r, f = _counts(copy, masks, block, lambda_channel)
             n = sum(r) + sum(f)
             moved = float(sum(r)) / n if n else share
@@ -306,7 +308,7 @@ class RiseShareTest:
         within, sizes = [], []
         for s in have:
             b = s.block_shares()
-            sizes.append(max(b.size, 1))
+            sizes.append(max(s.blocks, 1))
             if b.size >= 2:
                 within.append(b - s.share)
         dev = np.concatenate(within) if within else np.zeros(0)
@@ -350,7 +352,8 @@ class RiseShareTest:
         blocks : int, optional
             The trip's blocks m; default the median healthy trip's.
         """
-        return self.pass_level[direction] + self.z * self.sd(blocks or self.blocks)
+        return self.pass_level[direction] + self.z * self.sd(
+            self.blocks if blocks is None else blocks)
 
     def informative(self, direction: str) -> bool:
         """Whether a must-detect part reads beyond the boundary on the median trip.
@@ -385,8 +388,8 @@ class RiseShareTest:
         """
         if share is None:
             return dict.fromkeys(DIRECTIONS, False)
-        m = max(share.block_shares().size, 1)
-        return {d: self.informative(d) and self.deviation(share, d) > self.boundary(d, m)
+        return {d: self.informative(d)
+                and self.deviation(share, d) > self.boundary(d, share.blocks)
                 for d in DIRECTIONS}
 
     def slower(self, share: RiseShare | None) -> str | None:
@@ -402,9 +405,9 @@ class RiseShareTest:
         """
         if share is None:
             return None
-        m = max(share.block_shares().size, 1)
         named = [d for d in DIRECTIONS if self.informative(d) and self.deviation(share, d)
-                 > max(0.5 * (self.pass_level[d] + self.detect_level[d]), 2.0 * self.sd(m))]
+                 > max(0.5 * (self.pass_level[d] + self.detect_level[d]),
+                       2.0 * self.sd(share.blocks))]
         return named[0] if len(named) == 1 else None
 
     def to_dict(self) -> dict[str, Any]:

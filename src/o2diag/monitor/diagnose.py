@@ -261,10 +261,9 @@ def _share_words(calibration: Calibration, rule: str, analysis: TripAnalysis,
     share = analysis.rise_share
     if test is None or share is None or direction not in DIRECTIONS:
         return "no rise share"
-    m = max(share.block_shares().size, 1)
     return (f"share {share.share:.3f} of {share.steps} steps against the healthy "
             f"{test.centre:.3f}: {test.deviation(share, direction):+.3f} toward a slow "
-            f"sensor, boundary {test.boundary(direction, m):.3f}")
+            f"sensor, boundary {test.boundary(direction, share.blocks):.3f}")
 
 
 def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
@@ -275,12 +274,11 @@ def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
     if share is None:
         return None
     out: dict[str, Any] = {"share": share.share, "steps": share.steps,
-                           "blocks": int(share.block_shares().size)}
+                           "blocks": share.blocks}
     if test is not None:
-        m = max(share.block_shares().size, 1)
         fails = test.decide(share)
         out["directions"] = {d: {"deviation": test.deviation(share, d),
-                                 "boundary": test.boundary(d, m),
+                                 "boundary": test.boundary(d, share.blocks),
                                  "informative": test.informative(d), "failed": fails[d]}
                              for d in DIRECTIONS}
     return out

@@ -496,7 +496,8 @@ class CombinedRule:
         self.model_left_out: str | None = None
         #: the rise-share test (None: too few healthy trips moved in closed loop, or off)
         self.asymmetry: RiseShareTest | None = None
-        self._asymmetry_note = "not calibrated"
+        #: why there is no rise-share test (None: not calibrated)
+        self._asymmetry_why: str | None = None
 
     @property
     def calibrated(self) -> bool:
@@ -518,7 +519,7 @@ class CombinedRule:
                  "model-based estimates where they do not"]
         if self.model_left_out is not None and self.transitions.calibrated:
             notes.append(self.model_left_out)
-        notes.append(self._asymmetry_note)
+        notes.append(self._asymmetry_note())
         return {"rule": self.name, "values": values, "notes": notes,
                 "model_left_out": self.model_left_out,
                 "asymmetry": None if self.asymmetry is None else self.asymmetry.to_dict()}
@@ -548,10 +549,14 @@ class CombinedRule:
         why : str, optional
             Why there is none.
         """
-        self.asymmetry = test
+        self.asymmetry, self._asymmetry_why = test, why
+        return self
+
+    def _asymmetry_note(self) -> str:
+        """What the rise-share test decides, or why there is none."""
+        test = self.asymmetry
         if test is None:
-            self._asymmetry_note = why or "rise-share test: not calibrated"
-            return self
+            return self._asymmetry_why or "rise-share test: not calibrated"
         said = []
         for d in DIRECTIONS:
             where = d.replace("_", "-")
@@ -563,11 +568,9 @@ class CombinedRule:
                 said.append(f"{where} does not decide (a must-detect part shifts it "
                             f"{test.detect_level[d]:.3f}, within the boundary "
                             f"{test.boundary(d):.3f})")
-        self._asymmetry_note = (f"rise-share test, from {test.trips} healthy trips (centre "
-                                f"{test.centre:.3f}, z = {test.z:.2f} on its "
-                                f"{self.config.asymmetry_share:g} of the false-alarm target): "
-                                + "; ".join(said))
-        return self
+        return (f"rise-share test, from {test.trips} healthy trips (centre {test.centre:.3f}, "
+                f"z = {test.z:.2f} on its {self.config.asymmetry_share:g} of the false-alarm "
+                "target): " + "; ".join(said))
 
     def without_model(self, why: str) -> CombinedRule:
         """Decide by the fuel cut-off answers alone where the car has them (the model-based

@@ -29,7 +29,8 @@ from o2diag.exceptions import ParameterError
 from o2diag.recording import Recording, Segment
 from o2diag.sim.params import Fault
 
-__all__ = ["MUST_PASS", "faulted_phi", "inject_fault", "inject_must_pass", "lambda_quantum",
+__all__ = ["MUST_PASS", "faulted_phi", "inject_fault", "inject_must_pass", "inject_slow",
+           "lambda_quantum",
            "refresh_mask"]
 
 #: The ``injected`` label of a worst-acceptable copy (:func:`inject_must_pass`).
@@ -198,6 +199,28 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
                          "onset": fault.onset, "tau_nominal": tau_nominal,
                          "quantum": quantum, "on": "phi = 1/lambda"}}
     return Recording(segments, recording.units, meta, recording.raster, recording.origin)
+
+
+def inject_slow(recording: Recording, direction: str, factor: float,
+                tau_nominal: float = 0.075, channel: str = "lambda_sensor") -> Recording:
+    """A copy of a trip with its sensor slower in one direction: :func:`inject_fault` with
+    that direction's slow pattern, for the stages after this one that measure what a slower
+    part would do to a statistic of the trip's own reading.
+
+    Parameters
+    ----------
+    recording : Recording
+        A log, on the log's own raster.
+    direction : str
+        ``"rich_to_lean"``, ``"lean_to_rich"`` or ``"symmetric"``.
+    factor : float
+        k against the nominal sensor. [-]
+    tau_nominal : float
+        τ_nom. [s]
+    channel : str
+        The λ channel.
+    """
+    return inject_fault(recording, Fault(f"{direction}_slow", factor), tau_nominal, channel)
 
 
 def inject_must_pass(recording: Recording, delay: float, factor: float,
