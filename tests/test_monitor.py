@@ -521,14 +521,49 @@ def test_a_few_seconds_of_a_straying_model_do_not_make_a_reading_implausible():
 
     meta = {"closed_loop_fit_percent_test": 80.0}
     config = MonitorConfig()
-    # over the whole trip at once the excursion would decide: the best correlation falls
-    # below the limit
-    whole = _best_correlation(reading - reading.mean(), hat - hat.mean(), ones, 20)
-    assert whole is not None and whole < config.follow_correlation
+    # over the whole trip at once, unclipped, the excursion would decide: the plain
+    # correlation falls below the limit at every lag the check tries
+    x, y = reading - reading.mean(), hat - hat.mean()
+    plain = max(float(np.corrcoef(x[lag:], y[:y.size - lag])[0, 1]) for lag in range(21))
+    assert plain < config.follow_correlation
+    # clipped at three robust standard deviations, the rest of the trip decides
+    whole = _best_correlation(x, y, ones, 20)
+    assert whole is not None and whole > 0.5
     assert _does_not_follow(trace(reading), 0.1, meta, config, "lambda_sensor") is None
     wander = 1.0 + 0.02 * np.sin(t / 3) + 0.004 * rng.standard_normal(t.size)
     why = _does_not_follow(trace(wander), 0.1, meta, config, "lambda_sensor")
     assert why and "does not follow the model" in why and "of 10 stretches" in why
+
+
+def test_a_model_straying_on_every_stretch_leaves_a_slow_reading_plausible():
+    """Short, large swings of the free run on every stretch (a model trained on one car, run
+    on a trip it strays on) would outweigh a slow sensor's smaller fast moves in a plain
+    correlation: the clipped one still sees the reading follow, and still sees noise not."""
+    from scipy.signal import lfilter
+
+    from o2diag.monitor.analysis import _does_not_follow
+    from o2diag.monitor.residuals import ResidualTrace
+
+    rng = np.random.default_rng(8)
+    t = np.arange(0.0, 1200.0, 0.1)
+    gas = 1.0 + 0.03 * np.sin(2 * np.pi * t / 1.7) + 0.01 * rng.standard_normal(t.size)
+    hat = gas.copy()
+    swings = rng.random(t.size) < 0.03  # 3 % of the samples, on every stretch
+    hat[swings] += rng.choice([-1.0, 1.0], swings.sum()) * 1.5
+    a = np.exp(-0.1 / 0.26)  # a k = 4.5 sensor on τ_nom 75 ms: τ 0.34 s, 0.26 s extra
+    slow = lfilter([1 - a], [1, -a], gas - 1.0, zi=[0.0])[0] + 1.0
+    reading = np.roll(slow, 2) + 0.003 * rng.standard_normal(t.size)
+    ones = np.ones(t.size, dtype=bool)
+    meta = {"closed_loop_fit_percent_test": 80.0}
+    config = MonitorConfig()
+
+    def trace(measured):
+        return ResidualTrace(t, np.zeros(t.size, np.int64), measured, hat, measured - hat, ones)
+
+    assert _does_not_follow(trace(reading), 0.1, meta, config, "lambda_sensor") is None
+    noise = 1.0 + 0.004 * rng.standard_normal(t.size)
+    why = _does_not_follow(trace(noise), 0.1, meta, config, "lambda_sensor")
+    assert why and "does not follow the model" in why
 
 
 def test_a_reading_that_does_not_follow_the_model_is_implausible(small_model):

@@ -150,6 +150,24 @@ _FOLLOW_LAG = 2.0
 _FOLLOW_SAMPLES = 300
 #: λ̂ must move at least this much (standard deviation of its fast part) for the check [-].
 _FOLLOW_MOVES = 0.005
+#: The fast parts are clipped at this many robust standard deviations (1.4826 · MAD) of their
+#: own stretch before they are correlated [-].
+_FOLLOW_CLIP = 3.0
+
+
+def _winsorized(x: NDArray[np.float64], ok: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``x`` clipped at ±:data:`_FOLLOW_CLIP` robust standard deviations of its ``ok``
+    samples (about its median), so that a few large swings do not make the correlation."""
+    v = x[ok]
+    if v.size == 0:
+        return x
+    centre = float(np.median(v))
+    scale = 1.4826 * float(np.median(np.abs(v - centre)))
+    if not scale > 0:
+        return x
+    out: NDArray[np.float64] = np.clip(x, centre - _FOLLOW_CLIP * scale,
+                                       centre + _FOLLOW_CLIP * scale)
+    return out
 
 
 def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str, Any],
@@ -161,7 +179,11 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
     the engine's fuelling makes, and a working sensor, however late or slow, moves with it.
     Stretch by stretch, not over the whole trip: a few seconds where the model's free run
     strays far (its fast part is then much larger than the reading's) must not outweigh the
-    rest of a trip on which the reading follows."""
+    rest of a trip on which the reading follows. For the same reason each stretch's fast
+    parts are clipped at three robust standard deviations of their own before they are
+    correlated: where the free run strays on many short swings, the reading's correlation
+    with the rest of λ̂ decides, and a slow sensor (k 4.5) that follows is not called
+    implausible. A reading of noise alone stays uncorrelated however it is clipped."""
     fit = metadata.get("closed_loop_fit_percent_test")
     if fit is None or not float(fit) >= config.model_min_fit:
         return None
@@ -208,7 +230,9 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
 def _best_correlation(lam: NDArray[np.float64], hat: NDArray[np.float64],
                       ok: NDArray[np.bool_], lags: int) -> float | None:
     """The largest correlation of ``lam`` with ``hat`` delayed by 0 … ``lags`` samples, on
-    the samples where both are ``ok``; None where fewer than the check needs."""
+    the samples where both are ``ok``, each first clipped (:func:`_winsorized`); None where
+    fewer than the check needs."""
+    lam, hat = _winsorized(lam, ok), _winsorized(hat, ok)
     best: float | None = None
     for lag in range(0, lags + 1):
         both = ok[lag:] & ok[:ok.size - lag]
