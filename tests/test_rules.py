@@ -244,6 +244,29 @@ def test_a_fault_decided_on_an_earlier_look_is_still_named():
     assert pattern_of_directions(slow, [], cfg) is None
 
 
+def test_a_direction_its_own_test_passed_is_not_named_for_a_noisy_statistic():
+    """A one-direction delay on a log whose other direction's f reads high while healthy
+    (the shared BMW log's piece 2: lean-to-rich f 1.54 where a must-detect sensor reads 1.26):
+    by severity alone the healthy direction carries more than half the delay's score and the
+    pattern would be symmetric; where that direction's own decision passed it, the pattern is
+    the faulted direction's alone, and a direction that crosses its limit still counts."""
+    from o2diag.monitor.isolation import isolate
+
+    cfg = MonitorConfig()
+    late = [AnswerWindow(i, "rich_to_lean", float(i), 0.35, 0.96, tau_scale=0.13)
+            for i in range(6)]
+    high = [AnswerWindow(i, "lean_to_rich", float(i), 0.07, 1.55, tau_scale=0.13)
+            for i in range(4)]
+    limits = {"rich_to_lean": {"extra_delay_s": 0.21, "tau_factor": 2.6},
+              "lean_to_rich": {"extra_delay_s": 0.20, "tau_factor": 2.6}}
+    assert isolate(late + high, limits, cfg)[0] == "symmetric_delay"
+    pattern, confidence = isolate(late + high, limits, cfg, passed={"lean_to_rich"})
+    assert pattern == "rich_to_lean_delay" and confidence == 1.0
+    # a passed direction whose own median crosses its limit is still part of the pattern
+    both = late + [replace(w, extra_delay=0.3) for w in high]
+    assert isolate(both, limits, cfg, passed={"lean_to_rich"})[0] == "symmetric_delay"
+
+
 def test_the_must_pass_level_of_f_is_diluted_by_the_exhaust_as_the_must_detect_one():
     """Where the healthy answer's τ_ref is four times τ_nom (mixing, a cut-off ramped over
     cylinders), one unit of k − 1 adds s = 0.25 to f, for an aged sensor as for a slow one:

@@ -3,7 +3,7 @@ with the pattern, the reason, the windows that decided and the per-direction est
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -72,12 +72,13 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
     elif faults:
         verdict = "fault"
         model_only = all(dd.source == "model" for dd in faults.values())
-        joint = (_joint_isolation(calibration, analysis, joint_answers, list(faults))
+        joint = (_joint_isolation(calibration, analysis, joint_answers, list(faults),
+                                  set(passes))
                  if model_only else None)
         if joint is not None:
             pattern, confidence = joint
         elif iso is not None:
-            pattern, confidence = isolate(windows, iso, config)
+            pattern, confidence = isolate(windows, iso, config, passed=set(passes))
             if pattern is None:  # decided on an earlier look: name it by what faulted
                 pattern = pattern_of_directions(windows, list(faults), config)
         if pattern is not None and model_only:
@@ -309,7 +310,8 @@ def _isolation_inputs(calibration: Calibration, decision: Decision,
 
 
 def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, windows: list[Any],
-                     faulted: list[str]) -> tuple[str | None, float | None] | None:
+                     faulted: list[str], passed: Collection[str] = ()
+                     ) -> tuple[str | None, float | None] | None:
     """The pattern (and its confidence) from the stretches fitted in both directions
     together, against their own healthy limits; None where the calibration has none. A
     fault in one direction shifts the other's own fit too, in closed loop: the joint fit
@@ -327,7 +329,7 @@ def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, windows: 
         windows = [replace(w, tau_factor=1.0) for w in windows]
     elif form == "slow":
         windows = [replace(w, extra_delay=0.0) for w in windows]
-    pattern, confidence = isolate(windows, limits, calibration.config)
+    pattern, confidence = isolate(windows, limits, calibration.config, passed)
     if pattern is None:  # decided on an earlier look, or in the grey zone
         pattern = strongest_pattern(windows, calibration.config)
     return pattern, confidence

@@ -19,7 +19,7 @@ the pattern; ``o2diag evaluate`` checks it against the accuracy it achieves (rel
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -69,9 +69,11 @@ def _detect_levels(windows: Sequence[TransitionWindow], config: MonitorConfig
 
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any] | None,
-             config: MonitorConfig, detect: Mapping[str, float] | None = None) -> str | None:
+             config: MonitorConfig, detect: Mapping[str, float] | None = None,
+             passed: Collection[str] = ()) -> str | None:
     """The pattern of the directions whose medians cross ``thresholds`` (None: of the
-    strongest direction), with any other carrying at least half its severity."""
+    strongest direction), with any other carrying at least half its severity unless its own
+    decision passed it (``passed``)."""
     delay_score, slow_score = _scores(med, config, detect or {})
     score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
     if thresholds is None:
@@ -87,8 +89,11 @@ def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, An
     strongest = max(score[d] for d in crossed)
     # the other direction is affected too when it carries at least half the strongest
     # direction's severity and more than a sensor in specification could
+    # and its own decision did not pass it: a direction whose test found it short of the
+    # must-detect level is not part of the pattern because another direction's severity
+    # makes its noisier statistic look large (a healthy direction whose f reads high)
     affected = [d for d in score if d in crossed
-                or (score[d] >= 0.5 * strongest and score[d] > floor)]
+                or (d not in passed and score[d] >= 0.5 * strongest and score[d] > floor)]
     return _named(affected, delay_score, slow_score)
 
 
@@ -118,7 +123,8 @@ def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
 
 
 def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
-            config: MonitorConfig) -> tuple[str | None, float | None]:
+            config: MonitorConfig, passed: Collection[str] = ()
+            ) -> tuple[str | None, float | None]:
     """The pattern of a trip's answers and the bootstrap confidence in it.
 
     Parameters
@@ -129,13 +135,16 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
         Per direction ``{"extra_delay_s": J, "tau_factor": J}``.
     config : MonitorConfig
         Must-detect severities, bootstrap size and seed.
+    passed : collection of str, optional
+        Directions the trip's decision passed: part of the pattern only where their own
+        medians cross ``thresholds``, not for carrying half another direction's severity.
     """
     by_dir = {d: np.array([[w.extra_delay, w.tau_factor] for w in windows
                            if w.direction == d]).reshape(-1, 2) for d in DIRECTIONS}
     nan2 = (float("nan"), float("nan"))
     med = _medians(windows)
     detect = _detect_levels(windows, config)
-    pattern = _pattern(med, thresholds, config, detect)
+    pattern = _pattern(med, thresholds, config, detect, passed)
     if pattern is None:
         return None, None
     rng = np.random.default_rng(config.random_state)
@@ -148,7 +157,7 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
                 draw[d] = tuple(np.median(pick, axis=0))
             else:
                 draw[d] = nan2
-        same += _pattern(draw, thresholds, config, detect) == pattern
+        same += _pattern(draw, thresholds, config, detect, passed) == pattern
     return pattern, same / config.bootstrap
 
 
