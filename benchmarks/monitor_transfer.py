@@ -2,7 +2,7 @@
 
     python benchmarks/monitor_transfer.py [--rasters 0.02,0.05,0.08] [--cars 2]
         [--calibration 8] [--healthy 10] [--aged 5] [--timing least_squares|crossings]
-        [--workers 2] [--seed 5] [--train-trips N] [--out result.json]
+        [--workers 2] [--seed 5] [--train-trips N] [--out result.json] [-v]
 
 For each logging raster, ``--cars`` cars are drawn (:func:`o2diag.jobs.fleet.varied_car`:
 exhaust and mixing volumes, combustion delay, the sensor's nominal τ 0.05–0.15 s, the lean
@@ -21,7 +21,8 @@ follows λ.
 Prints per raster: false alarms on healthy and aged trips, detection of must-detect trips
 (ΔT ≥ 0.3 s, k ≥ 3) among those with ≥ 2 evaluable answers per direction, the right
 pattern, decisions on IUMPR-denominator trips, and per severity the share found (the smallest
-ΔT and k found with 90 % probability).
+ΔT and k found with 90 % probability). ``-v``: every must-detect trip missed or named wrong
+and every false alarm, with its car's sensor and the verdict's reason.
 """
 
 from __future__ import annotations
@@ -73,6 +74,8 @@ def main() -> None:
     parser.add_argument("--train-trips", type=int, default=0,
                         help="train a model per car on this many of its healthy trips")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="every miss, wrong pattern and false alarm with its reason")
     args = parser.parse_args()
 
     from o2diag._parallel import map_tasks
@@ -110,8 +113,10 @@ def main() -> None:
     summary: dict[str, Any] = {}
     for raster in (float(r) for r in args.rasters.split(",")):
         rows: list[dict[str, Any]] = []
+        cars: dict[int, dict[str, Any]] = {}
         for c in range(args.cars):
             car = varied_car(args.seed * 1000 + round(raster * 1000) * 10 + c, raster)
+            cars[c] = car
             config = MonitorConfig(tau_nominal=car["car"]["tau_nominal"],
                                    answer_timing=args.timing)
             if args.train_trips:
@@ -144,7 +149,8 @@ def main() -> None:
                              "pattern": d["pattern"], "answers": _answers(analysis),
                              "denominator": bool(analysis.iumpr.get("denominator")),
                              "rise_share": ("decided" if by_share else "named"
-                                            if "by the rise share" in d["reason"] else None)})
+                                            if "by the rise share" in d["reason"] else None),
+                             "reason": d["reason"]})
             print(f"  raster {raster:g} car {c}: {json.dumps(car)}")
             share_note = [n for n in cal.thresholds["combined"]["notes"] if "rise-share" in n]
             mine = [r for r in rows if r["car"] == c]
@@ -178,6 +184,16 @@ def main() -> None:
               f"found {len(found)}/{len(md)}, right pattern {len(right)}/{len(found)}; "
               f"decided {len(decided)}/{len(denom)} denominator trips")
         print(f"  found per severity: {json.dumps(curve)}")
+        if args.verbose:
+            wrong = [r for r in md if r["verdict"] != "fault" or r["pattern"] != r["fault"]]
+            alarms = [r for r in healthy_rows + aged_rows if r["verdict"] == "fault"]
+            for r in wrong + alarms:
+                sensor = cars[r["car"]]["car"]
+                what = r["fault"] or ("aged" if r["aged"] else "healthy")
+                print(f"    car {r['car']} (τ_nom {sensor['tau_nominal']:g} s, lag shape "
+                      f"{sensor['lag_shape']}, clamp λ {sensor['lean_limit']:g}, ramp "
+                      f"{sensor['fuel_cut_ramp']:g} s) {what} {r['severity'] or ''}: "
+                      f"{r['verdict']} {r['pattern']} — {str(r['reason'])[:160]}")
         summary[f"{raster:g}"] = {"rows": rows, "curve": curve}
     print(f"{time.perf_counter() - t_start:.0f} s")
     if args.out:
