@@ -244,6 +244,20 @@ def test_a_fault_decided_on_an_earlier_look_is_still_named():
     assert pattern_of_directions(slow, [], cfg) is None
 
 
+def test_a_running_median_beyond_the_grey_zones_middle_never_passes():
+    """μ1 is what the injected copies read; a real sensor whose lag has another shape can
+    read less while lying clearly beyond the must-pass part. A running median that stays
+    between the middle of μ0 and μ1 and μ1 does not pass once enough windows shrink sd
+    (μ1 − z_pass·sd reaches it by 40 windows here, while the healthy tails still hold
+    the fault boundary up): it fails as soon as the boundary comes down to the middle."""
+    test = SequentialTest(1.2, 1.85, 0.3, 0.0, 4.4, 1.64, tail=(2.0,) * 40)
+    assert test.mu1 - test.z_pass * test._sd(40) >= 1.75 > test.pass_level(40) == 1.525
+    assert test.run([1.75] * 45) == ("fault", 40)
+    # a healthy-looking median still passes as it did
+    assert test.run([1.3] * 45)[0] == "pass"
+    assert test.pass_level(1) == pytest.approx(1.85 - 1.64 * test._sd(1))
+
+
 def test_a_direction_its_own_test_passed_is_not_named_for_a_noisy_statistic():
     """A one-direction delay on a log whose other direction's f reads high while healthy
     (the shared BMW log's piece 2: lean-to-rich f 1.54 where a must-detect sensor reads 1.26):

@@ -183,14 +183,20 @@ class SequentialTest:
     sigma_within, sigma_between : σ_w and σ_b
     z_fail : the median fails when (median − μ0)/sd ≥ z_fail (the false-alarm probability,
         shared out over the statistics, directions and looks)
-    z_pass : the median passes when (μ1 − median)/sd ≥ z_pass (the miss probability)
+    z_pass : the median passes when (μ1 − median)/sd ≥ z_pass (the miss probability) and it
+        lies below the middle of μ0 and μ1
     tail : per look, the margin above μ0 that the healthy windows' own distribution gives at
         the look's false-alarm share (:func:`empirical_margins`); the boundary is the larger
         of it and the normal one, so a heavy tail of healthy answers cannot fail a trip
 
     The fault boundary never lies below the middle of μ0 and μ1: the apparent statistic of
     an answer is not exactly the sensor's, and a part at the must-pass limit keeps a margin
-    however tight the healthy spread.
+    however tight the healthy spread. Nor does the pass level lie above it: μ1 is what the
+    injected must-detect copies read, and a real slow sensor whose lag has another shape (a
+    second-order element behind a cut-off ramped over cylinders) can read less than they do
+    while lying clearly beyond the must-pass part. Its running median between the middle and
+    μ1 would pass once enough windows shrank sd, although it fails as soon as the healthy
+    tails allow; so the middle divides the two decisions and neither crosses it.
     """
 
     mu0: float
@@ -216,6 +222,17 @@ class SequentialTest:
         if 1 <= k <= len(self.tail):
             return max(normal, self.mu0 + self.tail[k - 1])
         return normal
+
+    def pass_level(self, k: int) -> float:
+        """The running median at or below which the k-th look passes: μ1 − z_pass·sd(k), at
+        most the middle of μ0 and μ1.
+
+        Parameters
+        ----------
+        k : int
+            Windows so far (≥ 1).
+        """
+        return min(self.mu1 - self.z_pass * self._sd(k), 0.5 * (self.mu0 + self.mu1))
 
     def _sd(self, k: int) -> float:
         return float(np.sqrt(0.5 * np.pi * self.sigma_within ** 2 / max(k, 1)
@@ -246,7 +263,7 @@ class SequentialTest:
             lower, upper = float(ordered[(k - 1) // 2]), float(ordered[k // 2])
             if lower >= self.boundary(k):
                 return "fault", k - 1
-            if self.mu1 - upper >= self.z_pass * self._sd(k):
+            if upper <= self.pass_level(k):
                 return "pass", k - 1
         return "pending", None
 

@@ -492,7 +492,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                  f"rise-share test's share, shared over 2 directions, 2 statistics and "
                  f"{looks} looks), pass when it lies z = "
                  f"{z_pass:.2f} below the must-detect level (miss "
-                 f"{config.miss_probability:g}); the values shown are the boundary after "
+                 f"{config.miss_probability:g}) and below the middle of the two levels; the "
+                 f"values shown are the boundary after "
                  f"{looks} windows")
     if levels:
         notes.append("must-detect levels from the injected copies of the healthy trips")

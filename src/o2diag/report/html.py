@@ -183,7 +183,8 @@ def _calibration(cal: Any) -> str:
     if seq_rows:
         out += ("<p>Sequential tests: per rule, direction and statistic, the trip's running "
                 "median of its windows fails above μ0 + z_fail·sd and passes below "
-                "μ1 − z_pass·sd, sd = √(π/2·σ_w²/k + σ_b²) after k windows.</p>")
+                "μ1 − z_pass·sd (and the middle of μ0 and μ1), sd = √(π/2·σ_w²/k + σ_b²) "
+                "after k windows.</p>")
         out += _table(["rule", "direction", "statistic", "μ0 (must pass)", "μ1 (must detect)",
                        "σ_w", "σ_b", "z_fail", "z_pass"], seq_rows)
     for note in (th.get("model") or {}).get("notes", []):
