@@ -40,8 +40,8 @@ from o2diag.monitor.decision import (
 from o2diag.monitor.reference import DIRECTIONS, AnswerWindow, detect_factor
 from o2diag.prep.inject import MUST_PASS
 
-__all__ = ["MIN_SEQUENTIAL_TRIPS", "directional_thresholds", "residual_thresholds",
-           "sequential_thresholds", "window_failures"]
+__all__ = ["MIN_SEQUENTIAL_TRIPS", "between_trip_variance", "directional_thresholds",
+           "residual_thresholds", "sequential_thresholds", "window_failures"]
 
 Values = dict[str, dict[str, float]]
 
@@ -117,6 +117,47 @@ def _within_trip(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
     """Deviations of each trip's windows from that trip's median, pooled."""
     parts = [v - np.median(v) for v in values if v.size >= 2]
     return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def between_trip_variance(medians: NDArray[np.float64], variances: NDArray[np.float64]
+                          ) -> float:
+    """What trips scatter beyond their own windows, σ_b², from each trip's median and that
+    median's variance from its windows alone: the DerSimonian–Laird moment estimator of
+    random-effects meta-analysis,
+
+        σ_b² = max(0, (Q − (m − 1)) / (Σw − Σw²/Σw)),  Q = Σ w (x − x̄_w)²,  w = 1/v.
+
+    Each trip is weighted by the precision of its median, so a trip of four answers, whose
+    median scatters by the within-trip noise (heavy-tailed at that), does not pass its
+    scatter off as a difference between trips the way an unweighted variance of the medians
+    less their mean variance does.
+
+    Parameters
+    ----------
+    medians : array
+        x, each trip's median of the statistic.
+    variances : array
+        v, each median's variance from the within-trip spread (π/2 · σ_w² / n).
+
+    Examples
+    --------
+    Medians that scatter as their own windows predict leave no spread between trips; a trip
+    offset well beyond its precision does:
+
+    >>> v = np.full(5, 0.01)
+    >>> between_trip_variance(np.array([0.0, 0.1, -0.1, 0.05, -0.05]), v)
+    0.0
+    >>> round(between_trip_variance(np.array([0.0, 0.1, -0.1, 0.05, 1.0]), v), 2)
+    0.19
+    """
+    x = np.asarray(medians, dtype=np.float64)
+    w = 1.0 / np.maximum(np.asarray(variances, dtype=np.float64), 1e-300)
+    if x.size < 2:
+        return 0.0
+    mean = float(np.sum(w * x) / np.sum(w))
+    q = float(np.sum(w * (x - mean) ** 2))
+    c = float(np.sum(w) - np.sum(w ** 2) / np.sum(w))
+    return max(0.0, (q - (x.size - 1)) / c) if c > 0 else 0.0
 
 
 def _pooled(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
@@ -451,11 +492,10 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
             medians = np.array([float(np.median(v)) for v in trips if v.size >= 2])
             center = float(np.median(medians)) if medians.size else 0.0
             sigma_b = 0.0
-            if medians.size >= 3:  # a standard deviation: one odd trip widens, never narrows
+            if medians.size >= 3:
                 sizes = np.array([v.size for v in trips if v.size >= 2], dtype=float)
-                sigma_b = float(np.sqrt(max(0.0, float(np.var(medians, ddof=1))
-                                            - float(np.mean(0.5 * np.pi * sigma_w ** 2
-                                                            / sizes)))))
+                sigma_b = float(np.sqrt(between_trip_variance(
+                    medians, 0.5 * np.pi * sigma_w ** 2 / sizes)))
             # f is centred at 1 by its reference, e at 0: the centre carries that offset
             mu0 = center + passing
             mu1 = center + detect
