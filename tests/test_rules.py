@@ -310,6 +310,36 @@ def test_the_must_pass_level_of_f_is_diluted_by_the_exhaust_as_the_must_detect_o
     assert test.run(slow, first=2)[0] == "fault"
 
 
+def test_short_trips_do_not_read_as_a_spread_between_trips():
+    """Trips of one car with the same centre, two long and five short, and a heavy-tailed
+    within-trip noise (a tenth of the answers read f + 0.8), leave no spread between trips;
+    a spread that is there (trip offsets of ±0.15) is found. On the lean-to-rich f of a
+    transfer car (second-order sensor, 0.3 s cut-off ramp), whose two trips of four answers
+    read 0.77 and 1.31 while the long ones read 0.95–0.99, the unweighted variance of the
+    medians less their mean variance gives σ_b 0.127, which held the fault boundary above a
+    must-detect part for good; weighted by each median's precision it is 0.05."""
+    from o2diag.monitor.thresholds import between_trip_variance, sequential_thresholds
+
+    rng = np.random.default_rng(5)
+
+    def trip(offset: float, n: int) -> list[AnswerWindow]:
+        f = 1.0 + offset + rng.normal(0.0, 0.1, n) + 0.8 * (rng.random(n) < 0.1)
+        return [AnswerWindow(i, d, float(i), 0.0, float(f[i]), tau_scale=0.5)
+                for i in range(n) for d in DIRS]
+
+    def sigma_b(trips: list[list[AnswerWindow]]) -> float:
+        record = sequential_thresholds("transitions", trips, MonitorConfig())
+        return float(record["sequential"]["lean_to_rich"]["tau_factor"]["sigma_between"])
+
+    assert sigma_b([trip(0.0, 40), trip(0.0, 40)] + [trip(0.0, 4) for _ in range(5)]) < 0.04
+    assert 0.08 < sigma_b([trip(o, 40) for o in (0.15, -0.15, 0.0, 0.15, -0.15, 0.1)]) < 0.2
+    medians = np.array([0.99, 0.909, 0.772, 1.312, 1.031, 0.847, 0.947])
+    variances = 0.5 * np.pi * 0.259 ** 2 / np.array([41.0, 8, 4, 4, 13, 6, 40])
+    naive = np.var(medians, ddof=1) - np.mean(variances)
+    assert np.sqrt(naive) == pytest.approx(0.127, abs=0.005)
+    assert np.sqrt(between_trip_variance(medians, variances)) == pytest.approx(0.05, abs=0.01)
+
+
 def test_a_heavy_tail_of_healthy_answers_raises_the_boundary_where_the_normal_one_fails():
     """Healthy answers whose fit sometimes splits dead time and time constant the other way
     (a tenth of them read f + 0.8, on a car whose exhaust lag is 4 τ_nom, so the must-pass
