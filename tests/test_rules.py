@@ -242,6 +242,16 @@ def test_a_fault_decided_on_an_earlier_look_is_still_named():
     assert pattern_of_directions(slow, ["rich_to_lean", "lean_to_rich"], cfg) == \
         "symmetric_slow"
     assert pattern_of_directions(slow, [], cfg) is None
+    # a symmetric slow part whose rich-to-lean direction reads beyond the must-pass part but
+    # did not fault (the demo fleet's WLTC: f 1.59 against 1.87): symmetric where its own
+    # test does not read it within specification, the faulted direction alone where it does
+    half = [AnswerWindow(i, "lean_to_rich", float(i), 0.0, 1.87, tau_scale=0.6)
+            for i in range(4)] + [AnswerWindow(i, "rich_to_lean", float(i), 0.0, 1.59,
+                                               tau_scale=0.6) for i in range(4)]
+    assert pattern_of_directions(half, ["lean_to_rich"], cfg) == "lean_to_rich_slow"
+    assert pattern_of_directions(half, ["lean_to_rich"], cfg, set()) == "symmetric_slow"
+    assert pattern_of_directions(half, ["lean_to_rich"], cfg, {"rich_to_lean"}) == \
+        "lean_to_rich_slow"
 
 
 def test_a_running_median_beyond_the_grey_zones_middle_never_passes():
@@ -258,12 +268,14 @@ def test_a_running_median_beyond_the_grey_zones_middle_never_passes():
     assert test.pass_level(1) == pytest.approx(1.85 - 1.64 * test._sd(1))
 
 
-def test_a_direction_its_own_test_passed_is_not_named_for_a_noisy_statistic():
+def test_a_direction_its_own_test_reads_in_specification_is_not_named_for_a_noisy_statistic():
     """A one-direction delay on a log whose other direction's f reads high while healthy
     (the shared BMW log's piece 2: lean-to-rich f 1.54 where a must-detect sensor reads 1.26):
     by severity alone the healthy direction carries more than half the delay's score and the
-    pattern would be symmetric; where that direction's own decision passed it, the pattern is
-    the faulted direction's alone, and a direction that crosses its limit still counts."""
+    pattern would be symmetric; where that direction's own test reads it within
+    specification, the pattern is the faulted direction's alone, and a direction that crosses
+    its limit still counts."""
+    from o2diag.monitor.decision import SequentialTest
     from o2diag.monitor.isolation import isolate
 
     cfg = MonitorConfig()
@@ -274,11 +286,18 @@ def test_a_direction_its_own_test_passed_is_not_named_for_a_noisy_statistic():
     limits = {"rich_to_lean": {"extra_delay_s": 0.21, "tau_factor": 2.6},
               "lean_to_rich": {"extra_delay_s": 0.20, "tau_factor": 2.6}}
     assert isolate(late + high, limits, cfg)[0] == "symmetric_delay"
-    pattern, confidence = isolate(late + high, limits, cfg, passed={"lean_to_rich"})
+    pattern, confidence = isolate(late + high, limits, cfg, in_specification={"lean_to_rich"})
     assert pattern == "rich_to_lean_delay" and confidence == 1.0
-    # a passed direction whose own median crosses its limit is still part of the pattern
+    # a direction read in specification whose own median crosses its limit still counts
     both = late + [replace(w, extra_delay=0.3) for w in high]
-    assert isolate(both, limits, cfg, passed={"lean_to_rich"})[0] == "symmetric_delay"
+    assert isolate(both, limits, cfg, in_specification={"lean_to_rich"})[0] == \
+        "symmetric_delay"
+    # what its own test says: f 1.55 on four answers of a log whose trips scatter (σ_b 0.25)
+    # is within a part in specification; on forty answers of a steady one it is not
+    noisy = SequentialTest(1.3, 1.8, 0.3, 0.25, 4.4, 1.64)
+    steady = SequentialTest(1.3, 1.8, 0.3, 0.02, 4.4, 1.64)
+    assert not noisy.beyond_must_pass([1.55] * 4)
+    assert steady.beyond_must_pass([1.55] * 40)
 
 
 def test_the_must_pass_level_of_f_is_diluted_by_the_exhaust_as_the_must_detect_one():

@@ -234,6 +234,18 @@ class SequentialTest:
         """
         return min(self.mu1 - self.z_pass * self._sd(k), 0.5 * (self.mu0 + self.mu1))
 
+    def beyond_must_pass(self, values: Sequence[float]) -> bool:
+        """Whether the median of ``values`` lies z_pass standard deviations above μ0: more
+        than a part in specification reads on that many windows.
+
+        Parameters
+        ----------
+        values : sequence of float
+            The statistic of a trip's windows.
+        """
+        v = np.asarray(values, dtype=np.float64)
+        return bool(v.size) and float(np.median(v)) - self.mu0 >= self.z_pass * self._sd(v.size)
+
     def _sd(self, k: int) -> float:
         return float(np.sqrt(0.5 * np.pi * self.sigma_within ** 2 / max(k, 1)
                              + self.sigma_between ** 2))

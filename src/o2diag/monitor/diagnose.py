@@ -72,15 +72,15 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
     elif faults:
         verdict = "fault"
         model_only = all(dd.source == "model" for dd in faults.values())
-        joint = (_joint_isolation(calibration, analysis, joint_answers, list(faults),
-                                  set(passes))
+        within = _within_specification(calibration, decision)
+        joint = (_joint_isolation(calibration, analysis, joint_answers, list(faults), within)
                  if model_only else None)
         if joint is not None:
             pattern, confidence = joint
         elif iso is not None:
-            pattern, confidence = isolate(windows, iso, config, passed=set(passes))
+            pattern, confidence = isolate(windows, iso, config, in_specification=within)
             if pattern is None:  # decided on an earlier look: name it by what faulted
-                pattern = pattern_of_directions(windows, list(faults), config)
+                pattern = pattern_of_directions(windows, list(faults), config, within)
         if pattern is not None and model_only:
             # the model-based estimates name the form by which of the two fits explains the
             # reading better, not by the sizes of ΔT̂ and k̂
@@ -289,6 +289,27 @@ def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
 _SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates"}
 
 
+def _within_specification(calibration: Calibration, decision: Decision) -> set[str]:
+    """The directions whose own tests read them within specification: no statistic's median
+    of the direction's windows lies z_pass standard deviations above its must-pass level
+    (:meth:`~o2diag.monitor.decision.SequentialTest.beyond_must_pass`); where the direction
+    was decided without sequential tests (m of the last n), those it passed."""
+    out = set()
+    for d, dd in decision.directions.items():
+        tests = getattr(calibration.rules.get(dd.source), "tests", None)
+        mine = (tests or {}).get(d)
+        if not mine or not dd.windows:
+            if dd.maturity.state == "pass":
+                out.add(d)
+            continue
+        values = {"extra_delay_s": [w.extra_delay for w in dd.windows],
+                  "tau_factor": [w.tau_factor for w in dd.windows]}
+        if not any(t.beyond_must_pass(values[key]) for key, t in mine.items()
+                   if key in values):
+            out.add(d)
+    return out
+
+
 def _isolation_inputs(calibration: Calibration, decision: Decision,
                       cut_answers: list[Any]) -> tuple[list[Any], dict[str, Any] | None]:
     """The answers that name the pattern and the limits they are judged by: per direction,
@@ -310,7 +331,7 @@ def _isolation_inputs(calibration: Calibration, decision: Decision,
 
 
 def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, windows: list[Any],
-                     faulted: list[str], passed: Collection[str] = ()
+                     faulted: list[str], in_specification: Collection[str] = ()
                      ) -> tuple[str | None, float | None] | None:
     """The pattern (and its confidence) from the stretches fitted in both directions
     together, against their own healthy limits; None where the calibration has none. A
@@ -329,7 +350,7 @@ def _joint_isolation(calibration: Calibration, analysis: TripAnalysis, windows: 
         windows = [replace(w, tau_factor=1.0) for w in windows]
     elif form == "slow":
         windows = [replace(w, extra_delay=0.0) for w in windows]
-    pattern, confidence = isolate(windows, limits, calibration.config, passed)
+    pattern, confidence = isolate(windows, limits, calibration.config, in_specification)
     if pattern is None:  # decided on an earlier look, or in the grey zone
         pattern = strongest_pattern(windows, calibration.config)
     return pattern, confidence

@@ -70,10 +70,10 @@ def _detect_levels(windows: Sequence[TransitionWindow], config: MonitorConfig
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any] | None,
              config: MonitorConfig, detect: Mapping[str, float] | None = None,
-             passed: Collection[str] = ()) -> str | None:
+             in_specification: Collection[str] = ()) -> str | None:
     """The pattern of the directions whose medians cross ``thresholds`` (None: of the
     strongest direction), with any other carrying at least half its severity unless its own
-    decision passed it (``passed``)."""
+    test reads it within specification (``in_specification``)."""
     delay_score, slow_score = _scores(med, config, detect or {})
     score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
     if thresholds is None:
@@ -84,17 +84,23 @@ def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, An
                                           or f >= thresholds[d]["tau_factor"])]
     if not crossed:
         return None
+    return _named(_affected(crossed, score, config, in_specification), delay_score,
+                  slow_score)
+
+
+def _affected(crossed: Sequence[str], score: Mapping[str, float], config: MonitorConfig,
+              in_specification: Collection[str]) -> list[str]:
+    """The directions of a pattern: those that crossed, and any other that carries at least
+    half the strongest one's severity and more than a sensor in specification could, unless
+    its own test reads it within specification (a direction is not part of the pattern
+    because another direction's severity makes its noisier statistic look large: a healthy
+    direction whose f reads high on a log whose trips scatter)."""
     floor = max(config.must_pass_delay / config.must_detect_delay,
                 (config.must_pass_factor - 1.0) / (config.must_detect_factor - 1.0))
     strongest = max(score[d] for d in crossed)
-    # the other direction is affected too when it carries at least half the strongest
-    # direction's severity and more than a sensor in specification could
-    # and its own decision did not pass it: a direction whose test found it short of the
-    # must-detect level is not part of the pattern because another direction's severity
-    # makes its noisier statistic look large (a healthy direction whose f reads high)
-    affected = [d for d in score if d in crossed
-                or (d not in passed and score[d] >= 0.5 * strongest and score[d] > floor)]
-    return _named(affected, delay_score, slow_score)
+    return [d for d in score if d in crossed
+            or (d not in in_specification and score[d] >= 0.5 * strongest
+                and score[d] > floor)]
 
 
 def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
@@ -123,7 +129,7 @@ def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
 
 
 def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
-            config: MonitorConfig, passed: Collection[str] = ()
+            config: MonitorConfig, in_specification: Collection[str] = ()
             ) -> tuple[str | None, float | None]:
     """The pattern of a trip's answers and the bootstrap confidence in it.
 
@@ -135,16 +141,18 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
         Per direction ``{"extra_delay_s": J, "tau_factor": J}``.
     config : MonitorConfig
         Must-detect severities, bootstrap size and seed.
-    passed : collection of str, optional
-        Directions the trip's decision passed: part of the pattern only where their own
-        medians cross ``thresholds``, not for carrying half another direction's severity.
+    in_specification : collection of str, optional
+        Directions whose own test reads them within specification (their medians no more
+        than z_pass standard deviations above the must-pass level): part of the pattern only
+        where their medians cross ``thresholds``, not for carrying half another direction's
+        severity.
     """
     by_dir = {d: np.array([[w.extra_delay, w.tau_factor] for w in windows
                            if w.direction == d]).reshape(-1, 2) for d in DIRECTIONS}
     nan2 = (float("nan"), float("nan"))
     med = _medians(windows)
     detect = _detect_levels(windows, config)
-    pattern = _pattern(med, thresholds, config, detect, passed)
+    pattern = _pattern(med, thresholds, config, detect, in_specification)
     if pattern is None:
         return None, None
     rng = np.random.default_rng(config.random_state)
@@ -157,16 +165,20 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
                 draw[d] = tuple(np.median(pick, axis=0))
             else:
                 draw[d] = nan2
-        same += _pattern(draw, thresholds, config, detect, passed) == pattern
+        same += _pattern(draw, thresholds, config, detect, in_specification) == pattern
     return pattern, same / config.bootstrap
 
 
 def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Sequence[str],
-                          config: MonitorConfig) -> str | None:
+                          config: MonitorConfig,
+                          in_specification: Collection[str] | None = None) -> str | None:
     """The pattern of directions a decision faulted, where the trip's final medians no longer
     cross a threshold (the sequential test decided on an earlier look): symmetric when both
     faulted, else that direction; delay or slow by which statistic lies further towards its
-    must-detect level.
+    must-detect level. With ``in_specification`` given, the other direction joins as in
+    :func:`isolate` (half the severity, more than a part in specification could, and not read
+    within specification by its own test): a symmetric fault whose second direction reads
+    beyond the must-pass part but did not fault is symmetric.
 
     Parameters
     ----------
@@ -176,12 +188,18 @@ def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Seque
         The directions that faulted.
     config : MonitorConfig
         Must-detect severities.
+    in_specification : collection of str, optional
+        Directions whose own test reads them within specification; None: the faulted
+        directions alone.
     """
     med = _medians(windows)
     mine = [d for d in DIRECTIONS if d in directions and np.isfinite(med[d][0])]
     if not mine:
         return None
     delay_score, slow_score = _scores(med, config, _detect_levels(windows, config))
+    if in_specification is not None:
+        score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
+        mine = _affected(mine, score, config, in_specification)
     return _named(mine, delay_score, slow_score)
 
 
