@@ -210,6 +210,12 @@ class SequentialTest:
     #: (:func:`empirical_margins`; empty: the normal approximation alone)
     tail: tuple[float, ...] = ()
 
+    @property
+    def middle(self) -> float:
+        """The middle of μ0 and μ1: the fault boundary never lies below it, the pass level
+        never above it."""
+        return 0.5 * (self.mu0 + self.mu1)
+
     def boundary(self, k: int) -> float:
         """The running median at or above which the k-th look fails.
 
@@ -218,7 +224,7 @@ class SequentialTest:
         k : int
             Windows so far (≥ 1).
         """
-        normal = max(self.mu0 + self.z_fail * self._sd(k), 0.5 * (self.mu0 + self.mu1))
+        normal = max(self.mu0 + self.z_fail * self._sd(k), self.middle)
         if 1 <= k <= len(self.tail):
             return max(normal, self.mu0 + self.tail[k - 1])
         return normal
@@ -232,7 +238,7 @@ class SequentialTest:
         k : int
             Windows so far (≥ 1).
         """
-        return min(self.mu1 - self.z_pass * self._sd(k), 0.5 * (self.mu0 + self.mu1))
+        return min(self.mu1 - self.z_pass * self._sd(k), self.middle)
 
     def beyond_must_pass(self, values: Sequence[float]) -> bool:
         """Whether the median of ``values`` lies z_pass standard deviations above μ0: more
@@ -379,8 +385,7 @@ def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, Sequen
     n = min(len(v) for v in values.values()) if values else 0
     failing = [False] * n
     for name, test in tests.items():
-        mid = 0.5 * (test.mu0 + test.mu1)
-        failing = [f or v >= mid for f, v in zip(failing, values[name], strict=False)]
+        failing = [f or v >= test.middle for f, v in zip(failing, values[name], strict=False)]
     failed = int(sum(failing))
     if n < min_windows:
         return Maturity("pending", None, n, failed), failing

@@ -525,7 +525,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
             test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail)
             tests[d][key] = test.to_dict()
             values[d][key] = test.boundary(looks)
-            iso[d][key] = 0.5 * (test.mu0 + test.mu1)
+            iso[d][key] = test.middle
     notes.append(f"sequential test of each trip's running median per direction and statistic: "
                  f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
                  f"deviations (false alarm {alpha:g} per trip, the target less the "
