@@ -426,7 +426,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     read more (the upper quartile of their trip medians), μ0 is theirs; they are no faults to
     detect. σ_w is the healthy spread within a trip (a standard deviation, floored at half the
     estimator's grid step), σ_b what the trip medians scatter beyond it (also a standard
-    deviation). The false-alarm probability is shared over the two directions, the two
+    deviation; each median weighted by its precision, :func:`between_trip_variance`). The
+    false-alarm probability is shared over the two directions, the two
     statistics and the looks (the windows of the longest healthy trip, Bonferroni), the miss
     probability gives z_pass; per look, the boundary is also at least the margin the healthy
     windows' own distribution gives at that share
