@@ -56,18 +56,82 @@ def test_slow_fault_makes_the_effective_time_constant_about_k_tau_nominal():
     tau = 0.075
     rec = _steps(tau=tau)
     t = rec.time
-    for k in (3.0, 5.0):
+    for k in (1.5, 3.0, 5.0):
         phi = 1 / inject_fault(rec, Fault("symmetric_slow", k), tau_nominal=tau)[
             "lambda_sensor"]
-        # φ falls from 1 to 0.5 at 2 s: 63 % of the way is reached after ≈ k·τ
+        # φ falls from 1 to 0.5 at 2 s and rises back at 6 s: through the sensor's lag and
+        # the box's, 63 % of the way is reached after about k·τ (within a sample here)
         t63 = _crossing(t, phi, 1 - 0.632 * 0.5, False) - 2.0
-        assert t63 == pytest.approx(k * tau, rel=0.2), (k, t63)
+        assert t63 == pytest.approx(k * tau, abs=0.011), (k, t63)
+        back = _crossing(t[t > 6], phi[t > 6], 0.5 + 0.632 * 0.5, True) - 6.0
+        assert back == pytest.approx(k * tau, abs=0.011), (k, back)
     r2l = 1 / inject_fault(rec, Fault("rich_to_lean_slow", 3.0), tau_nominal=tau)[
         "lambda_sensor"]
     healthy = 1 / rec["lambda_sensor"]
     after = t > 6
     np.testing.assert_allclose(r2l[after], healthy[after], atol=1e-12)  # rich step untouched
     assert not np.allclose(r2l[~after], healthy[~after])
+
+
+def _cut_off(tau, raster=0.02, clamp=1.38):
+    """A fuel cut-off from 1 s to 4 s (the gas goes to air, φ 0) read by a sensor of
+    first-order τ on φ and logged clamped at λ ``clamp``, as a production ECU logs it."""
+    t = np.arange(0, 6, raster)
+    phi_gas = np.where((t >= 1) & (t < 4), 0.0, 1.0)
+    a = 1 - np.exp(-raster / tau)
+    phi = np.empty_like(phi_gas)
+    s = 1.0
+    for i, x in enumerate(phi_gas):
+        s += a * (x - s)
+        phi[i] = s
+    lam = np.minimum(1 / np.maximum(phi, 1e-12), clamp)
+    return Recording([Segment(t, {"lambda_sensor": lam})], {"lambda_sensor": "-"}, {}, raster)
+
+
+@pytest.mark.parametrize("pattern", ["symmetric_slow", "rich_to_lean_slow",
+                                     "lean_to_rich_slow"])
+def test_a_slowed_answer_crosses_the_clamp_as_a_slow_sensor_does(pattern):
+    # the box filters the sensor's φ before the ECU clamps it: a slow sensor's answer
+    # reaches the clamp later and leaves it later, it does not creep up to it and leave it
+    # at once (as a lag on the clamped reading would)
+    tau, k, clamp = 0.05, 3.0, 1.38
+    healthy, truth = _cut_off(tau), _cut_off(k * tau)
+    out = inject_fault(healthy, Fault(pattern, k), tau_nominal=tau)["lambda_sensor"]
+    assert out.max() == pytest.approx(clamp)
+    t = healthy.time
+
+    def hit(lam):  # first sample at the clamp after the cut-off starts
+        return _crossing(t[t >= 1], lam[t >= 1], clamp - 1e-9, True)
+
+    def leave(lam):  # first sample below it after the cut-off ends
+        return _crossing(t[t >= 4], lam[t >= 4], clamp - 1e-9, False)
+
+    lam_h, lam_k = healthy["lambda_sensor"], truth["lambda_sensor"]
+    assert hit(lam_k) - hit(lam_h) > 0.02 and leave(lam_k) - leave(lam_h) > 0.1
+    # within a sample of where the slow sensor crosses the clamp (the box's lag in cascade
+    # with the sensor's own starts a little late)
+    if pattern != "lean_to_rich_slow":  # the slowed rise reaches the clamp when a slow one does
+        assert hit(out) == pytest.approx(hit(lam_k), abs=0.021)
+    else:
+        assert hit(out) == pytest.approx(hit(lam_h), abs=1e-9)
+    if pattern != "rich_to_lean_slow":  # and leaves it when a slow one does
+        assert leave(out) == pytest.approx(leave(lam_k), abs=0.021)
+    else:
+        assert leave(out) == pytest.approx(leave(lam_h), abs=1e-9)
+
+
+def test_a_reading_that_only_touches_its_maximum_is_not_continued():
+    from o2diag.prep.inject import lean_clamp
+
+    t = np.arange(0, 2, 0.02)
+    lam = np.round((1.2 + 0.05 * np.sin(2 * np.pi * 3 * t)) / 0.01) * 0.01  # quantized
+    assert np.isnan(lean_clamp(lam, 0.01))  # its maximum recurs on a few samples at a time
+    rec = Recording([Segment(t, {"lambda_sensor": lam})], {"lambda_sensor": "-"}, {}, 0.02)
+    assert inject_fault(rec, Fault("symmetric_slow", 3.0))["lambda_sensor"].max() <= lam.max()
+    assert inject_fault(rec, Fault("symmetric_slow", 3.0)).metadata["injected"][
+        "lean_clamp"] is None
+    assert inject_fault(_cut_off(0.05), Fault("symmetric_slow", 3.0)).metadata["injected"][
+        "lean_clamp"] == pytest.approx(1.38)
 
 
 def test_the_logs_quantization_and_refresh_are_kept():

@@ -268,6 +268,35 @@ def test_a_running_median_beyond_the_grey_zones_middle_never_passes():
     assert test.pass_level(1) == pytest.approx(1.85 - 1.64 * test._sd(1))
 
 
+def test_a_statistic_that_cannot_close_passes_at_the_trips_end_and_still_fails():
+    """The transfer fleet's 50 ms car with a lag on λ and a λ 2 clamp: injected lean-to-rich
+    slow copies read f 1.33 against the must-pass level 1.19, with σ_b 0.107 between trips.
+    The pass level μ1 − z_pass·sd stays below 1.16 however many answers come, so an aged
+    part reading f 1.28 on 42 answers (e well within specification) stayed undecided and its
+    trip `not_evaluated`. Such a statistic fails what crosses its boundary and passes at the
+    last answer what did not; a test that can close keeps its grey zone."""
+    from o2diag.monitor.decision import sequential
+
+    e = SequentialTest(0.069, 0.276, 0.023, 0.021, 4.39, 1.64)
+    f = SequentialTest(1.192, 1.333, 0.068, 0.107, 4.39, 1.64)
+    assert e.closes and not f.closes
+    assert max(f.pass_level(k) for k in range(1, 200)) < 1.16
+    aged = {"extra_delay_s": [0.04] * 42, "tau_factor": [1.28] * 42}
+    tests = {"extra_delay_s": e, "tau_factor": f}
+    assert f.run(aged["tau_factor"]) == ("pending", None)
+    mat, _ = sequential(aged, tests, 3)
+    assert (mat.state, mat.decided_at) == ("pass", 41)
+    # a reading beyond the boundary still fails, on f alone
+    slow = {"extra_delay_s": [0.04] * 12, "tau_factor": [2.6] * 12}
+    assert sequential(slow, tests, 3)[0].state == "fault"
+    # a statistic that can close and stays in its grey zone keeps the trip undecided
+    wide = SequentialTest(1.192, 1.9, 0.068, 0.107, 4.39, 1.64)
+    assert wide.closes
+    grey = {"extra_delay_s": [0.04] * 42, "tau_factor": [1.6] * 42}
+    assert sequential(grey, {"extra_delay_s": e, "tau_factor": wide}, 3)[0].state == \
+        "pending"
+
+
 def test_a_direction_its_own_test_reads_in_specification_is_not_named_for_a_noisy_statistic():
     """A one-direction delay on a log whose other direction's f reads high while healthy
     (the shared BMW log's piece 2: lean-to-rich f 1.54 where a must-detect sensor reads 1.26):

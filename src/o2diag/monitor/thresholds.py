@@ -514,8 +514,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
             if level is not None:
                 if level > mu0:
                     # the copies set μ1 where they read less than the specification's fault
-                    # (the exhaust masks the sensor); never above it: a copy injected into a
-                    # logged reading clamped at its limit can over-read a real slow sensor
+                    # (the exhaust masks the sensor); never above it: a copy can over-read a
+                    # real slow sensor (a first-order lag added to a higher-order answer)
                     mu1 = min(level, mu1)
                 else:
                     notes.append(f"{d.replace('_', '-')} {key}: the injected copies read "
@@ -524,6 +524,13 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                                  "must-detect level is used")
             tail = empirical_margins(within, alpha / (4 * looks), looks)
             test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail)
+            if not test.closes:
+                notes.append(f"{d.replace('_', '-')} {key}: a must-detect part reads "
+                             f"{mu1 - mu0:.3g} above a worst-acceptable one, less than "
+                             f"z_pass·σ_b = {z_pass * sigma_b:.3g} (the scatter between "
+                             "trips): no number of answers passes a part in specification "
+                             "here, so this statistic fails what crosses its boundary and "
+                             "passes at a trip's last answer what did not")
             tests[d][key] = test.to_dict()
             values[d][key] = test.boundary(looks)
             iso[d][key] = test.middle

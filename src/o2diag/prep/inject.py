@@ -10,8 +10,20 @@ the oxygen excess, not to λ):
   delay its rise, ``max(φ, φ_d)``. A pure extra dead time is exact.
 - **slow** (``*_slow``, severity k): an extra first-order lag on φ whose time constant
   (k − 1)·τ_nom makes the effective time constant about k·τ_nom (the sum of two cascaded
-  lags' time constants). One direction only: the lag acts while φ rises (lean-to-rich) or
-  falls (rich-to-lean), and follows at once otherwise. It approximates a slow sensor.
+  lags' time constants), as a box that filters the signal does. One direction only: the lag
+  acts while φ rises (lean-to-rich) or falls (rich-to-lean), and follows at once otherwise.
+  It approximates a slow sensor: its cascade with the sensor's own lag starts the answer a
+  little late where a sensor of k·τ_nom would not. (The filter (1 + s·τ_nom)/(1 + s·k·τ_nom)
+  would turn a first-order sensor into one of k·τ_nom exactly, but a must-detect part made
+  with it reads less than one made with a box's lag, and on the shared BMW log the monitor
+  calibrated with it then found 10 of 12 box-made must-detect parts instead of 12.)
+
+The box sits before the reading's clamp. Where the log holds λ at its lean limit (a fuel
+cut-off read as λ 1.38 by a production ECU), the sensor's φ went on falling towards air
+behind the clamp: the box filters that φ, not the held value, or a slowed answer would creep
+up to the clamp instead of crossing it, and leave it at once on the way back. So φ is first
+continued behind the clamp as the nominal sensor would have moved it (:func:`unclamped_phi`),
+then faulted, then clamped again.
 
 The faulted reading keeps the log's raster, its refresh (values held over the same frames as
 logged) and its quantization (rounded to the log's own step). What injection cannot show is
@@ -30,8 +42,7 @@ from o2diag.recording import Recording, Segment
 from o2diag.sim.params import Fault
 
 __all__ = ["MUST_PASS", "faulted_phi", "inject_fault", "inject_must_pass", "inject_slow",
-           "lambda_quantum",
-           "refresh_mask"]
+           "lambda_quantum", "lean_clamp", "refresh_mask", "unclamped_phi"]
 
 #: The ``injected`` label of a worst-acceptable copy (:func:`inject_must_pass`).
 MUST_PASS = "must_pass"
@@ -85,6 +96,113 @@ def refresh_mask(values: FloatArray) -> NDArray[np.bool_]:
     mask[phase::m] = True
     mask[0] = True
     return mask
+
+
+#: Fewest consecutive samples at the reading's largest value for it to be a clamp, and for a
+#: stretch to be continued behind it [-].
+_MIN_CLAMPED = 5
+_MIN_HELD = 3
+#: Samples after a clamped stretch whose median is the level the reading returns to [-].
+_RETURN_SAMPLES = 10
+
+
+def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """First and last index of each run of True."""
+    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+
+
+def lean_clamp(values: FloatArray, quantum: float = 0.0) -> float:
+    """The λ at which a log holds its reading on the lean side (NaN: none): the largest
+    value above λ 1.1, where the log holds it on at least five consecutive samples (a
+    fuel cut-off read at the limit; a noisy lean reading touching its maximum now and then
+    is not a clamp).
+
+    Parameters
+    ----------
+    values : array
+        The logged λ. [-]
+    quantum : float
+        The log's quantization step (:func:`lambda_quantum`). [-]
+
+    Examples
+    --------
+    >>> lean_clamp(np.array([1.0, 1.2] + [1.38] * 5 + [1.1, 1.0]))
+    1.38
+    >>> lean_clamp(np.array([1.0, 1.38, 1.2, 1.38, 1.1, 1.38, 1.38, 1.0]))
+    nan
+    """
+    good = values[np.isfinite(values)]
+    if good.size == 0:
+        return float("nan")
+    top = float(np.max(good))
+    first, last = _runs(good >= top - max(0.5 * quantum, 1e-9 * top))
+    held = int(np.max(last - first + 1))
+    return top if top > 1.1 and held >= _MIN_CLAMPED else float("nan")
+
+
+def unclamped_phi(phi: FloatArray, time: FloatArray, phi_clamp: float, tau: float
+                  ) -> FloatArray:
+    """φ = 1/λ continued behind the reading's lean clamp as a first-order sensor of time
+    constant ``tau`` would have moved it: on each stretch held at the clamp (three samples
+    or more, entered by a step of more than 0.1 %: a reading that settles at its largest
+    value is not clamped), falling from the clamp towards air (0) from where the reading
+    reached it, and rising back towards the level it returns to so as to leave the clamp where
+    the reading does (the larger of the two, never below 0).
+
+    Parameters
+    ----------
+    phi : array
+        φ on the log's raster (NaN where there is no reading). [-]
+    time : array
+        Its time stamps. [s]
+    phi_clamp : float
+        The clamp in φ (1 / the lean limit; NaN: none, φ returned as it is). [-]
+    tau : float
+        The nominal sensor's time constant. [s]
+
+    Returns
+    -------
+    array
+        φ, at most ``phi_clamp`` on the held stretches and unchanged elsewhere.
+
+    Examples
+    --------
+    >>> t = np.arange(0.0, 1.0, 0.1)
+    >>> phi = np.array([1.0, 1.0, 0.8, 0.7, 0.7, 0.7, 0.7, 0.9, 1.0, 1.0])
+    >>> np.round(unclamped_phi(phi, t, 0.7, 0.05), 3)[3:7].tolist()
+    [0.108, 0.015, 0.002, 0.255]
+    """
+    out = np.array(phi, dtype=np.float64)
+    if not np.isfinite(phi_clamp) or not tau > 0:
+        return out
+    n = phi.size
+    for i0, i1 in zip(*_runs(np.isfinite(phi) & (phi <= phi_clamp * (1.0 + 1e-9))),
+                      strict=True):
+        if i1 - i0 + 1 < _MIN_HELD:  # touched the clamp, not held there
+            continue
+        tt = time[i0:i1 + 1]
+        parts = []
+        before = phi[i0 - 1] if i0 > 0 else np.nan
+        if np.isfinite(before) and before < phi_clamp * (1.0 + 1e-3):
+            continue  # the reading settled at this value, it did not cross into a clamp
+        if np.isfinite(before):
+            # reached the clamp between the last sample above it and the first at it
+            gap = time[i0] - time[i0 - 1]
+            hit = time[i0 - 1] + min(tau * np.log(before / phi_clamp), gap)
+            parts.append(phi_clamp * np.exp(-np.maximum(tt - hit, 0.0) / tau))
+        after = phi[i1 + 1] if i1 + 1 < n else np.nan
+        if np.isfinite(after) and after > phi_clamp:
+            follow = phi[i1 + 1:i1 + 1 + _RETURN_SAMPLES]
+            level = max(float(np.nanmedian(follow)), after) * (1.0 + 1e-3)
+            gap = time[i1 + 1] - time[i1]
+            leave = time[i1 + 1] - min(tau * np.log((level - phi_clamp) / (level - after)),
+                                       gap)
+            back = np.minimum(np.maximum(leave - tt, 0.0) / tau, 50.0)  # beyond: air
+            parts.append(level - (level - phi_clamp) * np.exp(back))
+        if parts:
+            out[i0:i1 + 1] = np.clip(np.maximum.reduce(parts), 0.0, phi_clamp)
+    return out
 
 
 @njit(cache=True)
@@ -161,7 +279,8 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
         recording's time.
     tau_nominal : float
         The nominal sensor's time constant τ_nom, which sets the slow fault's extra lag
-        (k − 1)·τ_nom; the default is an LSU-class value (DESIGN.md §1: 50–100 ms). [s]
+        (k − 1)·τ_nom and with which φ is continued behind the clamp; the default is an
+        LSU-class value (DESIGN.md §1: 50–100 ms). [s]
     channel : str
         The λ channel.
 
@@ -176,16 +295,20 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
     if not tau_nominal > 0:
         raise ParameterError(f"tau_nominal {tau_nominal!r} must be > 0 s")
     quantum, grid = lambda_quantum(recording[channel])
+    clamp = lean_clamp(recording[channel], quantum)
     segments = []
     for seg in recording.segments:
         lam = seg.data[channel]
         ok = np.isfinite(lam) & (lam > 0)
         phi = np.where(ok, 1.0 / np.where(ok, lam, 1.0), np.nan)
         t = seg.time
-        faulted = faulted_phi(phi, t, recording.raster, fault.pattern, fault.severity,
+        behind = unclamped_phi(phi, t, 1.0 / clamp, tau_nominal)
+        faulted = faulted_phi(behind, t, recording.raster, fault.pattern, fault.severity,
                               tau_nominal)
         faulted = np.where(t >= fault.onset, faulted, phi)
-        out = np.where(np.isfinite(faulted) & (faulted > 0), 1.0 / faulted, lam)
+        # φ at or behind the clamp (down to air, 0) reads as the clamp again
+        out = np.where(np.isfinite(faulted) & (faulted >= 0),
+                       1.0 / np.maximum(faulted, 1e-12), lam)
         if quantum > 0:
             out = grid + np.round((out - grid) / quantum) * quantum
         out = np.clip(out, np.nanmin(lam), np.nanmax(lam))  # the logged clamps hold
@@ -197,7 +320,8 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
     meta = {**recording.metadata,
             "injected": {"pattern": fault.pattern, "severity": fault.severity,
                          "onset": fault.onset, "tau_nominal": tau_nominal,
-                         "quantum": quantum, "on": "phi = 1/lambda"}}
+                         "quantum": quantum, "on": "phi = 1/lambda",
+                         "lean_clamp": None if not np.isfinite(clamp) else clamp}}
     return Recording(segments, recording.units, meta, recording.raster, recording.origin)
 
 
