@@ -280,9 +280,14 @@ def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_pa
     bounds = {b for d in th["bound_by"].values() for b in d.values()}
     assert "between healthy and injected" in bounds
     assert "grey-zone middle" not in bounds
-    for d, levels in th["injected_levels"].items():
-        for key, level in levels.items():  # each threshold lies below what the copies show
-            assert th["values"][d][key] < level
+    # the calibrated cut-off rule finds the must-detect copies that placed it (in sample; μ1
+    # is their lower quartile, so a copy that reads less than most may pass)
+    found = cal["held_out"]["transitions"]["must_detect_copies_found"]
+    assert found["n"] == 3 * 6 and found["rate"] >= 0.9
+    # what each form does to the answers, stored to name delay against slow
+    assert set(th["form_signatures"]) == {"rich_to_lean", "lean_to_rich"}
+    for sig in th["form_signatures"].values():
+        assert sig["delay"][0] > 1.0  # a delay copy reads late by more than an answer's spread
     assert main(["diagnose", str(target), str(trips / "healthy0.csv"),
                  str(trips / "faulty_slow.csv"), str(trips / "faulty_delay.csv"),
                  "--channels", cmap, "--json"]) == 0

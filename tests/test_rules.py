@@ -297,6 +297,43 @@ def test_a_statistic_that_cannot_close_passes_at_the_trips_end_and_still_fails()
         "pending"
 
 
+def test_the_copies_signatures_name_a_lag_that_reads_as_dead_time():
+    """Where a logger samples an answer a few times, a lag reads partly as extra dead time:
+    here a rich-to-lean k 3 copy reads e +0.10 s and f +0.25 where a ΔT 0.3 s copy reads
+    e +0.30 s, and a must-detect sensor would read f +1 by the specification. By its
+    severities alone (e / 0.3 s against f's share of that) a part reading like the slow
+    copies is named a delay; by the form whose copies explain it better, slow. A late part
+    is still a delay, and forms the copies cannot tell apart (a slow copy that only reads as
+    a smaller delay) give no signature."""
+    from o2diag.monitor.isolation import form_signatures, isolate
+
+    cfg = MonitorConfig()
+    rng = np.random.default_rng(0)
+
+    def trip(e, f, n=6):
+        return [AnswerWindow(i, "rich_to_lean", float(i), e + 0.03 * rng.standard_normal(),
+                             f + 0.1 * rng.standard_normal(), tau_scale=0.5)
+                for i in range(n)]
+
+    healthy = [trip(0.0, 1.0) for _ in range(4)]
+    patterns = ["rich_to_lean_delay", "symmetric_delay"] * 2 + \
+        ["rich_to_lean_slow", "symmetric_slow"] * 2
+    copies = [trip(0.30, 1.0) for _ in range(4)] + [trip(0.10, 1.25) for _ in range(4)]
+    sig = form_signatures(healthy, copies, patterns)
+    assert sig is not None and set(sig) == {"rich_to_lean"}
+    limits = {"rich_to_lean": {"extra_delay_s": 0.08, "tau_factor": 2.0},
+              "lean_to_rich": {"extra_delay_s": 0.08, "tau_factor": 2.0}}
+    slow = [replace(w, extra_delay=0.11 + 0.01 * (i % 3), tau_factor=1.25 + 0.02 * (i % 2))
+            for i, w in enumerate(trip(0.0, 1.0, 8))]
+    assert isolate(slow, limits, cfg)[0] == "rich_to_lean_delay"
+    assert isolate(slow, limits, cfg, signatures=sig)[0] == "rich_to_lean_slow"
+    late = [replace(w, extra_delay=0.32, tau_factor=1.0 + 0.02 * (i % 2))
+            for i, w in enumerate(slow)]
+    assert isolate(late, limits, cfg, signatures=sig)[0] == "rich_to_lean_delay"
+    parallel = [trip(0.30, 1.0) for _ in range(4)] + [trip(0.10, 1.0) for _ in range(4)]
+    assert form_signatures(healthy, parallel, patterns) is None
+
+
 def test_a_direction_its_own_test_reads_in_specification_is_not_named_for_a_noisy_statistic():
     """A one-direction delay on a log whose other direction's f reads high while healthy
     (the shared BMW log's piece 2: lean-to-rich f 1.54 where a must-detect sensor reads 1.26):

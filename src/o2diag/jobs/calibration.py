@@ -205,6 +205,13 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
                        f"healthy trips (ΔT {cfg.must_pass_delay:g} s and k "
                        f"{cfg.must_pass_factor:g} in both directions) fail: a sensor at the "
                        "specification's limit can be called faulty")
+    for name in ("transitions", "combined"):
+        found = cal.held_out.get(name, {}).get("must_detect_copies_found")
+        if found and found["count"] < found["n"]:
+            out.append(f"{name}: {found['count']} of {found['n']} must-detect copies of the "
+                       "healthy trips (the six patterns injected) are found by the "
+                       "thresholds they placed: a must-detect part like those missed can pass "
+                       "on this car")
     if n_healthy < FEW_TRIPS:
         out.append(f"{n_healthy} healthy trips: 0 false alarms in {n_healthy} bounds the "
                    f"per-trip rate only at ≈ {min(1.0, 3 / n_healthy):.2f} (95 %); "

@@ -334,4 +334,11 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
         for name in rules:
             cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(failed[name],
                                                                                 len(worst))
+    detect = [a for a in faulty if a.injected not in (None, MUST_PASS)]
+    if detect:
+        # the must-detect copies that set the levels, decided by them (in sample: what a
+        # calibration review checks first, not an estimate of detection on new trips)
+        for name, rule in rules.items():
+            cal.held_out.setdefault(name, {})["must_detect_copies_found"] = rate(
+                sum(bool(rule.decide(a).faults) for a in detect), len(detect))
     return cal

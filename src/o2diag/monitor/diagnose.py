@@ -19,7 +19,7 @@ from o2diag.monitor.isolation import (
     pattern_of_directions,
     strongest_pattern,
 )
-from o2diag.monitor.rules import CombinedRule, Decision, ModelRule
+from o2diag.monitor.rules import CombinedRule, Decision, ModelRule, TransitionsRule
 
 __all__ = ["VERDICTS", "diagnose", "diagnose_trips"]
 
@@ -78,9 +78,12 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         if joint is not None:
             pattern, confidence = joint
         elif iso is not None:
-            pattern, confidence = isolate(windows, iso, config, in_specification=within)
+            signatures = _signatures(calibration, decision)
+            pattern, confidence = isolate(windows, iso, config, in_specification=within,
+                                          signatures=signatures)
             if pattern is None:  # decided on an earlier look: name it by what faulted
-                pattern = pattern_of_directions(windows, list(faults), config, within)
+                pattern = pattern_of_directions(windows, list(faults), config, within,
+                                                signatures)
         if pattern is not None and model_only:
             # the model-based estimates name the form by which of the two fits explains the
             # reading better, not by the sizes of ΔT̂ and k̂
@@ -308,6 +311,19 @@ def _within_specification(calibration: Calibration, decision: Decision) -> set[s
                    if key in values):
             out.add(d)
     return out
+
+
+def _signatures(calibration: Calibration, decision: Decision) -> dict[str, Any] | None:
+    """The injected copies' form signatures of the directions whose pattern the fuel cut-off
+    answers name (:func:`~o2diag.monitor.isolation.form_signatures`; None: none)."""
+    rule = calibration.rules.get("transitions")
+    signatures = rule.form_signatures() if isinstance(rule, TransitionsRule) else None
+    if not signatures:
+        return None
+    mine = {d: v for d, v in signatures.items()
+            if (dd := decision.directions.get(d)) is None or not dd.windows
+            or dd.source == "transitions"}
+    return mine or None
 
 
 def _isolation_inputs(calibration: Calibration, decision: Decision,

@@ -10,7 +10,10 @@ two directions are not equally sensitive, so a symmetric fault near the limit ca
 direction only);
 both directions make a symmetric pattern, one an asymmetric one (rich-to-lean = λ rising,
 the entry into a cut-off; lean-to-rich = λ falling, its exit). Delay against slow compares the
-two medians, each relative to its must-detect severity.
+two medians, each relative to its must-detect severity; where the calibration injected
+threshold parts, by the form whose signature on this car's answers explains the trip's
+medians (:func:`form_signatures`): on a logger that samples an answer a few times, a lag
+reads mostly as dead time, and only the copies show how much.
 
 The confidence is the share of bootstrap resamples of the trip's answers (per direction,
 with replacement) that give the same pattern: it says how firmly this trip's data support
@@ -27,8 +30,11 @@ import numpy as np
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 
-__all__ = ["estimates", "isolate", "model_form", "pattern_of_directions",
+__all__ = ["estimates", "form_signatures", "isolate", "model_form", "pattern_of_directions",
            "strongest_pattern"]
+
+#: Fewest injected copies per form and direction for a signature [-].
+_MIN_COPIES = 2
 
 
 def _scores(med: Mapping[str, tuple[float, float]], config: MonitorConfig,
@@ -42,12 +48,117 @@ def _scores(med: Mapping[str, tuple[float, float]], config: MonitorConfig,
     return delay_score, slow_score
 
 
+def form_signatures(healthy: Sequence[Sequence[TransitionWindow]],
+                    faulty: Sequence[Sequence[TransitionWindow]],
+                    patterns: Sequence[str | None]) -> dict[str, dict[str, list[float]]] | None:
+    """What each fault form does to a direction's medians on this car's answers, from the
+    injected must-detect copies of the healthy trips: per direction, the healthy trips'
+    centre and spread of (e, f), and the copies' median (e, f) of the delay patterns and of
+    the slow patterns acting there, less the centre, in units of that spread. A direction has
+    signatures only where two copies of each form exist and a trip of two answers could tell
+    the forms apart (each signature 2 standard errors of such a trip's median away from the
+    healthy centre and from the other's line); None where no direction has them.
+
+    Parameters
+    ----------
+    healthy : sequence of sequences of TransitionWindow
+        Per healthy trip, its answers.
+    faulty : sequence of sequences of TransitionWindow
+        Per injected copy, its answers.
+    patterns : sequence of str or None
+        Each copy's injected pattern.
+
+    Examples
+    --------
+    >>> from o2diag.monitor.reference import AnswerWindow
+    >>> def trip(d, e, f):
+    ...     return [AnswerWindow(i, d, float(i), e + 0.01 * (i % 3), f + 0.05 * (i % 2))
+    ...             for i in range(6)]
+    >>> healthy = [trip("rich_to_lean", 0.0, 1.0), trip("rich_to_lean", 0.01, 1.05)]
+    >>> copies = [trip("rich_to_lean", 0.3, 1.0), trip("rich_to_lean", 0.31, 1.0),
+    ...           trip("rich_to_lean", 0.08, 1.2), trip("rich_to_lean", 0.09, 1.25)]
+    >>> sig = form_signatures(healthy, copies, ["rich_to_lean_delay", "symmetric_delay",
+    ...                                         "rich_to_lean_slow", "symmetric_slow"])
+    >>> sorted(sig), [round(v, 1) for v in sig["rich_to_lean"]["slow"]]
+    (['rich_to_lean'], [8.0, 4.0])
+    """
+    out: dict[str, dict[str, list[float]]] = {}
+    for d in DIRECTIONS:
+        def medians(trips: Sequence[Sequence[TransitionWindow]], d: str = d
+                    ) -> list[list[float]]:
+            rows = []
+            for ws in trips:
+                v = np.array([[w.extra_delay, w.tau_factor] for w in ws if w.direction == d])
+                if v.size:
+                    rows.append(np.median(v, axis=0).tolist())
+            return rows
+
+        h = medians(healthy)
+        if len(h) < 2:
+            continue
+        centre = np.median(np.array(h), axis=0)
+        # the answers' spread within a trip sets the units (floors: 10 ms, 0.05)
+        dev = np.concatenate([np.array([[w.extra_delay, w.tau_factor] for w in ws
+                                        if w.direction == d]) - m
+                              for ws, m in zip((ws for ws in healthy
+                                                if any(w.direction == d for w in ws)), h,
+                                               strict=True)])
+        scale = np.maximum(np.std(dev, axis=0), [0.01, 0.05])
+        sig: dict[str, list[float]] = {"centre": centre.tolist(), "scale": scale.tolist()}
+        for form in ("delay", "slow"):
+            mine = [ws for ws, p in zip(faulty, patterns, strict=True)
+                    if p in (f"{d}_{form}", f"symmetric_{form}")]
+            rows = medians(mine)
+            if len(rows) < _MIN_COPIES:
+                break
+            sig[form] = ((np.median(np.array(rows), axis=0) - centre) / scale).tolist()
+        else:
+            a, b = np.array(sig["delay"]), np.array(sig["slow"])
+            # two forms a trip of two answers can tell apart at 2 standard errors of its
+            # median (1.2533/√2 answers' spreads): the delay beyond the healthy answers, and
+            # the slow part off the delay's line
+            apart = 2.0 * 1.2533 / np.sqrt(2.0)
+            if np.linalg.norm(a) >= apart:
+                u = a / np.linalg.norm(a)
+                if np.linalg.norm(b - (b @ u) * u) >= apart:
+                    out[d] = sig
+    return out or None
+
+
+def _form_misfit(med: Mapping[str, tuple[float, float]], directions: Sequence[str],
+                 signatures: Mapping[str, Mapping[str, Sequence[float]]]
+                 ) -> tuple[float, float] | None:
+    """How badly the delay form and the slow form explain the directions' medians: the
+    squared distance, in the answers' spreads, from each form's signature scaled to fit
+    (never below zero), summed over the directions; None where a direction has none."""
+    misfit = np.zeros(2)
+    for d in directions:
+        sig = signatures.get(d)
+        e, f = med[d]
+        if sig is None or not (np.isfinite(e) and np.isfinite(f)):
+            return None
+        r = (np.array([e, f]) - np.asarray(sig["centre"])) / np.asarray(sig["scale"])
+        for i, form in enumerate(("delay", "slow")):
+            v = np.asarray(sig[form], dtype=np.float64)
+            size = max(float(r @ v) / float(v @ v), 0.0)
+            misfit[i] += float(np.sum((r - size * v) ** 2))
+    return float(misfit[0]), float(misfit[1])
+
+
 def _named(affected: Sequence[str], delay_score: Mapping[str, float],
-           slow_score: Mapping[str, float]) -> str:
-    """The pattern of the affected directions, delay or slow by the larger score."""
+           slow_score: Mapping[str, float],
+           med: Mapping[str, tuple[float, float]] | None = None,
+           signatures: Mapping[str, Mapping[str, Sequence[float]]] | None = None) -> str:
+    """The pattern of the affected directions, delay or slow by the larger score; where
+    ``signatures`` covers every affected direction, by the form whose copies' signature
+    explains the medians better."""
+    misfit = (_form_misfit(med, affected, signatures)
+              if signatures is not None and med is not None else None)
+    where = "symmetric" if len(affected) == 2 else affected[0]
+    if misfit is not None:
+        return f"{where}_{'delay' if misfit[0] <= misfit[1] else 'slow'}"
     delay = max(delay_score[d] for d in affected)
     slow = max(slow_score[d] for d in affected)
-    where = "symmetric" if len(affected) == 2 else affected[0]
     return f"{where}_{'delay' if delay >= slow else 'slow'}"
 
 
@@ -70,7 +181,8 @@ def _detect_levels(windows: Sequence[TransitionWindow], config: MonitorConfig
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any] | None,
              config: MonitorConfig, detect: Mapping[str, float] | None = None,
-             in_specification: Collection[str] = ()) -> str | None:
+             in_specification: Collection[str] = (),
+             signatures: Mapping[str, Any] | None = None) -> str | None:
     """The pattern of the directions whose medians cross ``thresholds`` (None: of the
     strongest direction), with any other carrying at least half its severity unless its own
     test reads it within specification (``in_specification``)."""
@@ -85,7 +197,7 @@ def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, An
     if not crossed:
         return None
     return _named(_affected(crossed, score, config, in_specification), delay_score,
-                  slow_score)
+                  slow_score, med, signatures)
 
 
 def _affected(crossed: Sequence[str], score: Mapping[str, float], config: MonitorConfig,
@@ -129,8 +241,8 @@ def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
 
 
 def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
-            config: MonitorConfig, in_specification: Collection[str] = ()
-            ) -> tuple[str | None, float | None]:
+            config: MonitorConfig, in_specification: Collection[str] = (),
+            signatures: Mapping[str, Any] | None = None) -> tuple[str | None, float | None]:
     """The pattern of a trip's answers and the bootstrap confidence in it.
 
     Parameters
@@ -146,13 +258,15 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
         than z_pass standard deviations above the must-pass level): part of the pattern only
         where their medians cross ``thresholds``, not for carrying half another direction's
         severity.
+    signatures : mapping, optional
+        :func:`form_signatures` of the calibration: delay or slow by them.
     """
     by_dir = {d: np.array([[w.extra_delay, w.tau_factor] for w in windows
                            if w.direction == d]).reshape(-1, 2) for d in DIRECTIONS}
     nan2 = (float("nan"), float("nan"))
     med = _medians(windows)
     detect = _detect_levels(windows, config)
-    pattern = _pattern(med, thresholds, config, detect, in_specification)
+    pattern = _pattern(med, thresholds, config, detect, in_specification, signatures)
     if pattern is None:
         return None, None
     rng = np.random.default_rng(config.random_state)
@@ -165,13 +279,15 @@ def isolate(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any],
                 draw[d] = tuple(np.median(pick, axis=0))
             else:
                 draw[d] = nan2
-        same += _pattern(draw, thresholds, config, detect, in_specification) == pattern
+        same += _pattern(draw, thresholds, config, detect, in_specification,
+                         signatures) == pattern
     return pattern, same / config.bootstrap
 
 
 def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Sequence[str],
                           config: MonitorConfig,
-                          in_specification: Collection[str] | None = None) -> str | None:
+                          in_specification: Collection[str] | None = None,
+                          signatures: Mapping[str, Any] | None = None) -> str | None:
     """The pattern of directions a decision faulted, where the trip's final medians no longer
     cross a threshold (the sequential test decided on an earlier look): symmetric when both
     faulted, else that direction; delay or slow by which statistic lies further towards its
@@ -191,6 +307,8 @@ def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Seque
     in_specification : collection of str, optional
         Directions whose own test reads them within specification; None: the faulted
         directions alone.
+    signatures : mapping, optional
+        :func:`form_signatures` of the calibration: delay or slow by them.
     """
     med = _medians(windows)
     mine = [d for d in DIRECTIONS if d in directions and np.isfinite(med[d][0])]
@@ -200,7 +318,7 @@ def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Seque
     if in_specification is not None:
         score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
         mine = _affected(mine, score, config, in_specification)
-    return _named(mine, delay_score, slow_score)
+    return _named(mine, delay_score, slow_score, med, signatures)
 
 
 def strongest_pattern(windows: Sequence[TransitionWindow], config: MonitorConfig

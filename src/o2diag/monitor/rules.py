@@ -29,6 +29,7 @@ from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.asymmetry import RiseShareTest
 from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.decision import Maturity, SequentialTest, mature, sequential
+from o2diag.monitor.isolation import form_signatures
 from o2diag.monitor.reference import (
     DIRECTIONS,
     AnswerWindow,
@@ -256,6 +257,12 @@ class _DirectionalRule:
         """The data-calibrated limits above the must-pass sensor that name a pattern."""
         return self._record.get("isolation_values") or self._record.get("values")
 
+    def form_signatures(self) -> dict[str, Any] | None:
+        """What each fault form does to the answers, from the injected copies
+        (:func:`~o2diag.monitor.isolation.form_signatures`; None without them)."""
+        signatures: dict[str, Any] | None = self._record.get("form_signatures")
+        return signatures
+
     def to_dict(self) -> dict[str, Any]:
         return self._record
 
@@ -303,6 +310,10 @@ class TransitionsRule(_DirectionalRule):
         patterns = [a.injected for a in faulty]
         record = directional_thresholds(self.name, per_trip, self.config, bad,
                                         within_trip=True, faulty_patterns=patterns)
+        # what each fault form does to the answers here: it names delay against slow
+        detect = [(ws, p) for ws, p in zip(bad, patterns, strict=True) if p != MUST_PASS]
+        record["form_signatures"] = form_signatures(per_trip, [ws for ws, _ in detect],
+                                                    [p for _, p in detect])
         if self.config.decision == "sequential":
             try:
                 seq = sequential_thresholds(self.name, per_trip, self.config, bad, patterns)

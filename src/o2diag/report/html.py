@@ -201,8 +201,11 @@ def _calibration(cal: Any) -> str:
                         ref.n_events[d]) for d in ref.dead_time])
     ho = cal.held_out
     if ho:
-        out += _table(["rule", "held-out healthy trips: false alarms"],
-                      [(r, _rate(v["false_alarm_trips"])) for r, v in ho.items()])
+        out += _table(["rule", "held-out healthy trips: false alarms",
+                       "worst-acceptable copies failed", "must-detect copies found (in sample)"],
+                      [(r, _rate(v.get("false_alarm_trips")),
+                        _rate(v.get("must_pass_copies_failed")),
+                        _rate(v.get("must_detect_copies_found"))) for r, v in ho.items()])
     out += (f"<p class='note'>Calibrated on {len(cal.data.get('healthy', []))} healthy trips"
             + (f" and {len(cal.data.get('faulty', []))} faulty trips" if cal.data.get("faulty")
                else "") + ".</p>")
