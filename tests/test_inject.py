@@ -182,5 +182,7 @@ def test_inject_command_writes_copies_and_labels(tmp_path, capsys):
     copy = read_recording(out / "trip.lean_to_rich_delay_0.3.mf4")
     assert copy.raster == pytest.approx(0.05)  # the log's raster
     assert copy.metadata["injected"]["pattern"] == "lean_to_rich_delay"
+    # the simulator's reading holds λ 2 through its fuel cut-offs: the box saw that clamp
+    assert [f["lean_clamp"] for f in result["files"]] == [pytest.approx(2.0)] * 2
     assert main(["inject", str(log), "--fault", "slowish:2", "-o", str(out)]) == 2
     assert "unknown fault pattern" in capsys.readouterr().err

@@ -70,14 +70,18 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
                 written.append({"file": name, "source": Path(path).name, "trip": trip.index,
                                 "pattern": fault.pattern, "severity": fault.severity,
                                 "raster": rec.raster,
-                                "quantum": faulted.metadata["injected"]["quantum"]})
+                                "quantum": faulted.metadata["injected"]["quantum"],
+                                "lean_clamp": faulted.metadata["injected"]["lean_clamp"]})
                 _log.info("wrote %s", out / name)
     write_text(out / "labels.csv", "\n".join(rows) + "\n")
     return {"kind": "injection", "version": 1, "folder": str(out), "files": written,
             "labels": "labels.csv", "tau_nominal": tau_nominal,
             "notes": ["injected on φ = 1/λ as a fault-simulation box; it cannot show the "
                       "ECU's closed-loop reaction to a faulty reading (exact at fuel cut-off "
-                      "answers, where the controller is frozen)"]}
+                      "answers, where the controller is frozen)",
+                      "where a log holds λ at its lean limit (lean_clamp), φ is continued "
+                      "behind the clamp as the nominal sensor would move it before the box, "
+                      "and clamped again after it"]}
 
 
 def threshold_parts(config: MonitorConfig) -> list[Any]:
