@@ -16,17 +16,22 @@ from o2diag.recording import Recording, Segment
 from o2diag.sim import Fault
 
 
-def _steps(raster=0.01, tau=0.075):
-    """λ stepping lean (1 → 2) at 2 s and back rich at 6 s, through a first-order lag of
-    τ on φ, as a healthy sensor answers."""
-    t = np.arange(0, 10, raster)
-    phi_gas = np.where((t >= 2) & (t < 6), 0.5, 1.0)
+def _sensor(phi_gas, raster, tau):
+    """φ as a sensor with a first-order lag of τ on φ reads the gas's ``phi_gas``."""
     a = 1 - np.exp(-raster / tau)
     phi = np.empty_like(phi_gas)
     s = 1.0
     for i, x in enumerate(phi_gas):
         s += a * (x - s)
         phi[i] = s
+    return phi
+
+
+def _steps(raster=0.01, tau=0.075):
+    """λ stepping lean (1 → 2) at 2 s and back rich at 6 s, through a first-order lag of
+    τ on φ, as a healthy sensor answers."""
+    t = np.arange(0, 10, raster)
+    phi = _sensor(np.where((t >= 2) & (t < 6), 0.5, 1.0), raster, tau)
     return Recording([Segment(t, {"lambda_sensor": 1 / phi})], {"lambda_sensor": "-"},
                      {}, raster)
 
@@ -77,13 +82,7 @@ def _cut_off(tau, raster=0.02, clamp=1.38):
     """A fuel cut-off from 1 s to 4 s (the gas goes to air, φ 0) read by a sensor of
     first-order τ on φ and logged clamped at λ ``clamp``, as a production ECU logs it."""
     t = np.arange(0, 6, raster)
-    phi_gas = np.where((t >= 1) & (t < 4), 0.0, 1.0)
-    a = 1 - np.exp(-raster / tau)
-    phi = np.empty_like(phi_gas)
-    s = 1.0
-    for i, x in enumerate(phi_gas):
-        s += a * (x - s)
-        phi[i] = s
+    phi = _sensor(np.where((t >= 1) & (t < 4), 0.0, 1.0), raster, tau)
     lam = np.minimum(1 / np.maximum(phi, 1e-12), clamp)
     return Recording([Segment(t, {"lambda_sensor": lam})], {"lambda_sensor": "-"}, {}, raster)
 

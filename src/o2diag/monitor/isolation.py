@@ -26,12 +26,15 @@ from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 
 __all__ = ["estimates", "form_signatures", "isolate", "model_form", "pattern_of_directions",
            "strongest_pattern"]
+
+FloatArray = NDArray[np.float64]
 
 #: Fewest injected copies per form and direction for a signature [-].
 _MIN_COPIES = 2
@@ -82,33 +85,27 @@ def form_signatures(healthy: Sequence[Sequence[TransitionWindow]],
     >>> sorted(sig), [round(v, 1) for v in sig["rich_to_lean"]["slow"]]
     (['rich_to_lean'], [8.0, 4.0])
     """
+    def answers(trips: Sequence[Sequence[TransitionWindow]], d: str) -> list[FloatArray]:
+        """Per trip with answers in ``d``, their (e, f)."""
+        rows = (np.array([[w.extra_delay, w.tau_factor] for w in ws if w.direction == d])
+                for ws in trips)
+        return [v for v in rows if v.size]
+
     out: dict[str, dict[str, list[float]]] = {}
     for d in DIRECTIONS:
-        def medians(trips: Sequence[Sequence[TransitionWindow]], d: str = d
-                    ) -> list[list[float]]:
-            rows = []
-            for ws in trips:
-                v = np.array([[w.extra_delay, w.tau_factor] for w in ws if w.direction == d])
-                if v.size:
-                    rows.append(np.median(v, axis=0).tolist())
-            return rows
-
-        h = medians(healthy)
-        if len(h) < 2:
+        healthy_d = answers(healthy, d)
+        if len(healthy_d) < 2:
             continue
+        h = [np.median(v, axis=0) for v in healthy_d]
         centre = np.median(np.array(h), axis=0)
         # the answers' spread within a trip sets the units (floors: 10 ms, 0.05)
-        dev = np.concatenate([np.array([[w.extra_delay, w.tau_factor] for w in ws
-                                        if w.direction == d]) - m
-                              for ws, m in zip((ws for ws in healthy
-                                                if any(w.direction == d for w in ws)), h,
-                                               strict=True)])
+        dev = np.concatenate([v - m for v, m in zip(healthy_d, h, strict=True)])
         scale = np.maximum(np.std(dev, axis=0), [0.01, 0.05])
         sig: dict[str, list[float]] = {"centre": centre.tolist(), "scale": scale.tolist()}
         for form in ("delay", "slow"):
             mine = [ws for ws, p in zip(faulty, patterns, strict=True)
                     if p in (f"{d}_{form}", f"symmetric_{form}")]
-            rows = medians(mine)
+            rows = [np.median(v, axis=0) for v in answers(mine, d)]
             if len(rows) < _MIN_COPIES:
                 break
             sig[form] = ((np.median(np.array(rows), axis=0) - centre) / scale).tolist()

@@ -257,12 +257,6 @@ class _DirectionalRule:
         """The data-calibrated limits above the must-pass sensor that name a pattern."""
         return self._record.get("isolation_values") or self._record.get("values")
 
-    def form_signatures(self) -> dict[str, Any] | None:
-        """What each fault form does to the answers, from the injected copies
-        (:func:`~o2diag.monitor.isolation.form_signatures`; None without them)."""
-        signatures: dict[str, Any] | None = self._record.get("form_signatures")
-        return signatures
-
     def to_dict(self) -> dict[str, Any]:
         return self._record
 
@@ -327,6 +321,12 @@ class TransitionsRule(_DirectionalRule):
                               notes=record["notes"] + seq["notes"])
         self._load(record)
         return self
+
+    def form_signatures(self) -> dict[str, Any] | None:
+        """What each fault form does to the answers, from the injected copies
+        (:func:`~o2diag.monitor.isolation.form_signatures`; None without them)."""
+        signatures: dict[str, Any] | None = self._record.get("form_signatures")
+        return signatures
 
     def decide(self, analysis: TripAnalysis) -> Decision:
         if self.tests is not None:

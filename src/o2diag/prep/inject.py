@@ -38,6 +38,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ParameterError
+from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording, Segment
 from o2diag.sim.params import Fault
 
@@ -106,12 +107,6 @@ _MIN_HELD = 3
 _RETURN_SAMPLES = 10
 
 
-def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """First and last index of each run of True."""
-    edges = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
-
-
 def lean_clamp(values: FloatArray, quantum: float = 0.0) -> float:
     """The λ at which a log holds its reading on the lean side (NaN: none): the largest
     value above λ 1.1, where the log holds it on at least five consecutive samples (a
@@ -136,8 +131,7 @@ def lean_clamp(values: FloatArray, quantum: float = 0.0) -> float:
     if good.size == 0:
         return float("nan")
     top = float(np.max(good))
-    first, last = _runs(good >= top - max(0.5 * quantum, 1e-9 * top))
-    held = int(np.max(last - first + 1))
+    held = max(b - a for a, b in mask_runs(good >= top - max(0.5 * quantum, 1e-9 * top)))
     return top if top > 1.1 and held >= _MIN_CLAMPED else float("nan")
 
 
@@ -177,11 +171,11 @@ def unclamped_phi(phi: FloatArray, time: FloatArray, phi_clamp: float, tau: floa
     if not np.isfinite(phi_clamp) or not tau > 0:
         return out
     n = phi.size
-    for i0, i1 in zip(*_runs(np.isfinite(phi) & (phi <= phi_clamp * (1.0 + 1e-9))),
-                      strict=True):
-        if i1 - i0 + 1 < _MIN_HELD:  # touched the clamp, not held there
+    for i0, stop in mask_runs(np.isfinite(phi) & (phi <= phi_clamp * (1.0 + 1e-9))):
+        if stop - i0 < _MIN_HELD:  # touched the clamp, not held there
             continue
-        tt = time[i0:i1 + 1]
+        i1 = stop - 1
+        tt = time[i0:stop]
         parts = []
         before = phi[i0 - 1] if i0 > 0 else np.nan
         if np.isfinite(before) and before < phi_clamp * (1.0 + 1e-3):
@@ -201,7 +195,7 @@ def unclamped_phi(phi: FloatArray, time: FloatArray, phi_clamp: float, tau: floa
             back = np.minimum(np.maximum(leave - tt, 0.0) / tau, 50.0)  # beyond: air
             parts.append(level - (level - phi_clamp) * np.exp(back))
         if parts:
-            out[i0:i1 + 1] = np.clip(np.maximum.reduce(parts), 0.0, phi_clamp)
+            out[i0:stop] = np.clip(np.maximum.reduce(parts), 0.0, phi_clamp)
     return out
 
 
