@@ -93,6 +93,28 @@ def test_the_rise_share_test_fails_a_one_sided_slow_trip_and_passes_in_specifica
         RiseShareTest.fit(healthy[:2], CONFIG)
 
 
+def test_a_found_fault_is_named_slow_by_a_share_nearer_a_lag_than_no_lag():
+    """Naming a fault found otherwise asks lag in that direction (μ1) or none (a dead time:
+    0), not pass or fail: the BMW log's piece 2 with a rich-to-lean k = 3 part read 0.054
+    toward rich-to-lean, with μ0 0.018 and μ1 0.091 (below their middle, 0.0545)."""
+    from o2diag.monitor.asymmetry import RiseShare
+
+    levels = {"rich_to_lean": 0.018, "lean_to_rich": 0.018}
+    test = RiseShareTest(0.482, 0.04, 0.01, levels,
+                         {"rich_to_lean": 0.091, "lean_to_rich": 0.091}, 3.89, 8, 3)
+    assert test.informative("rich_to_lean") and 2 * test.sd(8) < 0.054
+
+    def share(rises: int) -> RiseShare:
+        return RiseShare((rises,) * 8, (1000 - rises,) * 8, levels, levels)
+
+    assert test.deviation(share(428), "rich_to_lean") == pytest.approx(0.054)
+    assert not any(test.decide(share(428)).values())
+    assert test.slower(share(428)) == "rich_to_lean"
+    assert test.slower(share(536)) == "lean_to_rich"
+    # within 2σ of the centre (a dead time, or a worst-acceptable lag at μ0): no name
+    assert test.slower(share(452)) is None and test.slower(share(500)) is None
+
+
 def test_a_reading_that_hardly_moves_in_closed_loop_gives_no_share():
     rec = _closed_loop(3, minutes=0.1)  # 120 samples
     assert rise_share(rec, CONFIG) is None

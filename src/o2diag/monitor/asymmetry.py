@@ -394,9 +394,11 @@ class RiseShareTest:
 
     def slower(self, share: RiseShare | None) -> str | None:
         """The direction the trip's share says is slow, for naming a fault found otherwise:
-        the one whose deviation lies beyond the middle of μ0 and μ1 (a worst-acceptable and a
-        must-detect part) and beyond 2σ (a dead time does not move the share), where the
-        test is informative; None where neither or no share.
+        the one whose deviation lies beyond half of μ1 (what a must-detect lag in that
+        direction does) and beyond 2σ, where the test is informative; None where neither or
+        no share. The fault is already found, so the question is not pass or fail but a lag
+        in that direction or not: a dead time, or a lag in both directions, leaves the share
+        at 0, and the middle of 0 and μ1 parts the two.
 
         Parameters
         ----------
@@ -406,8 +408,7 @@ class RiseShareTest:
         if share is None:
             return None
         named = [d for d in DIRECTIONS if self.informative(d) and self.deviation(share, d)
-                 > max(0.5 * (self.pass_level[d] + self.detect_level[d]),
-                       2.0 * self.sd(share.blocks))]
+                 > max(0.5 * self.detect_level[d], 2.0 * self.sd(share.blocks))]
         return named[0] if len(named) == 1 else None
 
     def to_dict(self) -> dict[str, Any]:
