@@ -1,8 +1,10 @@
 """The controller-input question (DESIGN.md §2.2): does the residual still react to sensor
 faults when the λ controller output (a function of the measured λ) is a model input?
 
-Run: ``python3 benchmarks/controller_input.py``. Trains three NARX models (delays 5/5,
-hidden 8-8, LM, open loop then closed loop) on simulated healthy mapping data (3 steady-state
+Run: ``python3 benchmarks/controller_input.py [--input-delays 5] [--output-delays 5]
+[--hidden 8,8]``. Trains three NARX models (by default delays 5/5, hidden 8-8, LM, open loop
+then closed loop; ``--input-delays 0-19 --output-delays 0 --hidden 4``: the nonlinear FIR
+of the WLTC quality benchmark) on simulated healthy mapping data (3 steady-state
 maps + 3 sweeps), then simulates WLTC trips with a healthy sensor and with symmetric delay
 (ΔT = 0.1, 0.2, 0.3 s) and slow (k = 2, 3) faults, and prints the residual r = λ − λ̂
 (closed-loop, on valid stretches) per model:
@@ -17,14 +19,18 @@ unit of k, relative to the healthy RMS (dimensionless).
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from o2diag.ident import ImpulseResponse
 from o2diag.io import load_measurement, write_recording
 from o2diag.jobs import training_data
 from o2diag.narx import NARX
+from o2diag.narx.lags import parse_lags
+from o2diag.prep import ZScoreScaler
 from o2diag.recording import Recording, Segment
 from o2diag.sim import Fault, simulate
 
@@ -54,6 +60,15 @@ def _load(folder: Path, name: str, rec: Recording) -> Recording:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--input-delays", default="5", help="5, auto or lags as 0-19")
+    parser.add_argument("--output-delays", default="5", help="5, auto, or 0: no feedback")
+    parser.add_argument("--hidden", default="8,8")
+    parser.add_argument("--impulse", action="store_true",
+                        help="the 20-tap impulse response instead of the NARX (initial state "
+                             "estimated, as the WLTC quality benchmark's)")
+    args = parser.parse_args()
+    hidden = tuple(int(h) for h in args.hidden.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         train = [_load(folder, f"map{i}", simulate("steady_map", random_state=i))
@@ -63,25 +78,42 @@ def main() -> None:
         trips = {None if f is None else (f.pattern, f.severity):
                  _load(folder, f"t{i}", simulate("wltc", fault=f, random_state=99))
                  for i, f in enumerate(FAULTS)}
-    print("command: python3 benchmarks/controller_input.py")
+    changed = {a: v for a, v in vars(args).items() if v != parser.get_default(a)}
+    print("command: python3 benchmarks/controller_input.py" + "".join(
+        f" --{a.replace('_', '-')}" + ("" if v is True else f" {v}")
+        for a, v in changed.items()))
     for label, inputs in SETS.items():
         us, ys, _ = training_data(train, inputs, "lambda_sensor", 3.0)
-        model = NARX(5, 5, (8, 8), epochs=150, training="closed", closed_loop_epochs=20,
-                     random_state=0).fit(us, ys)
+        if args.impulse:
+            sx = ZScoreScaler().fit(np.vstack(us))
+            sy = ZScoreScaler().fit(np.concatenate(ys)[:, None])
+            fir = ImpulseResponse(length=20).fit([sx.transform(u) for u in us],
+                                                 [sy.transform(y[:, None])[:, 0] for y in ys])
+            k = 20
+        else:
+            model = NARX(parse_lags(args.input_delays), parse_lags(args.output_delays), hidden,
+                         epochs=150, training="closed", closed_loop_epochs=20,
+                         random_state=0).fit(us, ys)
+            k = model.max_lag_
         rms = {}
         for key, rec in trips.items():
             tu, ty, _ = training_data([rec], inputs, "lambda_sensor", 3.0)
-            sims = model.simulate(tu, [y[:5] for y in ty])
-            r = np.concatenate([(y - s)[5:] for y, s in zip(ty, sims, strict=True)])
+            if args.impulse:
+                sims = [sy.inverse_transform(s[:, None])[:, 0] for s in fir.simulate(
+                    [sx.transform(u) for u in tu], [sy.transform(y[:, None])[:, 0] for y in ty],
+                    initial="estimate")]
+            else:
+                sims = model.simulate(tu, [y[:k] for y in ty])
+            r = np.concatenate([(y - s)[k:] for y, s in zip(ty, sims, strict=True)])
             rms[key] = float(np.sqrt(np.mean(r ** 2)))
         base = rms[None]
         d = [(rms[("symmetric_delay", dt)] - base) / base / (dt / 0.1) for dt in (0.1, 0.2, 0.3)]
-        k = [(rms[("symmetric_slow", kk)] - base) / base / (kk - 1) for kk in (2.0, 3.0)]
+        slow = [(rms[("symmetric_slow", kk)] - base) / base / (kk - 1) for kk in (2.0, 3.0)]
         print(f"{label}: healthy residual RMS {base:.4f}; RMS with ΔT 0.1/0.2/0.3 s "
               f"{rms[('symmetric_delay', 0.1)]:.4f}/{rms[('symmetric_delay', 0.2)]:.4f}/"
               f"{rms[('symmetric_delay', 0.3)]:.4f}, with k 2/3 "
               f"{rms[('symmetric_slow', 2.0)]:.4f}/{rms[('symmetric_slow', 3.0)]:.4f}; "
-              f"sensitivity per 0.1 s ΔT {np.mean(d):+.2f}, per unit k {np.mean(k):+.2f}")
+              f"sensitivity per 0.1 s ΔT {np.mean(d):+.2f}, per unit k {np.mean(slow):+.2f}")
 
 
 if __name__ == "__main__":

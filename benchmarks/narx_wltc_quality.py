@@ -17,6 +17,14 @@ Scored on the samples a residual is evaluated on: inside the training ranges (in
 
 Printed: fit % (MATLAB compare) and RMS in λ of each, and the NARX's margins over the best
 of the others (target ≥ 15 points over persistence and over the best linear model).
+
+The initial window sets which samples are scored, and the fit % moves with it (the first
+seconds after a cut-off hold much of λ's spread): compare models in one run only.
+``--input-delays 0-19 --output-delays 0 --hidden 4 --committee 4`` is the nonlinear FIR on
+the impulse response's own window (taps 0 … 19, no λ fed back; 58 % against its 48 % on the
+seed-11 WLTC); ``benchmarks/controller_input.py`` shows what the present tap of the λ
+controller costs both of them: the controller's present correction reads the measured λ, and
+the residual no longer grows with a slow sensor.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from o2diag.io import load_measurement, write_recording
 from o2diag.jobs import MODEL28_INPUTS, training_data
 from o2diag.monitor.residuals import in_training_ranges
 from o2diag.narx import NARX, NARXCommittee
+from o2diag.narx.lags import parse_lags
 from o2diag.sim import simulate
 
 
@@ -45,19 +54,6 @@ def _scored(u: np.ndarray, y: np.ndarray, inputs: list[str], ranges: dict[str, l
     inside = in_training_ranges(data, "lambda_sensor", 0.1 * np.arange(y.size), ranges)
     inside[:k] = False
     return inside
-
-
-def _delays(text: str) -> int | str | list[int]:
-    """``auto``, a count (``5`` = lags 1 … 5) or explicit lags (``1-3,5,7,10``)."""
-    if text == "auto":
-        return text
-    if "," not in text and "-" not in text:
-        return int(text)
-    lags: list[int] = []
-    for part in text.split(","):
-        first, _, last = part.partition("-")
-        lags += list(range(int(first), int(last or first) + 1))
-    return lags
 
 
 def main() -> None:
@@ -95,7 +91,7 @@ def main() -> None:
         u_tr, y_tr, ranges = training_data(train_recs, inputs, "lambda_sensor", 3.0)
         u_te, y_te, _ = training_data([test_rec], inputs, "lambda_sensor", 3.0)
     # as `o2diag train` trains it (open loop, then closed loop)
-    input_delays, output_delays = _delays(args.input_delays), _delays(args.output_delays)
+    input_delays, output_delays = parse_lags(args.input_delays), parse_lags(args.output_delays)
     model = NARX(input_delays, output_delays, hidden, epochs=args.epochs,
                  trainer=args.trainer, activation=args.activation, training="closed",
                  linear_term=args.linear_term,
@@ -124,7 +120,8 @@ def main() -> None:
     fits = {name: fit_percent(y_all, s) for name, s in scores.items()}
     changed = {a: v for a, v in vars(args).items() if v != parser.get_default(a)}
     print("command: python3 benchmarks/narx_wltc_quality.py" + "".join(
-        f" --{a.replace('_', '-')} {v}" for a, v in changed.items()))
+        f" --{a.replace('_', '-')}" + ("" if v is True else f" {v}")
+        for a, v in changed.items()))
     print(f"training: steady map + sweep, {sum(y.size for y in y_tr)} samples at 0.1 s; "
           f"test: WLTC seed {args.test_seed}, {y_all.size} of {mask.size} samples scored in "
           f"{len(y_te)} stretches; "
@@ -134,9 +131,11 @@ def main() -> None:
         print(f"  {name:34s} fit {fits[name]:7.1f} %   RMS {rms_error(y_all, s):.4f} λ")
     persist = fits["persistence (initial λ held)"]
     best_linear = max(v for n, v in fits.items() if n in linear or n.startswith("ARX"))
-    print(f"NARX margin over persistence: {fits[narx_name] - persist:+.1f}"
-          f" points; over the best linear model: {fits[narx_name] - best_linear:+.1f} points "
-          f"(target ≥ +15 each); {time.perf_counter() - t0:.0f} s")
+    for name in [narx_name] + [n for n in fits if n.startswith("committee")]:
+        print(f"{name} margin over persistence: {fits[name] - persist:+.1f} points; over the "
+              f"best linear model: {fits[name] - best_linear:+.1f} points (target ≥ +15 "
+              "each)")
+    print(f"{time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

@@ -113,6 +113,15 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["linear_term"] is True
     lin, _ = load(linear)
     assert lin.linear_term and lin.network_.sizes[1] == 5  # 4 tanh neurons and a linear one
+    # a nonlinear FIR: the inputs' present and past samples, no λ fed back
+    fir = tmp_path / "fir.o2m"
+    assert main(["train", str(data), "-o", str(fir), "--epochs", "20", "--hidden", "4",
+                 "--input-delays", "0-3,5", "--feedback-delays", "0", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["output_lags"] == [] and result["input_lags"] == [[0, 1, 2, 3, 5]] * 5
+    nfir, _ = load(fir)
+    assert nfir.output_lags_ == [] and nfir.max_lag_ == 5 and nfir.network_.sizes[0] == 25
+    assert main(["train", str(data), "-o", str(fir), "--input-delays", "0-x"]) == 2
     assert main(["train", str(data), "-o", str(tmp_path / "m.bin")]) == 2
     assert main(["train", str(data), "-o", str(model), "--hidden", "x"]) == 2
     assert main(["train", str(data), "-o", str(model), "--inputs", "air_mass,nope"]) == 2

@@ -551,3 +551,38 @@ def test_cascaded_tanks_committee_with_a_linear_term_beats_the_polynomial_narx(s
     k = committee.max_lag_
     test_rms = float(np.sqrt(np.mean((committee.simulate(uv[:, None], yv[:k]) - yv) ** 2)))
     assert test_rms <= 0.413, test_rms
+
+
+def test_a_network_without_output_feedback_learns_a_nonlinear_fir_with_a_present_tap(
+        tmp_path):
+    """``output_delays=0`` with input lag 0 (MATLAB's ``timedelaynet(0:2, …)``): a static
+    nonlinearity of the present and a past input, y(t) = tanh(0.8 u(t) − 0.5 u(t − 2)), is
+    recovered; simulating is predicting (nothing is fed back), the closed loop's spectral
+    radius is 0, and the model file simulates the same. Without the present tap it cannot be
+    learned."""
+    rng = np.random.default_rng(7)
+    u = rng.uniform(-1.5, 1.5, (2000, 1))
+    ut = rng.uniform(-1.5, 1.5, (500, 1))
+
+    def system(v):
+        y = np.zeros(v.shape[0])
+        y[2:] = np.tanh(0.8 * v[2:, 0] - 0.5 * v[:-2, 0])
+        return y
+
+    y, yt = system(u), system(ut)
+    m = NARX([0, 1, 2], 0, (4,), epochs=100, random_state=0).fit(u, y)
+    assert m.output_lags_ == [] and m.max_lag_ == 2 and m.network_.sizes[0] == 3
+    sim = m.simulate(ut, yt[:2])
+    assert fit_percent(yt[2:], sim[2:]) > 99.0
+    np.testing.assert_allclose(sim[2:], m.predict(ut, yt)[2:], atol=1e-12)
+    assert m.closed_loop_stability_["max"] == 0.0
+    save(m, tmp_path / "fir.o2m", {"raster": 0.1})
+    back, _ = load(tmp_path / "fir.o2m")
+    np.testing.assert_array_equal(back.simulate(ut, yt[:2]), sim)
+    # the past taps alone miss the present input
+    late = NARX([1, 2], 0, (4,), epochs=100, random_state=0).fit(u, y)
+    assert fit_percent(yt[2:], late.simulate(ut, yt[:2])[2:]) < 60.0
+    for bad in ({"output_delays": [0, 1]}, {"output_delays": -1}, {"input_delays": -1},
+                {"input_delays": [-1, 2]}):
+        with pytest.raises(ParameterError):
+            NARX(**{"input_delays": 2, "output_delays": 2, **bad}).fit(u, y)

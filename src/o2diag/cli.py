@@ -351,6 +351,12 @@ def train(
     delays: Annotated[str, typer.Option(
         help="Input and feedback delays [samples], or 'auto': spans from the data's impulse "
              "responses (delay + about 3 τ), input lags sparse.")] = "5",
+    input_delays: Annotated[str | None, typer.Option(
+        help="The inputs' lags instead of --delays, e.g. 0-19 (0: the present sample) or "
+             "1-3,5,7.")] = None,
+    feedback_delays: Annotated[str | None, typer.Option(
+        help="The fed-back λ's lags instead of --delays; 0: none (a nonlinear FIR, MATLAB's "
+             "timedelaynet).")] = None,
     hidden: Annotated[str, typer.Option(help="Neurons per hidden layer, e.g. 8,8.")] = "8,8",
     trainer: Annotated[str, typer.Option(help="lm, br, scg or gdx.")] = "lm",
     restarts: Annotated[int, typer.Option(help="Initialisations tried; the best closed-loop "
@@ -381,6 +387,7 @@ def train(
 ) -> None:
     """Train the NARX model of the healthy sensor (default: the thesis's Model 28)."""
     from o2diag.jobs import train_model
+    from o2diag.narx.lags import parse_lags
 
     _check_output(output_model, (".o2m",), "a model file")
     try:
@@ -396,7 +403,11 @@ def train(
                              hidden=layers, trainer=trainer, restarts=restarts, epochs=epochs,
                              committee=committee, linear_term=linear_term,
                              random_state=seed, training="closed" if closed_loop else "open",
-                             plots=plots)
+                             plots=plots,
+                             input_delays=None if input_delays is None
+                             else parse_lags(input_delays),
+                             output_delays=None if feedback_delays is None
+                             else parse_lags(feedback_delays))
     if workdir is not None:
         from o2diag._files import write_json
 

@@ -90,13 +90,24 @@ def operating_ranges(recordings: Sequence[Any]) -> dict[str, list[float]]:
     return out
 
 
+def _longest_lag(delays: int | str | Sequence[int]) -> int:
+    """The longest lag ``delays`` can name (``"auto"``: up to 40) [samples]."""
+    if isinstance(delays, str):
+        return 40
+    if isinstance(delays, int):
+        return delays
+    return max(delays, default=0)
+
+
 def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any = None,
                 raster: float = 0.1, inputs: Sequence[str] | None = None,
                 output: str = "lambda_sensor", delays: int | str = 5,
                 hidden: tuple[int, ...] = (8, 8), trainer: str = "lm", restarts: int = 1,
                 epochs: int = 1000, random_state: int = 0, training: str = "closed",
                 committee: int = 0, linear_term: bool = False,
-                plots: Path | None = None) -> dict[str, Any]:
+                plots: Path | None = None,
+                input_delays: int | str | Sequence[int] | None = None,
+                output_delays: int | str | Sequence[int] | None = None) -> dict[str, Any]:
     """Train a NARX of the healthy sensor on measurements and write the model file.
 
     Parameters
@@ -142,6 +153,12 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         term): off the training data's range the model extrapolates along it.
     plots : Path, optional
         Folder for Figs 4.18–4.20.
+    input_delays : int, "auto" or list of int, optional
+        The inputs' lags instead of ``delays`` (0: the present sample, as MATLAB's
+        ``inputDelays = 0:19``) [samples].
+    output_delays : int, "auto" or list of int, optional
+        The fed-back λ's lags instead of ``delays``; 0: none, a nonlinear FIR (MATLAB's
+        ``timedelaynet``), which sees the inputs' history only [samples].
     """
     from o2diag.ident import fit_percent
     from o2diag.io.channelmap import as_channel_map, store_channel_map
@@ -165,11 +182,13 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                      f"training on {present}")
     if delays != "auto" and not (isinstance(delays, int) and delays >= 1):
         raise O2DiagErrorAlias(f"delays {delays!r} must be a number of samples ≥ 1 or 'auto'")
-    longest = 40 if delays == "auto" else int(delays)
+    in_delays = delays if input_delays is None else input_delays
+    out_delays = delays if output_delays is None else output_delays
+    longest = max(_longest_lag(in_delays), _longest_lag(out_delays))
     us, ys, ranges = training_data(recs, present, output, max(3.0, 3 * longest * raster))
     _log.info("training a NARX %s on %d samples in %d stretches of %d file(s), inputs %s",
               "-".join(map(str, hidden)), sum(y.size for y in ys), len(ys), len(recs), present)
-    base = NARX(delays, delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
+    base = NARX(in_delays, out_delays, hidden, trainer=trainer, epochs=epochs, restarts=restarts,
                 random_state=random_state, training=training, linear_term=linear_term)
     if committee:
         from o2diag.narx import NARXCommittee
@@ -214,7 +233,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         notes.append("lags chosen from the data: input lags "
                      + "; ".join(f"{c} {lags}" for c, lags in zip(present, ref.input_lags_,
                                                                     strict=True))
-                     + f"; output lags 1 … {len(ref.output_lags_)} (per-input delay "
+                     + f"; output lags {ref.output_lags_ or 'none'} (per-input delay "
                      f"{sel['delay']} and span {sel['span']} samples, {100 * sel['energy']:g} "
                      "% of the impulse response's energy)")
     notes.append(f"tapped delays span {span:.2f} s; they must cover the largest transport "

@@ -111,7 +111,9 @@ def _feedback(model: object, phi: FloatArray, dx: FloatArray, n_lags: int) -> Fl
 
 def _companion_radius(gains: FloatArray, lags: NDArray[np.int64]) -> FloatArray:
     """Spectral radius, per row, of the companion matrix whose first row holds the feedback
-    gains at ``lags`` (1-based)."""
+    gains at ``lags`` (1-based); 0 without feedback (a nonlinear FIR cannot run away)."""
+    if lags.size == 0:
+        return np.zeros(gains.shape[0])
     n, m = gains.shape[0], int(lags.max())
     comp = np.zeros((n, m, m))
     comp[:, 0, lags - 1] = gains

@@ -16,12 +16,50 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ENERGY", "MAX_OUTPUT", "data_lags", "sparse_lags"]
+__all__ = ["ENERGY", "MAX_OUTPUT", "data_lags", "parse_lags", "sparse_lags"]
 
 #: Share of the impulse response's energy the input span must hold [-].
 ENERGY = 0.95
 #: Most output lags chosen [samples].
 MAX_OUTPUT = 8
+
+
+def parse_lags(text: str) -> int | str | list[int]:
+    """Delays as a command line writes them: ``auto``, a count (``5`` = lags 1 … 5; ``0``
+    for no feedback) or explicit lags, ranges and single ones joined by commas (``0-19``,
+    ``1-3,5,7``; 0 is the present sample, for inputs).
+
+    Parameters
+    ----------
+    text : str
+        The option's value.
+
+    Raises
+    ------
+    ParameterError
+        Text that names no lags.
+
+    Examples
+    --------
+    >>> parse_lags("5"), parse_lags("auto"), parse_lags("0-3,5,7")
+    (5, 'auto', [0, 1, 2, 3, 5, 7])
+    """
+    from o2diag.exceptions import ParameterError
+
+    text = text.strip()
+    if text == "auto":
+        return text
+    try:
+        if "," not in text and "-" not in text:
+            return int(text)
+        lags: list[int] = []
+        for part in text.split(","):
+            first, _, last = part.strip().partition("-")
+            lags += list(range(int(first), int(last or first) + 1))
+    except ValueError:
+        raise ParameterError(f"delays {text!r} must read like 5, auto, 0-19 or 1-3,5,7"
+                             ) from None
+    return lags
 
 
 def sparse_lags(span: int, dense: int = 3, step: int = 2) -> list[int]:

@@ -44,17 +44,22 @@ def paired_windows(U: ArrayLike | Sequence[ArrayLike], y_init: ArrayLike | Seque
     return multi, us, inits
 
 
-def _lags(value: int | str | Sequence[int], what: str) -> list[int]:
+def _lags(value: int | str | Sequence[int], what: str, least: int = 1) -> list[int]:
+    """The lags ``value`` names: a count n (lags 1 … n; 0 for no output lags), or distinct
+    lags ≥ ``least`` (0 for the inputs: the present sample, MATLAB's ``inputDelays = 0:n``)."""
     if isinstance(value, str):
         raise ParameterError(f"{what} {value!r} must be a number of lags, a list of lags or "
                              "'auto'")
+    feedback = what == "output_delays"
     if isinstance(value, int | np.integer):
-        if value < 1:
-            raise ParameterError(f"{what} = {value} must be ≥ 1 (lags 1 … {what})")
+        if value < 1 and not (feedback and value == 0):
+            raise ParameterError(f"{what} = {value} must be ≥ 1 (lags 1 … {what})"
+                                 + ("; 0 for no output feedback" if feedback else ""))
         return list(range(1, int(value) + 1))
     lags = [int(v) for v in value]
-    if not lags or min(lags) < 1 or len(set(lags)) != len(lags):
-        raise ParameterError(f"{what} {list(value)!r} must be distinct lags ≥ 1")
+    if (not lags and not feedback) or (lags and min(lags) < least) \
+            or len(set(lags)) != len(lags):
+        raise ParameterError(f"{what} {list(value)!r} must be distinct lags ≥ {least}")
     return sorted(lags)
 
 
@@ -65,9 +70,12 @@ class NARX(ParamsMixin):
     ----------
     input_delays : int, or a list of lags, or a list of those per input, or ``"auto"``
         (spans from the data's impulse responses, :mod:`o2diag.narx.lags`)
-        Lags of the inputs in samples (``5`` = 1 … 5).
+        Lags of the inputs in samples (``5`` = 1 … 5; in a list, 0 is the present sample,
+        as MATLAB's ``inputDelays = 0:n``).
     output_delays : int or list of lags, or ``"auto"``
-        Feedback lags of the output.
+        Feedback lags of the output; ``0`` or ``[]``: none, a nonlinear FIR (MATLAB's
+        ``timedelaynet``): it sees the inputs' history only, :meth:`simulate` equals
+        :meth:`predict`, and it cannot run away.
     hidden : tuple of int
         Neurons per hidden layer (the thesis's Model 28: (8, 8)).
     activation : str
@@ -163,10 +171,10 @@ class NARX(ParamsMixin):
             return [_lags(spec, "input_delays")] * n_inputs
         items = list(spec)
         if items and all(isinstance(v, int | np.integer) for v in items):
-            return [_lags(items, "input_delays")] * n_inputs
+            return [_lags(items, "input_delays", 0)] * n_inputs
         if len(items) != n_inputs:
             raise ParameterError(f"input_delays has {len(items)} entries for {n_inputs} inputs")
-        return [_lags(v, f"input_delays[{j}]") for j, v in enumerate(items)]
+        return [_lags(v, f"input_delays[{j}]", 0) for j, v in enumerate(items)]
 
     @property
     def max_lag_(self) -> int:
