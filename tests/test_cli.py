@@ -100,6 +100,7 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["inputs"] == ["air_mass", "fuel_mass", "maf", "rail_pressure",
                                 "lambda_controller"]
+    assert not any("present sample" in w for w in result["warnings"])
     net, meta = load(model)
     assert meta["raster"] == 0.1 and meta["inputs"] == result["inputs"]
     assert set(meta["training_ranges"]) >= {"air_mass", "lambda_sensor", "|dlambda_sensor/dt|"}
@@ -119,6 +120,7 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
                  "--input-delays", "0-3,5", "--feedback-delays", "0", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["output_lags"] == [] and result["input_lags"] == [[0, 1, 2, 3, 5]] * 5
+    assert any("controller's present sample" in w for w in result["warnings"])
     nfir, _ = load(fir)
     assert nfir.output_lags_ == [] and nfir.max_lag_ == 5 and nfir.network_.sizes[0] == 25
     assert main(["train", str(data), "-o", str(fir), "--input-delays", "0-x"]) == 2

@@ -259,7 +259,13 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         + ([f"the closed loop is locally unstable (spectral radius of its linearized "
             f"recursion above 1) on {100 * stability['share_above_1']:.1f} % of the training "
             f"steps (99th percentile {stability['p99']:.2f}): its simulation can run away "
-            "where the trips go"] if not stability["share_above_1"] <= 0.01 else []),
+            "where the trips go"] if not stability["share_above_1"] <= 0.01 else [])
+        + (["the λ controller's present sample is an input (input lag 0): the controller's "
+            "correction integrates the measured λ, so the model reads the sensor through it "
+            "and the residual hardly grows with a slow sensor (benchmarks/"
+            "controller_input.py); use its lags from 1"]
+           if "lambda_controller" in present
+           and 0 in ref.input_lags_[present.index("lambda_controller")] else []),
     }
     save(model, output_path, metadata)
     return {"kind": "training", "version": 1,
