@@ -24,13 +24,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from _baselines import linear_simulations  # benchmarks/_baselines.py
 
-from o2diag.ident import ImpulseResponse
 from o2diag.io import load_measurement, write_recording
 from o2diag.jobs import training_data
 from o2diag.narx import NARX
 from o2diag.narx.lags import parse_lags
-from o2diag.prep import ZScoreScaler
 from o2diag.recording import Recording, Segment
 from o2diag.sim import Fault, simulate
 
@@ -65,8 +64,8 @@ def main() -> None:
     parser.add_argument("--output-delays", default="5", help="5, auto, or 0: no feedback")
     parser.add_argument("--hidden", default="8,8")
     parser.add_argument("--impulse", action="store_true",
-                        help="the 20-tap impulse response instead of the NARX (initial state "
-                             "estimated, as the WLTC quality benchmark's)")
+                        help="the 20-tap impulse response instead of the NARX (the WLTC quality "
+                             "benchmark's, benchmarks/_baselines.py)")
     args = parser.parse_args()
     hidden = tuple(int(h) for h in args.hidden.split(","))
     with tempfile.TemporaryDirectory() as tmp:
@@ -84,27 +83,26 @@ def main() -> None:
         for a, v in changed.items()))
     for label, inputs in SETS.items():
         us, ys, _ = training_data(train, inputs, "lambda_sensor", 3.0)
-        if args.impulse:
-            sx = ZScoreScaler().fit(np.vstack(us))
-            sy = ZScoreScaler().fit(np.concatenate(ys)[:, None])
-            fir = ImpulseResponse(length=20).fit([sx.transform(u) for u in us],
-                                                 [sy.transform(y[:, None])[:, 0] for y in ys])
+        tests = {key: training_data([rec], inputs, "lambda_sensor", 3.0)[:2]
+                 for key, rec in trips.items()}
+        if args.impulse:  # fitted once, every trip's stretches simulated in one call
             k = 20
+            flat = linear_simulations(us, ys, [u for tu, _ in tests.values() for u in tu],
+                                      [y for _, ty in tests.values() for y in ty],
+                                      n4sid=False, arx=False)["impulse(20)"]
+            bounds = np.cumsum([0] + [len(ty) for _, ty in tests.values()])
+            sims = {key: flat[a:b] for key, a, b in zip(tests, bounds[:-1], bounds[1:],
+                                                        strict=True)}
         else:
             model = NARX(parse_lags(args.input_delays), parse_lags(args.output_delays), hidden,
                          epochs=150, training="closed", closed_loop_epochs=20,
                          random_state=0).fit(us, ys)
             k = model.max_lag_
+            sims = {key: model.simulate(tu, [y[:k] for y in ty])
+                    for key, (tu, ty) in tests.items()}
         rms = {}
-        for key, rec in trips.items():
-            tu, ty, _ = training_data([rec], inputs, "lambda_sensor", 3.0)
-            if args.impulse:
-                sims = [sy.inverse_transform(s[:, None])[:, 0] for s in fir.simulate(
-                    [sx.transform(u) for u in tu], [sy.transform(y[:, None])[:, 0] for y in ty],
-                    initial="estimate")]
-            else:
-                sims = model.simulate(tu, [y[:k] for y in ty])
-            r = np.concatenate([(y - s)[k:] for y, s in zip(ty, sims, strict=True)])
+        for key, (_, ty) in tests.items():
+            r = np.concatenate([(y - s)[k:] for y, s in zip(ty, sims[key], strict=True)])
             rms[key] = float(np.sqrt(np.mean(r ** 2)))
         base = rms[None]
         d = [(rms[("symmetric_delay", dt)] - base) / base / (dt / 0.1) for dt in (0.1, 0.2, 0.3)]
