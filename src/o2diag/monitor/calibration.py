@@ -249,6 +249,11 @@ class Calibration:
                                  f"({type(exc).__name__}: {exc})") from None
 
 
+def _faulted(rule: Rule, analyses: Sequence[TripAnalysis]) -> int:
+    """How many of ``analyses`` the rule decides faulty."""
+    return sum(bool(rule.decide(a).faults) for a in analyses)
+
+
 def _model_left_out(rules: dict[str, Rule], config: MonitorConfig, count: int, n: int,
                     what: str) -> None:
     """Leave the model-based estimates out of the combined rule where the model rule failed
@@ -309,8 +314,7 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
             test = [a for i, a in enumerate(healthy) if i % k == fold]
             part = fit_rules(train, config, faulty, model_fit)
             for name, rule in part.items():
-                for a in test:
-                    alarms[name] += bool(rule.decide(a).faults)
+                alarms[name] += _faulted(rule, test)
         cal.held_out = {name: {"folds": k, "false_alarm_trips": rate(alarms[name],
                                                                     len(healthy))}
                         for name in rules}
@@ -323,14 +327,14 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
     if worst:
         # the worst-acceptable parts must pass: each rule's faults on them are reported, and
         # model-based estimates that fail them do not supplement the cut-off answers
-        failed = {name: sum(bool(rule.decide(a).faults) for a in worst)
-                  for name, rule in rules.items() if name != "combined"}
+        failed = {name: _faulted(rule, worst) for name, rule in rules.items()
+                  if name != "combined"}
         _model_left_out(rules, config, failed["model"], len(worst),
                         f"failed {failed['model']} of {len(worst)} worst-acceptable copies of "
                         f"the healthy trips, ΔT {config.must_pass_delay:g} s and k "
                         f"{config.must_pass_factor:g} injected in both directions")
         # the combined rule as it now decides
-        failed["combined"] = sum(bool(rules["combined"].decide(a).faults) for a in worst)
+        failed["combined"] = _faulted(rules["combined"], worst)
         for name in rules:
             cal.held_out.setdefault(name, {})["must_pass_copies_failed"] = rate(failed[name],
                                                                                 len(worst))
@@ -340,5 +344,5 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
         # calibration review checks first, not an estimate of detection on new trips)
         for name, rule in rules.items():
             cal.held_out.setdefault(name, {})["must_detect_copies_found"] = rate(
-                sum(bool(rule.decide(a).faults) for a in detect), len(detect))
+                _faulted(rule, detect), len(detect))
     return cal
