@@ -174,12 +174,12 @@ def unclamped_phi(phi: FloatArray, time: FloatArray, phi_clamp: float, tau: floa
     for i0, stop in mask_runs(np.isfinite(phi) & (phi <= phi_clamp * (1.0 + 1e-9))):
         if stop - i0 < _MIN_HELD:  # touched the clamp, not held there
             continue
-        i1 = stop - 1
-        tt = time[i0:stop]
-        parts = []
         before = phi[i0 - 1] if i0 > 0 else np.nan
         if np.isfinite(before) and before < phi_clamp * (1.0 + 1e-3):
             continue  # the reading settled at this value, it did not cross into a clamp
+        i1 = stop - 1
+        tt = time[i0:stop]
+        parts = []
         if np.isfinite(before):
             # reached the clamp between the last sample above it and the first at it
             gap = time[i0] - time[i0 - 1]
