@@ -14,12 +14,14 @@ from o2diag.prep import ZScoreScaler
 
 def linear_simulations(u_tr: Sequence[np.ndarray], y_tr: Sequence[np.ndarray],
                        u_te: Sequence[np.ndarray], y_te: Sequence[np.ndarray],
-                       n4sid: bool = True, arx: bool = True) -> dict[str, list[np.ndarray]]:
+                       n4sid: bool = True, arx: bool = True, impulse_nk: Sequence[int] = (0,)
+                       ) -> dict[str, list[np.ndarray]]:
     """ARX (structure by validation fit on the training data's last 30 %), N4SID (SSARX) and a
     20-tap impulse response, fitted on z-scored training data, each test stretch simulated
     with its initial state estimated (MATLAB compare's default); results in output units.
     ``n4sid=False`` / ``arx=False`` leave those out (the ARX's structure search is the slow
-    part)."""
+    part). ``impulse_nk``: per entry nk, an impulse response on taps nk … 19 (0: the 20-tap
+    one, ``impulse(20)``; 1: ``impulse(1-19)``, without the present sample)."""
     sx = ZScoreScaler().fit(np.vstack(u_tr))
     sy = ZScoreScaler().fit(np.concatenate(y_tr)[:, None])
     ue = [sx.transform(u) for u in u_tr]
@@ -38,7 +40,9 @@ def linear_simulations(u_tr: Sequence[np.ndarray], y_tr: Sequence[np.ndarray],
         models[f"ARX({na}, {nb}, {nk[0]})"] = ARX(na, nb, list(nk))
     if n4sid:
         models["N4SID"] = N4SID("auto", max_order=8, method="ssarx")
-    models["impulse(20)"] = ImpulseResponse(length=20)
+    for nk in impulse_nk:
+        models["impulse(20)" if nk == 0 else f"impulse({nk}-19)"] = ImpulseResponse(
+            length=20 - nk, nk=nk)
     out = {}
     for name, model in models.items():
         model.fit(ue, ye)

@@ -2,19 +2,23 @@
 faults when the λ controller output (a function of the measured λ) is a model input?
 
 Run: ``python3 benchmarks/controller_input.py [--input-delays 5] [--output-delays 5]
-[--hidden 8,8]``. Trains three NARX models (by default delays 5/5, hidden 8-8, LM, open loop
-then closed loop; ``--input-delays 0-19 --output-delays 0 --hidden 4``: the nonlinear FIR
-of the WLTC quality benchmark) on simulated healthy mapping data (3 steady-state
-maps + 3 sweeps), then simulates WLTC trips with a healthy sensor and with symmetric delay
-(ΔT = 0.1, 0.2, 0.3 s) and slow (k = 2, 3) faults, and prints the residual r = λ − λ̂
-(closed-loop, on valid stretches) per model:
+[--hidden 8,8] [--committee N] [--impulse]``. Trains three NARX models (by default delays
+5/5, hidden 8-8, LM, open loop then closed loop; ``--input-delays 0-19 --output-delays 0
+--hidden 4``: the nonlinear FIR of the WLTC quality benchmark; ``--committee N``: a committee
+of N seeds × 4 folds of that network, as the WLTC quality benchmark's) on simulated healthy
+mapping data (3 steady-state maps + 3 sweeps), then simulates WLTC trips with a healthy
+sensor and with symmetric delay (ΔT = 0.1, 0.2, 0.3 s) and slow (k = 2, 3) faults, and prints
+the residual r = λ − λ̂ (closed-loop, on valid stretches) per model:
 
 - A: air, fuel (after the λ correction), MAF, rail pressure, λ controller (the thesis's set);
 - B: A without the λ controller;
 - C: B with the fuel mass before the correction (fuel_mass / lambda_controller).
 
 Sensitivity = rise of the residual's RMS over the healthy trip's, per 0.1 s of ΔT and per
-unit of k, relative to the healthy RMS (dimensionless).
+unit of k, relative to the healthy RMS (dimensionless). Set A: the default NARX +1.32 / +0.98;
+``--impulse`` +0.84 / +0.00; ``--input-delays 1-19 --output-delays 0 --hidden 4
+--committee 4`` +2.09 / +0.35; one such network on taps 0-19 +0.94 / −0.08 (the present
+tap leaves k unseen).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from _baselines import linear_simulations  # benchmarks/_baselines.py
 
 from o2diag.io import load_measurement, write_recording
 from o2diag.jobs import training_data
-from o2diag.narx import NARX
+from o2diag.narx import NARX, NARXCommittee
 from o2diag.narx.lags import parse_lags
 from o2diag.recording import Recording, Segment
 from o2diag.sim import Fault, simulate
@@ -63,6 +67,8 @@ def main() -> None:
     parser.add_argument("--input-delays", default="5", help="5, auto or lags as 0-19")
     parser.add_argument("--output-delays", default="5", help="5, auto, or 0: no feedback")
     parser.add_argument("--hidden", default="8,8")
+    parser.add_argument("--committee", type=int, default=0,
+                        help="a NARXCommittee of this many seeds × 4 folds instead of one network")
     parser.add_argument("--impulse", action="store_true",
                         help="the 20-tap impulse response instead of the NARX (the WLTC quality "
                              "benchmark's, benchmarks/_baselines.py)")
@@ -94,9 +100,12 @@ def main() -> None:
             sims = {key: flat[a:b] for key, a, b in zip(tests, bounds[:-1], bounds[1:],
                                                         strict=True)}
         else:
-            model = NARX(parse_lags(args.input_delays), parse_lags(args.output_delays), hidden,
-                         epochs=150, training="closed", closed_loop_epochs=20,
-                         random_state=0).fit(us, ys)
+            model: NARX | NARXCommittee = NARX(
+                parse_lags(args.input_delays), parse_lags(args.output_delays), hidden,
+                epochs=150, training="closed", closed_loop_epochs=20, random_state=0)
+            if args.committee:
+                model = NARXCommittee([model], folds=4, seeds=args.committee)
+            model.fit(us, ys)
             k = model.max_lag_
             sims = {key: model.simulate(tu, [y[:k] for y in ty])
                     for key, (tu, ty) in tests.items()}

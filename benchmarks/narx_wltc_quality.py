@@ -24,7 +24,11 @@ seconds after a cut-off hold much of λ's spread): compare models in one run onl
 the impulse response's own window (taps 0 … 19, no λ fed back; 58 % against its 48 % on the
 seed-11 WLTC); ``benchmarks/controller_input.py`` shows what the present tap of the λ
 controller costs both of them: the controller's present correction reads the measured λ, and
-the residual no longer grows with a slow sensor.
+the residual no longer grows with a slow sensor. Where the NARX has no present tap, the
+impulse response on its taps (``impulse(1-19)``) is printed too: ``--input-delays 1-19
+--output-delays 0 --hidden 4 --committee 4`` gives 47.0 % against 43.3 % for it and 47.7 % for
+``impulse(20)`` on the seed-11 WLTC (seeds 12 and 13, scored from sample 20: 53.0 and 49.0 %
+against 43.6 and 44.2 % for ``impulse(20)``).
 """
 
 from __future__ import annotations
@@ -104,13 +108,16 @@ def main() -> None:
     scores: dict[str, np.ndarray] = {}
     scores["persistence (initial λ held)"] = np.concatenate([np.full(y.size, y[k - 1])
                                                               for y in y_te])
-    linear = linear_simulations(u_tr, y_tr, u_te, y_te)
+    # without a present tap the NARX meets also the impulse response without one (the present
+    # λ controller correction reads the measured λ: benchmarks/controller_input.py)
+    present = min(min(lags) for lags in model.input_lags_)
+    linear = linear_simulations(u_tr, y_tr, u_te, y_te,
+                                impulse_nk=(0,) if present == 0 else (0, present))
     scores.update({name: np.concatenate(sims) for name, sims in linear.items()})
     narx_name = "NARX closed-loop"
     scores[narx_name] = np.concatenate(model.simulate(u_te, [y[:k] for y in y_te]))
     if args.committee:
-        proto = NARX(input_delays, output_delays, hidden, epochs=args.epochs,
-                     training="closed")
+        proto = NARX(**model.get_params())  # the single network's options, seeds from its
         committee = NARXCommittee([proto], folds=4, seeds=args.committee,
                                   workers=args.workers).fit(u_tr, y_tr)
         kc = committee.max_lag_
