@@ -29,6 +29,11 @@ impulse response on its taps (``impulse(1-19)``) is printed too: ``--input-delay
 --output-delays 0 --hidden 4 --committee 4`` gives 47.0 % against 43.3 % for it and 47.7 % for
 ``impulse(20)`` on the seed-11 WLTC (seeds 12 and 13, scored from sample 20: 53.0 and 49.0 %
 against 43.6 and 44.2 % for ``impulse(20)``).
+
+``--seeds N`` trains the single network from N initial weights: the default structure's fit
+on the seed-11 WLTC is 45.5, −41.7, 32.3, 2.1 and 30.9 % for random_state 0 … 4 (the second
+runs away: RMS 0.0235 λ against the scored λ's own spread, 0.0166), while ``--committee 2``
+holds 32.4 % (31.1 % from random_state 1): judge one network by several seeds.
 """
 
 from __future__ import annotations
@@ -77,6 +82,8 @@ def main() -> None:
     parser.add_argument("--committee", type=int, default=0,
                         help="also a NARXCommittee of this many seeds × 4 folds")
     parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="also the single network from random_state seed+1 … seed+N-1")
     args = parser.parse_args()
     inputs = args.inputs.split(",")
     hidden = tuple(int(h) for h in args.hidden.split(","))
@@ -116,6 +123,10 @@ def main() -> None:
     scores.update({name: np.concatenate(sims) for name, sims in linear.items()})
     narx_name = "NARX closed-loop"
     scores[narx_name] = np.concatenate(model.simulate(u_te, [y[:k] for y in y_te]))
+    for extra in range(1, args.seeds):  # the same network from other initial weights
+        other = NARX(**{**model.get_params(), "random_state": args.seed + extra}).fit(u_tr, y_tr)
+        scores[f"NARX, random_state {args.seed + extra}"] = np.concatenate(
+            other.simulate(u_te, [y[:k] for y in y_te]))
     if args.committee:
         proto = NARX(**model.get_params())  # the single network's options, seeds from its
         committee = NARXCommittee([proto], folds=4, seeds=args.committee,
@@ -138,7 +149,7 @@ def main() -> None:
         print(f"  {name:34s} fit {fits[name]:7.1f} %   RMS {rms_error(y_all, s):.4f} λ")
     persist = fits["persistence (initial λ held)"]
     best_linear = max(v for n, v in fits.items() if n in linear or n.startswith("ARX"))
-    for name in [narx_name] + [n for n in fits if n.startswith("committee")]:
+    for name in [narx_name] + [n for n in fits if n.startswith(("NARX, ", "committee"))]:
         print(f"{name} margin over persistence: {fits[name] - persist:+.1f} points; over the "
               f"best linear model: {fits[name] - best_linear:+.1f} points (target ≥ +15 "
               "each)")
