@@ -128,7 +128,8 @@ def main() -> None:
         scores[f"NARX, random_state {args.seed + extra}"] = np.concatenate(
             other.simulate(u_te, [y[:k] for y in y_te]))
     if args.committee:
-        proto = NARX(**model.get_params())  # the single network's options, seeds from its
+        # the single network's options; the members' seeds count up from its random_state
+        proto = NARX(**model.get_params())
         committee = NARXCommittee([proto], folds=4, seeds=args.committee,
                                   workers=args.workers).fit(u_tr, y_tr)
         kc = committee.max_lag_

@@ -44,13 +44,14 @@ def paired_windows(U: ArrayLike | Sequence[ArrayLike], y_init: ArrayLike | Seque
     return multi, us, inits
 
 
-def _lags(value: int | str | Sequence[int], what: str, least: int = 1) -> list[int]:
-    """The lags ``value`` names: a count n (lags 1 … n; 0 for no output lags), or distinct
-    lags ≥ ``least`` (0 for the inputs: the present sample, MATLAB's ``inputDelays = 0:n``)."""
+def _lags(value: int | str | Sequence[int], what: str, least: int = 1,
+          feedback: bool = False) -> list[int]:
+    """The lags ``value`` names: a count n (lags 1 … n), or distinct lags ≥ ``least`` (0 for
+    the inputs: the present sample, MATLAB's ``inputDelays = 0:n``); ``feedback``: the output's
+    lags, where 0 or ``[]`` names none."""
     if isinstance(value, str):
         raise ParameterError(f"{what} {value!r} must be a number of lags, a list of lags or "
                              "'auto'")
-    feedback = what == "output_delays"
     if isinstance(value, int | np.integer):
         if value < 1 and not (feedback and value == 0):
             raise ParameterError(f"{what} = {value} must be ≥ 1 (lags 1 … {what})"
@@ -268,7 +269,7 @@ class NARX(ParamsMixin):
             self.lag_selection_ = data_lags([u for u, _ in segs], [t for _, t in segs])
         self.output_lags_ = (self.lag_selection_["output_lags"]
                              if self.output_delays == "auto" and self.lag_selection_
-                             else _lags(self.output_delays, "output_delays"))
+                             else _lags(self.output_delays, "output_delays", feedback=True))
         self.input_lags_ = (self.lag_selection_["input_lags"]
                             if self.input_delays == "auto" and self.lag_selection_
                             else self._input_lags(n_inputs))
