@@ -18,6 +18,16 @@ Each model is the issue's case: a 5/5-lag 8-8 tanh NARX trained with LM (300 epo
 ``random_state=0``), open loop and open loop then closed loop, for each ``regressor_margin``
 asked; an ARX(4, 4, 1) beside it. Printed: the test RMS in mV and by tenths of the arrow (the
 last tenths are beyond the training amplitude), and whether any run overflowed or diverged.
+
+A single network's test RMS rests on its initial weights: trained closed loop without a margin,
+random_state 0 … 4 give 17.4, 8.8, 9.3, 3.5 and 4.7 mV (ARX 39.6 mV); each one's free run of
+the training record ranks them nearly as the test does (2.07, 2.00, 1.84, 1.78, 1.76 mV on
+its validation block), all of the error gap being in the arrow's last two tenths.
+``--restarts 4 --margins none --modes closed`` trains four initialisations the whole way and
+keeps the best free run of the training record's training and validation blocks: 4.6 mV from
+random_state 0 (about 4 min). Chosen by the validation blocks alone, the same four give
+7.1 mV: the choice is among near neighbours (their scores lie within 15 % of each other), so
+restarts narrow the spread of outcomes rather than find the best one for sure.
 """
 
 from __future__ import annotations
@@ -92,6 +102,9 @@ def main() -> None:
     parser.add_argument("--margins", default="0.1,none")
     parser.add_argument("--modes", default="open,closed")
     parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--restarts", type=int, default=1,
+                        help="initialisations, each trained the whole way; the best free run "
+                             "of the training record's estimation blocks is kept")
     parser.add_argument("--linear-term", default="no",
                         help="no, yes or no,yes: NARX linear_term (a linear neuron a layer)")
     args = parser.parse_args()
@@ -101,7 +114,8 @@ def main() -> None:
     ut = arrow(40_000, rms * 1.1 * np.sqrt(3), 2)
     yt = silverbox_like(ut, 3)
     print(f"command: python3 benchmarks/silverbox_like_narx.py --margins {args.margins} "
-          f"--modes {args.modes} --epochs {args.epochs} --linear-term {args.linear_term}")
+          f"--modes {args.modes} --epochs {args.epochs} --linear-term {args.linear_term} "
+          f"--restarts {args.restarts}")
     print(f"training: {u.size} samples, output RMS {np.std(y) * 1e3:.1f} mV, peak "
           f"{np.abs(y).max() * 1e3:.0f} mV; test: {ut.size} samples, output RMS "
           f"{np.std(yt) * 1e3:.1f} mV, peak {np.abs(yt).max() * 1e3:.0f} mV")
@@ -117,7 +131,7 @@ def main() -> None:
                 [v == "yes" for v in args.linear_term.split(",")]):
             t0 = time.perf_counter()
             model = NARX(5, 5, (8, 8), epochs=args.epochs, random_state=0,
-                         regressor_margin=margin, linear_term=linear
+                         regressor_margin=margin, linear_term=linear, restarts=args.restarts
                          ).fit(u[:, None], y, mode=mode)
             sim = model.simulate(ut[:, None], yt[: model.max_lag_])
             err = sim - yt
@@ -127,6 +141,7 @@ def main() -> None:
             tenths = " ".join(f"{np.sqrt(np.mean(c ** 2)) * 1e3:.1f}"
                               for c in np.array_split(err, 10))
             print(f"  NARX 5/5 8-8{' + linear' if linear else ''}, margin {margin!s:4s}, "
+                  f"restart {model.chosen_restart_ + 1}/{args.restarts}, "
                   f"{mode:6s} test RMS "
                   f"{rms_err * 1e3:7.2f} mV ({time.perf_counter() - t0:.0f} s); by "
                   f"tenths of the arrow: {tenths}")

@@ -134,6 +134,39 @@ def test_segments_division_and_restarts():
     assert err[1] <= err[0] * (1 + 1e-9)
 
 
+def test_restarts_are_trained_closed_loop_and_chosen_by_their_free_run(monkeypatch):
+    """Each restart is fine-tuned closed loop before the choice, and the kept one is the
+    restart whose free run of the training and validation blocks is the best (checked
+    against the public simulate on those blocks, unscaled)."""
+    import o2diag.narx.closed_training as ct
+    from o2diag.prep.segments import block_split_indices
+
+    u, y = _system(n=1500, noise=0.02)
+    tuned = []
+    original = ct.train_closed_loop
+
+    def recording(model, *args, **kwargs):
+        theta, hist = original(model, *args, **kwargs)
+        tuned.append(theta.copy())
+        return theta, hist
+
+    monkeypatch.setattr(ct, "train_closed_loop", recording)
+    model = NARX(2, 2, (5,), epochs=15, restarts=3, training="closed",
+                 closed_loop_epochs=3, random_state=1).fit(u, y)
+    assert len(tuned) == 3 and len(model.restart_scores_) == 3
+    train_rows, val_rows, _ = block_split_indices(y.size - 2)
+    blocks = [(0, 2 + train_rows.stop), (val_rows.start, 2 + val_rows.stop)]
+    span = model.scale_max_[-1] - model.scale_min_[-1]
+    scores = []
+    for theta in tuned:
+        model.theta_ = theta
+        sq = [(model.simulate(u[a:b], y[a:a + 2])[2:] - y[a + 2:b]) ** 2 for a, b in blocks]
+        scores.append(np.concatenate(sq).mean() / span ** 2)
+    np.testing.assert_allclose(scores, model.restart_scores_, rtol=1e-9)
+    assert model.chosen_restart_ == int(np.argmin(scores))
+    assert len(set(np.round(scores, 12))) == 3  # the restarts differ: the choice is real
+
+
 def test_determinism_and_contract():
     u, y = _system(n=800)
     a = NARX(2, 2, (4,), epochs=15, random_state=3).fit(u, y)

@@ -134,7 +134,8 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     trainer : str
         ``lm``, ``br``, ``scg`` or ``gdx``.
     restarts : int
-        Initialisations tried; the best closed-loop simulation on training data is kept.
+        Initialisations, each trained the whole way (open, then closed loop); the best
+        closed-loop simulation of the training and validation blocks is kept.
     epochs : int
         Largest number of epochs.
     random_state : int

@@ -97,8 +97,10 @@ class NARX(ParamsMixin):
     scaling_range : tuple of float
         Min-max target range (thesis eq. 4.5: (0, 1); MATLAB's mapminmax: (−1, 1)).
     restarts : int
-        Trainings from different initial weights; the one with the smallest closed-loop
-        simulation error on the training data is kept.
+        Trainings from different initial weights, each the whole way (open loop, then
+        closed loop with ``training="closed"``); the one with the smallest closed-loop
+        simulation error on the estimation data (training and validation blocks, or the
+        explicit validation data; never the test blocks) is kept.
     random_state : int
         Seed of the initial weights.
     training : str
@@ -129,7 +131,10 @@ class NARX(ParamsMixin):
         The network's weights.
     network_ : Network
     history_ : TrainingHistory
-        Of the kept restart.
+        Of the kept restart (its closed-loop fine-tuning: ``closed_loop_history_``).
+    restart_scores_ : list of float
+        Each restart's mean squared closed-loop simulation error on the estimation data
+        (scaled output); ``chosen_restart_`` is the index of the kept one.
     scale_min_, scale_max_ : arrays
         Min-max scaling of [inputs …, output], fitted on the training blocks.
     lag_selection_ : dict or None
@@ -306,35 +311,44 @@ class NARX(ParamsMixin):
                       n_linear=int(bool(self.linear_term)))
         x_v, t_v = data["val"]
         rng = np.random.default_rng(self.random_state)
-        best: tuple[float, FloatArray, TrainingHistory] | None = None
         train_scaled = [(u[: start + s[0].stop], t[: start + s[0].stop])
                         for (u, t), s in zip(scaled, splits, strict=True) if s[0].stop > 0]
+        val_scaled = [(u[s[1].start: start + s[1].stop], t[s[1].start: start + s[1].stop])
+                      for (u, t), s in zip(scaled, splits, strict=True)
+                      if s[1].stop - s[1].start > start]
+        if U_val is not None and y_val is not None:
+            val_scaled = self._scale(as_segments(U_val, y_val))
+        # every restart is trained the whole way (open loop, then closed loop where asked) and
+        # scored by its free-run error on the estimation data (training and validation
+        # blocks; never the test blocks): closed-loop fine-tuning reorders the restarts, so
+        # choosing before it keeps one that the fine-tuning may not rescue
+        judged = train_scaled + val_scaled
+        self.restart_scores_ = []
+        best: tuple[float, FloatArray, TrainingHistory, TrainingHistory | None] | None = None
         for _ in range(self.restarts):
             theta0 = nguyen_widrow(net, rng)
             theta, hist = train(self.trainer, theta0, net, x_tr, t_tr,
                                 x_v if t_v.size else None, t_v if t_v.size else None,
                                 self.epochs, self.max_fail, self.learning_rate)
             self.theta_, self.network_ = theta, net
-            sim_err = self._simulation_error(train_scaled)
+            closed_hist = None
+            if mode == "closed":
+                from o2diag.narx.closed_training import train_closed_loop
+
+                self.theta_, closed_hist = train_closed_loop(self, train_scaled, val_scaled,
+                                                             self.closed_loop_epochs,
+                                                             self.max_fail)
+            sim_err = self._simulation_error(judged)
+            self.restart_scores_.append(sim_err)
             if best is None or sim_err < best[0]:
-                best = (sim_err, theta, hist)
+                best = (sim_err, self.theta_, hist, closed_hist)
         assert best is not None
         self.theta_, self.history_ = best[1], best[2]
-        self.network_ = net
-        if mode == "closed":
-            from o2diag.narx.closed_training import train_closed_loop
-
-            k = start
-            val_scaled = [(u[start + s[1].start - k: start + s[1].stop],
-                           t[start + s[1].start - k: start + s[1].stop])
-                          for (u, t), s in zip(scaled, splits, strict=True)
-                          if s[1].stop - s[1].start > k]
-            if U_val is not None and y_val is not None:
-                val_scaled = self._scale(as_segments(U_val, y_val))
-            theta, closed_hist = train_closed_loop(self, train_scaled, val_scaled,
-                                                   self.closed_loop_epochs, self.max_fail)
-            self.theta_ = theta
-            self.closed_loop_history_ = closed_hist
+        if best[3] is not None:
+            self.closed_loop_history_ = best[3]
+        else:  # an open-loop refit keeps no fine-tuning history of an earlier fit
+            self.__dict__.pop("closed_loop_history_", None)
+        self.chosen_restart_ = int(np.argmin(self.restart_scores_))
         from o2diag.narx.closed_training import closed_loop_stability
 
         self.closed_loop_stability_ = closed_loop_stability(self, train_scaled)
@@ -348,13 +362,16 @@ class NARX(ParamsMixin):
         return self
 
     def _simulation_error(self, scaled: Segments) -> float:
+        """Mean squared free-run error over the simulated samples (after each segment's
+        initial window) of scaled segments; ``inf`` where a simulation runs away."""
         from o2diag.narx.closed_training import squared_error
 
+        k = self.max_lag_
         err, n = 0.0, 0
         for u, t in scaled:
-            sim = self._simulate_scaled(u, t[: self.max_lag_])
-            err += squared_error(sim, t)
-            n += t.size
+            sim = self._simulate_scaled(u, t[:k])
+            err += squared_error(sim[k:], t[k:])
+            n += max(t.size - k, 0)
         return err / max(n, 1) if np.isfinite(err) else float("inf")
 
     def _simulate_scaled(self, u: FloatArray, y_init: FloatArray) -> FloatArray:
