@@ -110,8 +110,11 @@ def test_train_writes_a_model_that_loads_back(tmp_path, capsys):
     assert result["linear_term"] is False and net.network_.n_linear == 0
     linear = tmp_path / "lin.o2m"
     assert main(["train", str(data), "-o", str(linear), "--epochs", "20", "--hidden", "4",
-                 "--linear-term", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["linear_term"] is True
+                 "--linear-term", "--restarts", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["linear_term"] is True and len(result["restart_scores"]) == 2
+    kept = [n for n in result["notes"] if "of 2 kept" in n]
+    assert len(kept) == 1 and f"restart {1 + int(np.argmin(result['restart_scores']))}" in kept[0]
     lin, _ = load(linear)
     assert lin.linear_term and lin.network_.sizes[1] == 5  # 4 tanh neurons and a linear one
     # a nonlinear FIR: the inputs' present and past samples, no λ fed back

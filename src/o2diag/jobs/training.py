@@ -201,6 +201,11 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
                      "metrics and lags below are its best-scored member's")
     else:
         model = ref = base.fit(us, ys)
+        if restarts > 1:
+            notes.append(f"restart {ref.chosen_restart_ + 1} of {restarts} kept: the best "
+                         "closed-loop simulation of the training and validation blocks "
+                         "(RMS on the scaled output: "
+                         + ", ".join(f"{np.sqrt(v):.4f}" for v in ref.restart_scores_) + ")")
     if plots is not None:
         from o2diag.prep.segments import block_split_indices
         from o2diag.report.figures import plot_narx_splits, plot_regression
@@ -277,6 +282,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
             "output_lags": ref.output_lags_, "hidden": list(hidden), "trainer": trainer,
             "linear_term": bool(linear_term),
             "committee": len(model.members_) if committee else None,
+            "restart_scores": None if committee else list(ref.restart_scores_),
             "metrics": ref.metrics_, "closed_loop_fit_percent_train": fit_sim,
             "closed_loop_fit_percent_test": fit_test, "closed_loop_stability": stability,
             "stop": ref.history_.stop, "epochs": len(ref.history_.train),
