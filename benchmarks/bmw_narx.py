@@ -7,8 +7,9 @@ Every model simulates each valid stretch of the last 30 % (no fuel cut-off, sens
 freely from its first measured samples: persistence (the initial λ held), an ARX with its
 structure chosen on the training part's last 30 %, a 2 s impulse response (initial state
 estimated, as MATLAB compare does by default), and the NARX trained as ``o2diag train``
-trains it by default, open loop then closed loop (the best of ``--seeds`` initialisations
-by the closed-loop simulation of the training part). Printed: fit % and RMS of each.
+trains it by default, open loop then closed loop, with ``restarts=--seeds`` (random_state 0 …
+N−1, the best free run of the training part's estimation blocks among the locally stable
+ones). Printed: fit % and RMS of each, and the kept restart.
 """
 
 from __future__ import annotations
@@ -50,16 +51,8 @@ def main() -> None:
     test = slice_recording(rec, split, rec.time[-1])
     u_tr, y_tr, _ = training_data([train], INPUTS, "lambda_sensor", 5.0)
     u_te, y_te, _ = training_data([test], INPUTS, "lambda_sensor", 5.0)
-    best = None
-    for seed in range(args.seeds):
-        m = NARX(delays, delays, (8, 8), epochs=args.epochs, random_state=seed,
+    model = NARX(delays, delays, (8, 8), epochs=args.epochs, restarts=args.seeds,
                  training="closed", linear_term=args.linear_term).fit(u_tr, y_tr)
-        sims = m.simulate(u_tr, [y[:m.max_lag_] for y in y_tr])
-        err = fit_percent(np.concatenate(y_tr), np.concatenate(sims))
-        if best is None or err > best[0]:
-            best = (err, m)
-    assert best is not None
-    model = best[1]
     k = model.max_lag_
     scores = {"persistence (initial λ held)": [np.full(y.size, y[k - 1]) for y in y_te]}
     scores.update(linear_simulations(u_tr, y_tr, u_te, y_te, n4sid=False))
@@ -71,7 +64,8 @@ def main() -> None:
     print(f"training: first 70 % ({sum(y.size for y in y_tr)} samples at 0.1 s); test: "
           f"{y_all.size} samples in {len(y_te)} stretches; inputs {INPUTS}; lags "
           f"{model.input_lags_[0]} / {model.output_lags_}; spectral radius p99 "
-          f"{model.closed_loop_stability_['p99']:.2f}")
+          f"{model.closed_loop_stability_['p99']:.2f}; restart {model.chosen_restart_ + 1} of "
+          f"{args.seeds} kept")
     for name, sims in scores.items():
         s = np.concatenate([x[k:] for x in sims])
         print(f"  {name:34s} fit {fit_percent(y_all, s):7.1f} %   RMS "

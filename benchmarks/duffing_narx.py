@@ -54,7 +54,8 @@ def multisine(n: int, amplitude: float, seed: int, dt: float = 0.05) -> np.ndarr
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3, help="NARX initialisations tried")
+    parser.add_argument("--seeds", type=int, default=3,
+                        help="NARX restarts (random_state 0 … N−1), the best kept")
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--linear-term", action="store_true",
                         help="a linear neuron in the hidden layer (NARX linear_term)")
@@ -77,17 +78,10 @@ def main() -> None:
         warnings.simplefilter("error")  # an overflow anywhere fails the benchmark
         models = {}
         for mode in ("open", "closed"):
-            best = None
-            for seed in range(args.seeds):  # chosen on the training record only
-                m = NARX(4, 4, (8,), epochs=args.epochs, random_state=seed, training=mode,
-                         closed_loop_epochs=30, linear_term=args.linear_term
-                         ).fit(u[:, None], y)
-                sim = m.simulate(u[:, None], y[:m.max_lag_])
-                err = float(np.sqrt(np.mean((sim - y) ** 2)))
-                if best is None or err < best[0]:
-                    best = (err, m)
-            assert best is not None
-            models[f"NARX 4/4 8, {mode} loop"] = best[1]
+            # the best of --seeds restarts, chosen on the training record only
+            models[f"NARX 4/4 8, {mode} loop"] = NARX(
+                4, 4, (8,), epochs=args.epochs, restarts=args.seeds, training=mode,
+                closed_loop_epochs=30, linear_term=args.linear_term).fit(u[:, None], y)
         for name, ut in tests.items():
             yt = tests_y[name]
             arx_sim = np.asarray(arx.simulate(ut[:, None], yt, initial="estimate"))

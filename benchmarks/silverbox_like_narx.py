@@ -20,14 +20,13 @@ asked; an ARX(4, 4, 1) beside it. Printed: the test RMS in mV and by tenths of t
 last tenths are beyond the training amplitude), and whether any run overflowed or diverged.
 
 A single network's test RMS rests on its initial weights: trained closed loop without a margin,
-random_state 0 … 4 give 17.4, 8.8, 9.3, 3.5 and 4.7 mV (ARX 39.6 mV); each one's free run of
-the training record ranks them nearly as the test does (2.07, 2.00, 1.84, 1.78, 1.76 mV on
-its validation block), all of the error gap being in the arrow's last two tenths.
-``--restarts 4 --margins none --modes closed`` trains four initialisations the whole way and
-keeps the best free run of the training record's training and validation blocks: 4.6 mV from
-random_state 0 (about 4 min). Chosen by the validation blocks alone, the same four give
-7.1 mV: the choice is among near neighbours (their scores lie within 15 % of each other), so
-restarts narrow the spread of outcomes rather than find the best one for sure.
+random_state 0 … 4 give 17.4, 8.8, 9.3, 3.5 and 4.7 mV (ARX 39.6 mV), all of the gap in the
+arrow's last two tenths. Each one's free run of the training record ranks them nearly as the
+test does (2.07, 2.00, 1.84, 1.78, 1.76 mV on its validation block), so ``--restarts 4
+--margins none --modes closed`` (random_state 0 … 3, each trained the whole way, the best free
+run of the training and validation blocks kept) gives 3.5 mV, about 4 min. Every one of them is
+marginally stable along the training data (spectral radius above 1 on 3–5 % of the steps, p99
+1.01–1.03: the circuit's resonance is lightly damped), so none is passed over for it.
 """
 
 from __future__ import annotations

@@ -137,34 +137,62 @@ def test_segments_division_and_restarts():
 def test_restarts_are_trained_closed_loop_and_chosen_by_their_free_run(monkeypatch):
     """Each restart is fine-tuned closed loop before the choice, and the kept one is the
     restart whose free run of the training and validation blocks is the best (checked
-    against the public simulate on those blocks, unscaled)."""
-    import o2diag.narx.closed_training as ct
+    against the public simulate on those blocks, unscaled) among the locally stable ones."""
+    import o2diag.narx.model as narx_model
     from o2diag.prep.segments import block_split_indices
 
     u, y = _system(n=1500, noise=0.02)
     tuned = []
-    original = ct.train_closed_loop
+    original = narx_model.train_closed_loop
 
     def recording(model, *args, **kwargs):
         theta, hist = original(model, *args, **kwargs)
         tuned.append(theta.copy())
         return theta, hist
 
-    monkeypatch.setattr(ct, "train_closed_loop", recording)
+    monkeypatch.setattr(narx_model, "train_closed_loop", recording)
     model = NARX(2, 2, (5,), epochs=15, restarts=3, training="closed",
                  closed_loop_epochs=3, random_state=1).fit(u, y)
     assert len(tuned) == 3 and len(model.restart_scores_) == 3
     train_rows, val_rows, _ = block_split_indices(y.size - 2)
     blocks = [(0, 2 + train_rows.stop), (val_rows.start, 2 + val_rows.stop)]
     span = model.scale_max_[-1] - model.scale_min_[-1]
+    kept = model.theta_.copy()
     scores = []
     for theta in tuned:
         model.theta_ = theta
         sq = [(model.simulate(u[a:b], y[a:a + 2])[2:] - y[a + 2:b]) ** 2 for a, b in blocks]
         scores.append(np.concatenate(sq).mean() / span ** 2)
     np.testing.assert_allclose(scores, model.restart_scores_, rtol=1e-9)
+    assert all(r["share_above_1"] <= 0.01 for r in model.restart_stability_)
     assert model.chosen_restart_ == int(np.argmin(scores))
     assert len(set(np.round(scores, 12))) == 3  # the restarts differ: the choice is real
+    np.testing.assert_array_equal(kept, tuned[model.chosen_restart_])
+    alone = NARX(**{**model.get_params(), "restarts": 1,
+                    "random_state": 1 + model.chosen_restart_}).fit(u, y)
+    np.testing.assert_array_equal(alone.theta_, kept)  # restart i is random_state + i alone
+    del tuned[3:]
+    # a restart whose closed loop is locally unstable along the training data is passed over
+    # for a stable one however well it simulates, and kept only where all are unstable
+    best = int(np.argmin(scores))
+    calls = []
+
+    def marked(m, segs):
+        calls.append(None)
+        unstable = len(calls) - 1 == best
+        return {"median": 0.5, "p99": 1.2 if unstable else 0.9, "max": 1.3 if unstable else 0.95,
+                "share_above_1": 0.2 if unstable else 0.0}
+
+    monkeypatch.setattr(narx_model, "closed_loop_stability", marked)
+    tuned.clear()
+    again = NARX(**model.get_params()).fit(u, y)
+    assert again.restart_scores_ == model.restart_scores_
+    second = int(np.argsort(scores)[1])
+    assert again.chosen_restart_ == second and again.closed_loop_stability_["p99"] == 0.9
+    monkeypatch.setattr(narx_model, "closed_loop_stability",
+                        lambda m, segs: {"median": 1.1, "p99": 1.2, "max": 1.3,
+                                         "share_above_1": 0.6})
+    assert NARX(**model.get_params()).fit(u, y).chosen_restart_ == best
 
 
 def test_determinism_and_contract():

@@ -359,9 +359,11 @@ def train(
              "timedelaynet).")] = None,
     hidden: Annotated[str, typer.Option(help="Neurons per hidden layer, e.g. 8,8.")] = "8,8",
     trainer: Annotated[str, typer.Option(help="lm, br, scg or gdx.")] = "lm",
-    restarts: Annotated[int, typer.Option(help="Initialisations, each trained the whole "
-                                               "way; the best closed-loop simulation of the "
-                                               "training and validation blocks is kept.")]
+    restarts: Annotated[int, typer.Option(help="Initialisations (--seed, --seed + 1, …), "
+                                               "each trained the whole way; the best "
+                                               "closed-loop simulation of the training and "
+                                               "validation blocks among the locally stable "
+                                               "ones is kept.")]
     = 1,
     committee: Annotated[int, typer.Option(
         help="0: one network; N: a committee of 4 held-out folds × N seeds, simulating as "

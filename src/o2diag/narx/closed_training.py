@@ -28,9 +28,15 @@ from numpy.typing import NDArray
 from o2diag.ident._data import tapped_delays
 from o2diag.narx.trainers import TrainingHistory, gram, lm_step
 
-__all__ = ["closed_loop_stability", "shooting_windows", "squared_error", "train_closed_loop"]
+__all__ = ["LOCALLY_UNSTABLE_SHARE", "closed_loop_stability", "shooting_windows", "squared_error",
+           "train_closed_loop"]
 
 FloatArray = NDArray[np.float64]
+
+#: A closed loop whose linearized recursion has a spectral radius above 1 on more than this
+#: share of its simulated training steps is locally unstable: its free run can run away
+#: where the trips go (``train`` warns; a restart so marked is kept only where all are) [-]
+LOCALLY_UNSTABLE_SHARE = 0.01
 
 
 def _simulate_all(model: object, theta: FloatArray, segs: list[tuple[FloatArray, FloatArray]],

@@ -17,6 +17,12 @@ from numpy.typing import ArrayLike
 from o2diag._estimator import ParamsMixin
 from o2diag.exceptions import NotFittedError, ParameterError
 from o2diag.ident._data import FloatArray, Segments, as_segments, tapped_delays
+from o2diag.narx.closed_training import (
+    LOCALLY_UNSTABLE_SHARE,
+    closed_loop_stability,
+    squared_error,
+    train_closed_loop,
+)
 from o2diag.narx.network import Network, nguyen_widrow
 from o2diag.narx.trainers import TRAINERS, TrainingHistory, train
 from o2diag.prep.segments import block_split_indices
@@ -100,9 +106,11 @@ class NARX(ParamsMixin):
         Trainings from different initial weights, each the whole way (open loop, then
         closed loop with ``training="closed"``); the one with the smallest closed-loop
         simulation error on the estimation data (training and validation blocks, or the
-        explicit validation data; never the test blocks) is kept.
+        explicit validation data; never the test blocks) is kept, a locally stable one
+        before any that is not (``restart_scores_``).
     random_state : int
-        Seed of the initial weights.
+        Seed of the initial weights; restart i starts from ``random_state + i``, so each
+        restart is reproduced by one network with that seed.
     training : str
         ``"open"`` (series-parallel only) or ``"closed"``: after the open-loop training,
         Levenberg–Marquardt on the closed-loop simulation error with dynamic derivatives
@@ -134,7 +142,11 @@ class NARX(ParamsMixin):
         Of the kept restart (its closed-loop fine-tuning: ``closed_loop_history_``).
     restart_scores_ : list of float
         Each restart's mean squared closed-loop simulation error on the estimation data
-        (scaled output); ``chosen_restart_`` is the index of the kept one.
+        (scaled output); ``restart_stability_`` each one's ``closed_loop_stability_``;
+        ``chosen_restart_`` the index of the kept one: the smallest error among the restarts
+        whose closed loop is locally stable (spectral radius above 1 on at most
+        :data:`~o2diag.narx.closed_training.LOCALLY_UNSTABLE_SHARE` of the training steps),
+        among all where none is.
     scale_min_, scale_max_ : arrays
         Min-max scaling of [inputs …, output], fitted on the training blocks.
     lag_selection_ : dict or None
@@ -310,7 +322,6 @@ class NARX(ParamsMixin):
         net = Network(x_tr.shape[1], tuple(int(h) for h in self.hidden), self.activation,
                       n_linear=int(bool(self.linear_term)))
         x_v, t_v = data["val"]
-        rng = np.random.default_rng(self.random_state)
         train_scaled = [(u[: start + s[0].stop], t[: start + s[0].stop])
                         for (u, t), s in zip(scaled, splits, strict=True) if s[0].stop > 0]
         val_scaled = [(u[s[1].start: start + s[1].stop], t[s[1].start: start + s[1].stop])
@@ -323,35 +334,38 @@ class NARX(ParamsMixin):
         # blocks; never the test blocks): closed-loop fine-tuning reorders the restarts, so
         # choosing before it keeps one that the fine-tuning may not rescue
         judged = train_scaled + val_scaled
-        self.restart_scores_ = []
-        best: tuple[float, FloatArray, TrainingHistory, TrainingHistory | None] | None = None
-        for _ in range(self.restarts):
-            theta0 = nguyen_widrow(net, rng)
+        self.restart_scores_: list[float] = []
+        self.restart_stability_: list[dict[str, float]] = []
+        best: tuple[tuple[bool, float, int], FloatArray, TrainingHistory,
+                    TrainingHistory | None] | None = None
+        for restart in range(self.restarts):
+            # restart i is the network that random_state + i alone gives
+            theta0 = nguyen_widrow(net, np.random.default_rng(int(self.random_state) + restart))
             theta, hist = train(self.trainer, theta0, net, x_tr, t_tr,
                                 x_v if t_v.size else None, t_v if t_v.size else None,
                                 self.epochs, self.max_fail, self.learning_rate)
             self.theta_, self.network_ = theta, net
             closed_hist = None
             if mode == "closed":
-                from o2diag.narx.closed_training import train_closed_loop
-
                 self.theta_, closed_hist = train_closed_loop(self, train_scaled, val_scaled,
                                                              self.closed_loop_epochs,
                                                              self.max_fail)
             sim_err = self._simulation_error(judged)
+            stability = closed_loop_stability(self, train_scaled)
             self.restart_scores_.append(sim_err)
-            if best is None or sim_err < best[0]:
-                best = (sim_err, self.theta_, hist, closed_hist)
+            self.restart_stability_.append(stability)
+            # a locally unstable closed loop is kept only where every restart is one
+            key = (not stability["share_above_1"] <= LOCALLY_UNSTABLE_SHARE, sim_err, restart)
+            if best is None or key < best[0]:
+                best = (key, self.theta_, hist, closed_hist)
         assert best is not None
         self.theta_, self.history_ = best[1], best[2]
         if best[3] is not None:
             self.closed_loop_history_ = best[3]
         else:  # an open-loop refit keeps no fine-tuning history of an earlier fit
             self.__dict__.pop("closed_loop_history_", None)
-        self.chosen_restart_ = int(np.argmin(self.restart_scores_))
-        from o2diag.narx.closed_training import closed_loop_stability
-
-        self.closed_loop_stability_ = closed_loop_stability(self, train_scaled)
+        self.chosen_restart_ = best[0][2]
+        self.closed_loop_stability_ = self.restart_stability_[self.chosen_restart_]
         self.metrics_ = {}
         for name, (xs, ts) in data.items():
             if ts.size:
@@ -364,8 +378,6 @@ class NARX(ParamsMixin):
     def _simulation_error(self, scaled: Segments) -> float:
         """Mean squared free-run error over the simulated samples (after each segment's
         initial window) of scaled segments; ``inf`` where a simulation runs away."""
-        from o2diag.narx.closed_training import squared_error
-
         k = self.max_lag_
         err, n = 0.0, 0
         for u, t in scaled:
