@@ -349,6 +349,10 @@ def test_committee_members_folds_and_median():
     assert fit_percent(y[1200:], sim) > 80  # the known system, simulated freely
     again = NARXCommittee([proto], folds=3, seeds=2).fit(u[:1200], y[:1200])
     np.testing.assert_array_equal(again.simulate(u[1200:], y[1200:1200 + k]), sim)
+    # members with restarts share no initial weights: member seeds step by the restarts
+    twice = NARXCommittee([NARX(2, 2, (3,), epochs=3, restarts=2)], folds=2,
+                          seeds=2).fit(u[:600], y[:600])
+    assert [m["random_state"] for m in twice.members_info_] == [0, 2] * 2
     with pytest.raises(ParameterError, match="folds"):
         NARXCommittee([proto], folds=1).fit(u, y)
     with pytest.raises(NotFittedError):

@@ -62,7 +62,9 @@ class NARXCommittee(ParamsMixin):
     folds : int
         Contiguous folds of every segment; member f trains on the rest (≥ 2).
     seeds : int
-        Members per structure and fold, with ``random_state`` = the prototype's + 0 … seeds−1.
+        Members per structure and fold, with ``random_state`` = the prototype's + 0 … seeds−1
+        (times its ``restarts``, so that members with restarts share no initial weights:
+        restart i of a NARX starts from its ``random_state + i``).
     workers : int, optional
         Train on a local dask cluster with this many single-threaded workers
         (:func:`o2diag._parallel.map_tasks`); the members are the same either way.
@@ -111,7 +113,8 @@ class NARXCommittee(ParamsMixin):
                             ys.append(t[lo:hi])
                 for seed in range(self.seeds):
                     params = {**base, "division": "none",
-                              "random_state": int(base["random_state"]) + seed}
+                              "random_state": int(base["random_state"])
+                              + seed * max(int(base["restarts"]), 1)}
                     tasks.append((params, us, ys, uv, yv))
                     self.members_info_.append({"structure": s, "fold": f,
                                                "random_state": params["random_state"]})
