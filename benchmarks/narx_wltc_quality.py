@@ -33,7 +33,11 @@ against 43.6 and 44.2 % for ``impulse(20)``).
 ``--seeds N`` trains the single network from N initial weights: the default structure's fit
 on the seed-11 WLTC is 45.5, −41.7, 32.3, 2.1 and 30.9 % for random_state 0 … 4 (the second
 runs away: RMS 0.0235 λ against the scored λ's own spread, 0.0166), while ``--committee 2``
-holds 32.4 % (31.1 % from random_state 1): judge one network by several seeds.
+holds 32.4 % (31.1 % from random_state 1): judge one network by several seeds. ``--restarts
+N`` keeps the best of random_state 0 … N−1 by their free run of the training data: 32.3 % for
+3 and 5, 16.6 % for 8. None runs away, but the training data's free run does not rank the
+seeds for the unseen cycle (seed 1 scores in the middle), as a committee's median does not
+reach seed 0's luck either.
 """
 
 from __future__ import annotations
@@ -84,6 +88,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--seeds", type=int, default=1,
                         help="also the single network from random_state seed+1 … seed+N-1")
+    parser.add_argument("--restarts", type=int, default=1,
+                        help="the NARX's restarts (random_state seed … seed+N-1, the best "
+                             "free run of the training data's estimation blocks kept)")
     args = parser.parse_args()
     inputs = args.inputs.split(",")
     hidden = tuple(int(h) for h in args.hidden.split(","))
@@ -106,7 +113,7 @@ def main() -> None:
     model = NARX(input_delays, output_delays, hidden, epochs=args.epochs,
                  trainer=args.trainer, activation=args.activation, training="closed",
                  linear_term=args.linear_term,
-                 random_state=args.seed,
+                 random_state=args.seed, restarts=args.restarts,
                  closed_loop_epochs=args.closed_loop_epochs).fit(u_tr, y_tr)
     k = model.max_lag_
     mask = np.concatenate([_scored(u, y, inputs, ranges, k)
@@ -124,7 +131,8 @@ def main() -> None:
     narx_name = "NARX closed-loop"
     scores[narx_name] = np.concatenate(model.simulate(u_te, [y[:k] for y in y_te]))
     for extra in range(1, args.seeds):  # the same network from other initial weights
-        other = NARX(**{**model.get_params(), "random_state": args.seed + extra}).fit(u_tr, y_tr)
+        other = NARX(**{**model.get_params(), "random_state": args.seed + extra,
+                        "restarts": 1}).fit(u_tr, y_tr)
         scores[f"NARX, random_state {args.seed + extra}"] = np.concatenate(
             other.simulate(u_te, [y[:k] for y in y_te]))
     if args.committee:
