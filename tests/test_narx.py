@@ -171,7 +171,6 @@ def test_restarts_are_trained_closed_loop_and_chosen_by_their_free_run(monkeypat
     alone = NARX(**{**model.get_params(), "restarts": 1,
                     "random_state": 1 + model.chosen_restart_}).fit(u, y)
     np.testing.assert_array_equal(alone.theta_, kept)  # restart i is random_state + i alone
-    del tuned[3:]
     # a restart whose closed loop is locally unstable along the training data is passed over
     # for a stable one however well it simulates, and kept only where all are unstable
     best = int(np.argmin(scores))
@@ -184,7 +183,6 @@ def test_restarts_are_trained_closed_loop_and_chosen_by_their_free_run(monkeypat
                 "share_above_1": 0.2 if unstable else 0.0}
 
     monkeypatch.setattr(narx_model, "closed_loop_stability", marked)
-    tuned.clear()
     again = NARX(**model.get_params()).fit(u, y)
     assert again.restart_scores_ == model.restart_scores_
     second = int(np.argsort(scores)[1])

@@ -165,7 +165,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     from o2diag.ident import fit_percent
     from o2diag.io.channelmap import as_channel_map, store_channel_map
     from o2diag.narx import NARX, save
-    from o2diag.narx.closed_training import LOCALLY_UNSTABLE_SHARE
+    from o2diag.narx.closed_training import locally_unstable
     from o2diag.narx.sweep import test_block_fit
     from o2diag.prep.trips import load_trips
 
@@ -267,8 +267,7 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
         + ([f"the closed loop is locally unstable (spectral radius of its linearized "
             f"recursion above 1) on {100 * stability['share_above_1']:.1f} % of the training "
             f"steps (99th percentile {stability['p99']:.2f}): its simulation can run away "
-            "where the trips go"] if not stability["share_above_1"] <= LOCALLY_UNSTABLE_SHARE
-           else [])
+            "where the trips go"] if locally_unstable(stability) else [])
         + (["the λ controller's present sample is an input (input lag 0): the controller's "
             "correction integrates the measured λ, so the model reads the sensor through it "
             "and the residual hardly grows with a slow sensor (benchmarks/"

@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 from o2diag.ident._data import tapped_delays
 from o2diag.narx.trainers import TrainingHistory, gram, lm_step
 
-__all__ = ["LOCALLY_UNSTABLE_SHARE", "closed_loop_stability", "shooting_windows", "squared_error",
-           "train_closed_loop"]
+__all__ = ["LOCALLY_UNSTABLE_SHARE", "closed_loop_stability", "locally_unstable",
+           "shooting_windows", "squared_error", "train_closed_loop"]
 
 FloatArray = NDArray[np.float64]
 
@@ -37,6 +37,24 @@ FloatArray = NDArray[np.float64]
 #: share of its simulated training steps is locally unstable: its free run can run away
 #: where the trips go (``train`` warns; a restart so marked is kept only where all are) [-]
 LOCALLY_UNSTABLE_SHARE = 0.01
+
+
+def locally_unstable(stability: dict[str, float]) -> bool:
+    """Whether a :func:`closed_loop_stability` report marks the closed loop locally unstable:
+    a spectral radius above 1 on more than :data:`LOCALLY_UNSTABLE_SHARE` of the steps (or no
+    finite share at all).
+
+    Parameters
+    ----------
+    stability : dict
+        A report with ``share_above_1`` (share of steps with ρ > 1) [-].
+
+    Examples
+    --------
+    >>> locally_unstable({"share_above_1": 0.005}), locally_unstable({"share_above_1": 0.03})
+    (False, True)
+    """
+    return not stability["share_above_1"] <= LOCALLY_UNSTABLE_SHARE
 
 
 def _simulate_all(model: object, theta: FloatArray, segs: list[tuple[FloatArray, FloatArray]],

@@ -114,7 +114,7 @@ class NARXCommittee(ParamsMixin):
                 for seed in range(self.seeds):
                     params = {**base, "division": "none",
                               "random_state": int(base["random_state"])
-                              + seed * max(int(base["restarts"]), 1)}
+                              + seed * int(base["restarts"])}
                     tasks.append((params, us, ys, uv, yv))
                     self.members_info_.append({"structure": s, "fold": f,
                                                "random_state": params["random_state"]})

@@ -18,8 +18,8 @@ from o2diag._estimator import ParamsMixin
 from o2diag.exceptions import NotFittedError, ParameterError
 from o2diag.ident._data import FloatArray, Segments, as_segments, tapped_delays
 from o2diag.narx.closed_training import (
-    LOCALLY_UNSTABLE_SHARE,
     closed_loop_stability,
+    locally_unstable,
     squared_error,
     train_closed_loop,
 )
@@ -355,7 +355,7 @@ class NARX(ParamsMixin):
             self.restart_scores_.append(sim_err)
             self.restart_stability_.append(stability)
             # a locally unstable closed loop is kept only where every restart is one
-            key = (not stability["share_above_1"] <= LOCALLY_UNSTABLE_SHARE, sim_err, restart)
+            key = (locally_unstable(stability), sim_err, restart)
             if best is None or key < best[0]:
                 best = (key, self.theta_, hist, closed_hist)
         assert best is not None
