@@ -509,3 +509,58 @@ def test_worst_acceptable_copies_set_the_cut_off_tests_must_pass_level_and_judge
     assert failed["n"] == 8 and failed["count"] >= 6
     assert any("worst-acceptable copies" in w and w.startswith("model")
                for w in calibration_warnings(cal, 8))
+
+
+def test_calibration_says_how_many_answers_a_must_detect_part_needs():
+    """A calibration review asks why a trip stayed undecided: per direction and statistic,
+    the answers after which a trip at the must-detect level fails half the time and with
+    probability 1 − miss. Checked against the closed form of the normal boundary, and by
+    running the test itself on trips drawn at μ1."""
+    from o2diag.monitor.thresholds import sequential_thresholds
+
+    # closed form (no tails, no spread between trips): μ1 − z·sd(k) ≥ μ0 + z_fail·sd(k)
+    t = SequentialTest(1.5, 3.0, 0.5, 0.0, 3.0, 1.64)
+    k = int(np.ceil(0.5 * np.pi * 0.5 ** 2 * (3.0 + 1.64) ** 2 / 1.5 ** 2))
+    assert t.windows_to_fail(3.0, z=1.64) == k == 4
+    assert t.windows_to_fail(3.0) == 2
+    # within z_fail·σ_b of μ0 no number of answers fails a trip
+    assert SequentialTest(1.5, 3.0, 0.5, 0.6, 3.0, 1.64).windows_to_fail(3.0) is None
+    rng = np.random.default_rng(4)
+
+    def trip(n: int = 8) -> list[AnswerWindow]:
+        return [AnswerWindow(i, d, float(i), float(rng.normal(0.0, 0.02)),
+                             float(1.0 + rng.normal(0.0, 0.6)), tau_scale=1.0)
+                for i in range(n) for d in DIRS]
+
+    record = sequential_thresholds("transitions", [trip() for _ in range(8)], MonitorConfig())
+    half, sure = record["windows_to_detect"]["rich_to_lean"]["tau_factor"]
+    assert (half, sure) == (4, 8)
+    assert any(n.startswith("answers a trip needs") and "k 4 / 8" in n
+               for n in record["notes"])
+    test = SequentialTest(**record["sequential"]["rich_to_lean"]["tau_factor"])
+
+    def found(n: int) -> float:
+        return float(np.mean([test.run(list(test.mu1 + rng.normal(0, test.sigma_within, n)))[0]
+                              == "fault" for _ in range(1000)]))
+
+    assert found(half - 1) < 0.4 and 0.35 < found(half) < 0.65 and found(sure) > 0.88
+
+
+def test_an_undecided_trip_says_how_many_windows_a_must_detect_part_needs():
+    config = MonitorConfig()
+    cal = Calibration.from_dict(calibrate(_healthy(12), config).to_dict())  # as stored
+    needed = cal.rule("model").record["windows_to_detect"]["rich_to_lean"]
+    half_e, sure_e = needed["extra_delay_s"]
+    assert 2 <= half_e <= sure_e
+    # two stretches midway between the levels: neither passes nor fails
+    grey = _trip("grey", {"rich_to_lean": [0.17, 0.18], "lean_to_rich": [0.0, 0.01]},
+                 form="delay")
+    d = diagnose(grey, cal, "model")
+    assert d["verdict"] == "not_evaluated"
+    half_k = needed["tau_factor"][0]
+    assert (f"a must-detect part fails after {half_e} for ΔT, "
+            f"{'never' if half_k is None else half_k} for k here, half the time") in d["reason"]
+    # the same trip with as many stretches as a must-detect part needs, at that level, fails
+    late = _trip("late", {"rich_to_lean": [0.3] * sure_e, "lean_to_rich": [0.0] * sure_e},
+                 form="delay")
+    assert diagnose(late, cal, "model")["verdict"] == "fault"

@@ -263,6 +263,34 @@ class SequentialTest:
         v = np.asarray(values, dtype=np.float64)
         return bool(v.size) and float(np.median(v)) - self.mu0 >= self.z_pass * self._sd(v.size)
 
+    def windows_to_fail(self, level: float, z: float = 0.0, most: int = 1000) -> int | None:
+        """The fewest windows after which a trip whose windows centre on ``level`` fails with
+        its running median lying ``z`` standard deviations below ``level``: z = 0 for a trip
+        found half the time, z = ``z_pass`` for one found with probability 1 − miss. None
+        where no number up to ``most`` does (``level`` lies within z_fail·σ_b of μ0, or the
+        healthy tails bind). What a calibration review reads: how many answers a trip needs
+        before a part at ``level`` can be found at the stated false-alarm probability.
+
+        Examples
+        --------
+        >>> t = SequentialTest(1.5, 3.0, 0.5, 0.0, 3.0, 1.64)
+        >>> t.windows_to_fail(3.0), t.windows_to_fail(3.0, z=1.64), t.windows_to_fail(1.6)
+        (2, 4, None)
+
+        Parameters
+        ----------
+        level : float
+            Where the trip's windows centre (μ1: a must-detect part).
+        z : float
+            How far below ``level`` the running median may lie [standard deviations].
+        most : int
+            Largest number of windows tried.
+        """
+        for k in range(1, most + 1):
+            if level - z * self._sd(k) >= self.boundary(k):
+                return k
+        return None
+
     def _sd(self, k: int) -> float:
         return float(np.sqrt(0.5 * np.pi * self.sigma_within ** 2 / max(k, 1)
                              + self.sigma_between ** 2))

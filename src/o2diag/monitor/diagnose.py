@@ -189,7 +189,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                     else:
                         parts.append(f"{what}undecided after {v.maturity.evaluated} {unit} "
                                      "(the running median lies between the pass and fault "
-                                     "boundaries)")
+                                     f"boundaries{_windows_needed(calibration, v.source, d)})")
                 else:
                     parts.append(f"{v.maturity.evaluated} {what}of {need}")
             reason = "too few windows to mature: " + ", ".join(parts)
@@ -290,6 +290,21 @@ def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
 
 #: How a reason names the source of a direction's windows.
 _SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates"}
+_STATISTIC = {"extra_delay_s": "ΔT", "tau_factor": "k"}
+
+
+def _windows_needed(calibration: Calibration, source: str, direction: str) -> str:
+    """What an undecided direction's reason adds: after how many windows a part at the
+    must-detect level fails half the time on this car, per statistic (the calibration's
+    ``windows_to_detect``; empty for a calibration stored before it)."""
+    rule = calibration.rules.get(source)
+    needed = ((rule.record.get("windows_to_detect") or {}) if rule is not None
+              else {}).get(direction)
+    if not needed:
+        return ""
+    counts = ", ".join(f"{'never' if half is None else half} for {_STATISTIC.get(k, k)}"
+                       for k, (half, _) in needed.items())
+    return f"; a must-detect part fails after {counts} here, half the time"
 
 
 def _within_specification(calibration: Calibration, decision: Decision) -> set[str]:

@@ -318,6 +318,7 @@ class TransitionsRule(_DirectionalRule):
             else:
                 record.update(values=seq["values"], isolation_values=seq["isolation_values"],
                               sequential=seq["sequential"], looks=seq["looks"],
+                              windows_to_detect=seq["windows_to_detect"],
                               notes=record["notes"] + seq["notes"])
         self._load(record)
         return self

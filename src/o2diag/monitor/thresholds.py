@@ -22,7 +22,7 @@ trip (:func:`~o2diag.monitor.decision.trip_false_alarm`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -407,6 +407,24 @@ def residual_thresholds(rule: str, wins: Sequence[Sequence[Any]], config: Monito
                       "AND of eq. 5.4 fails a window with at most the marginal probability"]}
 
 
+def _windows_note(needed: Mapping[str, Mapping[str, tuple[int | None, int | None]]],
+                  power: float) -> str:
+    """The calibration note on how many answers a trip needs before a must-detect part fails
+    (:meth:`~o2diag.monitor.decision.SequentialTest.windows_to_fail`), per direction and
+    statistic: found half the time / with probability ``power``."""
+    names = {"extra_delay_s": "ΔT", "tau_factor": "k"}
+
+    def count(n: int | None) -> str:
+        return "never" if n is None else str(n)
+
+    parts = [f"{d.replace('_', '-')} " + ", ".join(
+        f"{names.get(key, key)} {count(half)} / {count(sure)}" for key, (half, sure)
+        in per.items()) for d, per in needed.items()]
+    return (f"answers a trip needs before a part at the must-detect level fails (found half "
+            f"the time / with probability {power:.2g}): " + "; ".join(parts)
+            + " (a trip with fewer answers stays undecided on that statistic)")
+
+
 def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                           config: MonitorConfig,
                           faulty: Sequence[Sequence[AnswerWindow]] = (),
@@ -463,6 +481,9 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     levels = _injected_levels(faulty, faulty_patterns)  # never the worst-acceptable copies
     tests: dict[str, dict[str, dict[str, float]]] = {}
     values: dict[str, dict[str, float]] = {}
+    # per direction and statistic, the answers a trip at μ1 needs to fail: half the time,
+    # and with probability 1 − miss (None: never)
+    needed: dict[str, dict[str, tuple[int | None, int | None]]] = {}
     iso: dict[str, dict[str, float]] = {}
     notes = []
     # floors: half the estimator's grid step
@@ -470,7 +491,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     detect_f = {d: detect_factor(every, d, config.must_detect_factor) for d in DIRECTIONS}
     pass_f = {d: detect_factor(every, d, config.must_pass_factor) for d in DIRECTIONS}
     for d in DIRECTIONS:
-        tests[d], values[d], iso[d] = {}, {}, {}
+        tests[d], values[d], iso[d], needed[d] = {}, {}, {}, {}
         # f of a must-pass and a must-detect sensor: (k − 1)·τ_nom / τ_ref above the healthy
         # answer's (one scale for both: the exhaust dilutes an aged sensor's lag as much as a
         # slow one's)
@@ -534,6 +555,11 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
             tests[d][key] = test.to_dict()
             values[d][key] = test.boundary(looks)
             iso[d][key] = test.middle
+            half = test.windows_to_fail(test.mu1)
+            sure = test.windows_to_fail(test.mu1, z_pass)
+            least = config.sequential_min_windows  # the decision's own floor
+            needed[d][key] = (None if half is None else max(half, least),
+                              None if sure is None else max(sure, least))
     notes.append(f"sequential test of each trip's running median per direction and statistic: "
                  f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
                  f"deviations (false alarm {alpha:g} per trip, the target less the "
@@ -543,9 +569,12 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                  f"{config.miss_probability:g}) and below the middle of the two levels; the "
                  f"values shown are the boundary after "
                  f"{looks} windows")
+    notes.append(_windows_note(needed, 1.0 - config.miss_probability))
     if levels:
         notes.append("must-detect levels from the injected copies of the healthy trips")
     return {"rule": rule, "values": values, "isolation_values": iso, "sequential": tests,
+            "windows_to_detect": {d: {k: list(v) for k, v in per.items()}
+                                  for d, per in needed.items()},
             "looks": looks, "false_alarm_target": alpha,
             "miss_probability": config.miss_probability, "injected_levels": levels,
             "passing_levels": passing_levels,
