@@ -22,7 +22,17 @@ Prints per raster: false alarms on healthy and aged trips, detection of must-det
 (ΔT ≥ 0.3 s, k ≥ 3) among those with ≥ 2 evaluable answers per direction, the right
 pattern, decisions on IUMPR-denominator trips, and per severity the share found (the smallest
 ΔT and k found with 90 % probability). ``-v``: every must-detect trip missed or named wrong
-and every false alarm, with its car's sensor and the verdict's reason.
+and every false alarm, with its car's sensor and the verdict's reason. Per car, the answers a
+trip needs before a must-detect part fails on each direction and statistic (the calibration's
+note). With ``--seed 7 --cars 4 --healthy 25 --aged 13``, 42 of 45 must-detect trips are
+found at 50 and at 80 ms, one short of 95 %:
+- the 50 ms car with a lag on λ and a λ 2 clamp needs 20 / 55 rich-to-lean answers for k.
+  Its element lags λ, which the overrun drives from 1 toward 30, and the clamp comes within
+  the first few per cent of that step: over 41 answers a rich-to-lean k 4.5 reads 0.03 s of
+  ΔT and 0.30 of f above the healthy trips' medians (an aged part in specification 0.03 s
+  and 0.03), while the injected k 3 copies, a lag on φ, read f 1.52 against its 1.22;
+- the 80 ms car, λ refreshed every 160 ms, never closes lean-to-rich ΔT or rich-to-lean k:
+  its worst-acceptable copies read as much as its must-detect ones.
 """
 
 from __future__ import annotations
@@ -157,6 +167,10 @@ def main() -> None:
             print(f"    {share_note[0] if share_note else 'no rise-share test'}; it decided "
                   f"{sum(r['rise_share'] == 'decided' for r in mine)} and named "
                   f"{sum(r['rise_share'] == 'named' for r in mine)} of {len(mine)} trips")
+            needed = [n for n in cal.thresholds["transitions"]["notes"]
+                      if n.startswith("answers a trip needs")]
+            if needed:  # why a trip with few answers stays undecided on this car
+                print(f"    {needed[0]}")
         healthy_rows = [r for r in rows if r["fault"] is None and not r["aged"]]
         aged_rows = [r for r in rows if r["fault"] is None and r["aged"]]
 
