@@ -318,6 +318,12 @@ def test_mx5_long_log_trains_calibrates_and_diagnoses_per_drive(shared_dir, tmp_
     assert [round(v["trip_start_s"]) for v in verdicts] == [0, 1486, 2560]
     assert all(v["verdict"] in ("ok", "fault", "not_evaluated") for v in verdicts)
     assert not any(v["verdict"] == "implausible" for v in verdicts)
+    # the model-based estimates are in the report, raw and marked so: the model's held-out
+    # fit is far below model_min_fit, so the model rule is not calibrated and they do not decide
+    for v in verdicts:
+        me = v["model_estimates"]
+        assert me["calibrated"] is False and me["reference"].startswith("none")
+        assert me["stretches"] > 0 and me["directions"]["rich_to_lean"]["n"] > 0
     # --channels overrides the stored map and says so
     code, out, err = _run(["diagnose", cal, log, "--json", "--channels",
                            str(EXAMPLES / "speeduino_mx5.toml")])

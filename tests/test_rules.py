@@ -131,6 +131,7 @@ def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
     assert d1["verdict"] == "fault" and d1["pattern"] == "rich_to_lean_delay"
     assert "running median" in d1["reason"]
     assert d1["model_estimates"]["directions"]["rich_to_lean"]["extra_delay_s"] > 0.25
+    assert d1["model_estimates"]["reference"] == "the healthy trips' own bias"
 
 
 def test_a_calibration_from_before_the_mismatch_limit_keeps_every_sample():

@@ -466,14 +466,24 @@ def _model_summary(analysis: TripAnalysis, calibrated: bool, answers: list[Any],
                    joint: list[Any]) -> dict[str, Any]:
     """Per direction, the trip's model-based ΔT̂ and k̂ against the healthy bias (medians of
     its stretches), the stretches they came from, and the same with both directions fitted
-    together (``joint``: what names the directions)."""
+    together (``joint``: what names the directions). Where the model rule is not calibrated
+    (a model whose held-out fit is below ``model_min_fit``, or too few healthy trips) there is
+    no healthy bias: the raw estimates against λ̂ are given, marked so (``reference``), and
+    take no part in the verdict."""
+    raw = not calibrated
+    if raw:
+        answers, joint = list(analysis.model_estimates), list(analysis.joint_estimates)
     est = estimates(answers)
     stretches = {d: [[e.start, e.stop] for e in analysis.model_estimates if e.direction == d]
                  for d in DIRECTIONS}
     left_out = {e.index: e.unexplained for e in analysis.model_estimates}
     t = analysis.trace.time
     raster = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    return {"calibrated": calibrated, "stretches": len(left_out),
+    return {"calibrated": calibrated,
+            "reference": ("none: the model rule is not calibrated, so these raw estimates "
+                          "against the model's λ̂ take no part in the verdict" if raw
+                          else "the healthy trips' own bias"),
+            "stretches": len(left_out),
             "unexplained_s": raster * sum(left_out.values()),
             "directions": {d: {**est[d], "spans_s": stretches[d]} for d in DIRECTIONS},
             "joint": estimates(joint) if joint else None}

@@ -399,7 +399,8 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
             continue
         md = me["directions"]
         mj = me.get("joint") or {}  # absent in diagnoses written before it
-        model_rows.append((a.name, me["stretches"], me.get("unexplained_s"),
+        model_rows.append((a.name, "healthy trips" if me.get("calibrated", True)
+                           else "none (raw, not used)", me["stretches"], me.get("unexplained_s"),
                            md["rich_to_lean"]["extra_delay_s"], md["rich_to_lean"]["tau_factor"],
                            md["rich_to_lean"]["n"],
                            md["lean_to_rich"]["extra_delay_s"], md["lean_to_rich"]["tau_factor"],
@@ -414,10 +415,12 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
                 "on them); then the same with both directions fitted together, which names "
                 "the directions of a fault they found. <i>Left out</i>: seconds where the "
                 "reading lay beyond every value a delay or lag of λ̂ can make (the model "
-                "strayed), which take no part.</p>")
-        out += _table(["trip", "stretches", "left out [s]", "R→L ΔT̂ [s]", "R→L k̂", "R→L n",
-                       "L→R ΔT̂ [s]", "L→R k̂", "L→R n", "R→L ΔT̂ both [s]", "R→L k̂ both",
-                       "L→R ΔT̂ both [s]", "L→R k̂ both"], model_rows, left=1)
+                "strayed), which take no part. <i>Against</i>: where the model rule is "
+                "not calibrated (its model's held-out fit is below <code>model_min_fit</code>) "
+                "the estimates are raw, against λ̂ alone, and do not decide.</p>")
+        out += _table(["trip", "against", "stretches", "left out [s]", "R→L ΔT̂ [s]", "R→L k̂",
+                       "R→L n", "L→R ΔT̂ [s]", "L→R k̂", "L→R n", "R→L ΔT̂ both [s]",
+                       "R→L k̂ both", "L→R ΔT̂ both [s]", "L→R k̂ both"], model_rows, left=2)
     share_rows = []
     for a, d in zip(analyses, diagnoses, strict=True):
         rs = d.get("rise_share") or {}  # absent in diagnoses written before it
