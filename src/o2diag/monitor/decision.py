@@ -267,9 +267,10 @@ class SequentialTest:
         """The fewest windows after which a trip whose windows centre on ``level`` fails with
         its running median lying ``z`` standard deviations below ``level``: z = 0 for a trip
         found half the time, z = ``z_pass`` for one found with probability 1 − miss. None
-        where no number up to ``most`` does (``level`` lies within z_fail·σ_b of μ0, or the
-        healthy tails bind). What a calibration review reads: how many answers a trip needs
-        before a part at ``level`` can be found at the stated false-alarm probability.
+        where no number up to ``most`` does (``level`` lies within z_fail·σ_b of μ0 or below
+        the middle of μ0 and μ1, or the healthy tails bind). What a calibration review reads:
+        how many answers a trip needs before a part at ``level`` can be found at the stated
+        false-alarm probability.
 
         Examples
         --------

@@ -20,6 +20,7 @@ from o2diag.monitor.isolation import (
     strongest_pattern,
 )
 from o2diag.monitor.rules import CombinedRule, Decision, ModelRule, TransitionsRule
+from o2diag.monitor.thresholds import STATISTIC_SYMBOLS
 
 __all__ = ["VERDICTS", "diagnose", "diagnose_trips"]
 
@@ -290,7 +291,6 @@ def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
 
 #: How a reason names the source of a direction's windows.
 _SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates"}
-_STATISTIC = {"extra_delay_s": "ΔT", "tau_factor": "k"}
 
 
 def _windows_needed(calibration: Calibration, source: str, direction: str) -> str:
@@ -302,7 +302,7 @@ def _windows_needed(calibration: Calibration, source: str, direction: str) -> st
               else {}).get(direction)
     if not needed:
         return ""
-    counts = ", ".join(f"{'never' if half is None else half} for {_STATISTIC.get(k, k)}"
+    counts = ", ".join(f"{'never' if half is None else half} for {STATISTIC_SYMBOLS.get(k, k)}"
                        for k, (half, _) in needed.items())
     return f"; a must-detect part fails after {counts} here, half the time"
 

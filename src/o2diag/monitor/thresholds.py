@@ -40,8 +40,9 @@ from o2diag.monitor.decision import (
 from o2diag.monitor.reference import DIRECTIONS, AnswerWindow, detect_factor
 from o2diag.prep.inject import MUST_PASS
 
-__all__ = ["MIN_SEQUENTIAL_TRIPS", "between_trip_variance", "directional_thresholds",
-           "residual_thresholds", "sequential_thresholds", "window_failures"]
+__all__ = ["MIN_SEQUENTIAL_TRIPS", "STATISTIC_SYMBOLS", "between_trip_variance",
+           "directional_thresholds", "residual_thresholds", "sequential_thresholds",
+           "window_failures"]
 
 Values = dict[str, dict[str, float]]
 
@@ -407,18 +408,20 @@ def residual_thresholds(rule: str, wins: Sequence[Sequence[Any]], config: Monito
                       "AND of eq. 5.4 fails a window with at most the marginal probability"]}
 
 
+#: How notes and reasons name the statistics of a direction's windows.
+STATISTIC_SYMBOLS = {"extra_delay_s": "ΔT", "tau_factor": "k"}
+
+
 def _windows_note(needed: Mapping[str, Mapping[str, tuple[int | None, int | None]]],
                   power: float) -> str:
     """The calibration note on how many answers a trip needs before a must-detect part fails
     (:meth:`~o2diag.monitor.decision.SequentialTest.windows_to_fail`), per direction and
     statistic: found half the time / with probability ``power``."""
-    names = {"extra_delay_s": "ΔT", "tau_factor": "k"}
-
     def count(n: int | None) -> str:
         return "never" if n is None else str(n)
 
     parts = [f"{d.replace('_', '-')} " + ", ".join(
-        f"{names.get(key, key)} {count(half)} / {count(sure)}" for key, (half, sure)
+        f"{STATISTIC_SYMBOLS.get(key, key)} {count(half)} / {count(sure)}" for key, (half, sure)
         in per.items()) for d, per in needed.items()]
     return (f"answers a trip needs before a part at the must-detect level fails (found half "
             f"the time / with probability {power:.2g}): " + "; ".join(parts)
