@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 from o2diag.exceptions import FileFormatError, ParameterError
 from o2diag.sim import simulate
@@ -23,7 +24,7 @@ def test_wltc_trace_matches_its_sources():
     assert c.vehicle_speed.max() == pytest.approx(131.3)
     assert c.time[np.argmax(c.vehicle_speed)] == 1724.0
     assert c.vehicle_speed.sum() == pytest.approx(83758.6, abs=0.05)
-    assert np.trapezoid(c.vehicle_speed / 3.6, c.time) / 1000 == pytest.approx(23.266, abs=0.001)
+    assert trapezoid(c.vehicle_speed / 3.6, c.time) / 1000 == pytest.approx(23.266, abs=0.001)
 
 
 def test_shared_traces_are_the_package_data(shared_dir):
@@ -37,7 +38,7 @@ def test_shared_traces_are_the_package_data(shared_dir):
 def test_nedc_distance():
     c = nedc()
     assert c.vehicle_speed.max() == 120.0
-    assert np.trapezoid(c.vehicle_speed / 3.6, c.time) / 1000 == pytest.approx(11.01, abs=0.05)
+    assert trapezoid(c.vehicle_speed / 3.6, c.time) / 1000 == pytest.approx(11.01, abs=0.05)
 
 
 @pytest.mark.parametrize("build", [steady_state_map, speed_torque_sweep])

@@ -189,7 +189,7 @@ class NARX(ParamsMixin):
             return [_lags(spec, "input_delays")] * n_inputs
         items = list(spec)
         if items and all(isinstance(v, int | np.integer) for v in items):
-            return [_lags(items, "input_delays", 0)] * n_inputs
+            return [_lags([int(v) for v in items], "input_delays", 0)] * n_inputs
         if len(items) != n_inputs:
             raise ParameterError(f"input_delays has {len(items)} entries for {n_inputs} inputs")
         return [_lags(v, f"input_delays[{j}]", 0) for j, v in enumerate(items)]
