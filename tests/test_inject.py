@@ -11,7 +11,13 @@ import pytest
 
 from o2diag.cli import main
 from o2diag.exceptions import ParameterError
-from o2diag.prep.inject import inject_fault, lambda_quantum, refresh_mask
+from o2diag.prep.inject import (
+    faulted_phi,
+    faulted_phi_rows,
+    inject_fault,
+    lambda_quantum,
+    refresh_mask,
+)
 from o2diag.recording import Recording, Segment
 from o2diag.sim import Fault
 
@@ -147,6 +153,31 @@ def test_the_logs_quantization_and_refresh_are_kept():
     np.testing.assert_allclose(ratio, np.round(ratio), atol=1e-6)
     np.testing.assert_array_equal(out[1::2], out[0:out.size - 1:2][:out[1::2].size])
     assert out.max() <= lam.max() and out.min() >= lam.min()  # the logged clamps hold
+
+
+@pytest.mark.parametrize("pattern", ["symmetric_delay", "lean_to_rich_delay",
+                                     "rich_to_lean_delay", "symmetric_slow",
+                                     "lean_to_rich_slow", "rich_to_lean_slow"])
+def test_the_box_at_many_severities_is_the_box_at_each(pattern):
+    # a grid search filters one stretch for every severity at once: each row must be, sample
+    # for sample, what one call at that severity gives (a NaN gap included), for one shared
+    # stretch and for a stretch per row
+    rng = np.random.default_rng(5)
+    time = 0.1 * np.arange(400)
+    phi = 1.0 + 0.05 * np.sign(np.sin(2 * np.pi * time / 3.1)) + 0.01 * rng.standard_normal(400)
+    phi[50:53] = np.nan
+    grid = np.array([0.0, 0.02, 0.3, 0.77]) if pattern.endswith("delay") \
+        else np.array([1.0, 1.5, 3.0, 7.25])
+    rows = faulted_phi_rows(phi, time, 0.1, pattern, grid, 0.08)
+    for i, v in enumerate(grid):
+        one = faulted_phi(phi, time, 0.1, pattern, float(v), 0.08)
+        np.testing.assert_array_equal(rows[i], one)
+    stacked = np.stack([phi, phi[::-1], 1.0 + 0.5 * (phi - 1.0), phi])
+    per_row = faulted_phi_rows(stacked, time, 0.1, pattern, grid, 0.08)
+    for i, v in enumerate(grid):
+        np.testing.assert_array_equal(per_row[i],
+                                      faulted_phi(stacked[i], time, 0.1, pattern, float(v), 0.08))
+    assert not np.array_equal(rows[0], rows[-1])  # the severities do act
 
 
 def test_injection_refuses_what_a_box_cannot_do():

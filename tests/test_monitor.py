@@ -837,3 +837,51 @@ def test_carry_over_decides_a_direction_over_trips_too_short_alone(small_model, 
         after = decided[0] + 1
         if after < len(trips):  # the decision ended the carry
             assert "carried_over" not in carried[after]
+
+
+@pytest.mark.parametrize("form", ["delay", "slow"])
+def test_the_batched_joint_search_is_the_search_value_by_value(healthy_reading, form):
+    # the joint fit sweeps each direction's grid as one batch of rows; a plain loop over the
+    # grid, one faulted λ̂ and one sum per trial, must give the same profiles bit for bit
+    from o2diag.monitor.estimation import (
+        _JOINT_ROUNDS,
+        DELAY_GRID,
+        FACTOR_GRID,
+        _coordinate_search,
+        _without_trend,
+    )
+    from o2diag.monitor.reference import DIRECTIONS
+    from o2diag.prep.inject import faulted_phi
+
+    rng = np.random.default_rng(9)
+    hat = healthy_reading[3000:3600]
+    time = 0.1 * np.arange(hat.size)
+    phi_hat = 1.0 / hat
+    truth = faulted_phi(phi_hat, time, 0.1, f"lean_to_rich_{form}",
+                        0.3 if form == "delay" else 3.0, 0.075)
+    measured = 1.0 / truth + 0.003 * rng.standard_normal(hat.size)
+    measured[100:104] = np.nan
+    mask = np.isfinite(measured) & (rng.random(hat.size) < 0.6)
+    grid = DELAY_GRID if form == "delay" else FACTOR_GRID
+
+    def loss(values):
+        out = phi_hat
+        for direction, v in zip(DIRECTIONS, values, strict=True):
+            out = faulted_phi(out, time, 0.1, f"{direction}_{form}", float(v), 0.075)
+        d = _without_trend(measured - 1.0 / out, 50)[mask]
+        return float(np.nansum(d * d))
+
+    symmetric = np.array([loss((v, v)) for v in grid])
+    x = [float(grid[int(np.argmin(symmetric))])] * 2
+    expected = [symmetric, symmetric]
+    for _ in range(_JOINT_ROUNDS):
+        before = list(x)
+        for j in (1, 0):
+            sse = np.array([loss([v, x[1]] if j == 0 else [x[0], v]) for v in grid])
+            x[j], expected[j] = float(grid[int(np.argmin(sse))]), sse
+        if x == before:
+            break
+    got = _coordinate_search(measured, phi_hat, time, 0.1, form, grid, mask, 0.075, 50)
+    for j in (0, 1):
+        np.testing.assert_array_equal(got[j], expected[j])
+    assert x[0] < x[1] and x[1] > grid[0]  # the lean-to-rich fault is seen, in its direction

@@ -20,7 +20,6 @@ fit) and the stretches it came from.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,7 +29,7 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
 from o2diag.monitor.reference import DIRECTIONS, ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
-from o2diag.prep.inject import faulted_phi
+from o2diag.prep.inject import faulted_phi, faulted_phi_rows
 from o2diag.prep.segments import mask_runs
 
 __all__ = ["DELAY_GRID", "FACTOR_GRID", "MOVING_QUANTILE", "estimate_fault_parameters",
@@ -153,28 +152,21 @@ def _without_trend(diff: FloatArray, width: int) -> FloatArray:
 
 
 def _sse(measured: FloatArray, phi_f: FloatArray, mask: NDArray[np.bool_],
-         trend_width: int) -> float:
-    """Sum of squares of λ less the faulted λ̂ (its slow mismatch removed) on ``mask``."""
+         trend_width: int) -> FloatArray:
+    """Sums of squares of λ less the faulted λ̂ (its slow mismatch removed) on ``mask``, one
+    per row of ``phi_f`` (one trial fault a row, all rows filtered in one pass)."""
     lam_f = np.where(phi_f > 0, 1.0 / np.where(phi_f > 0, phi_f, 1.0), np.nan)
-    d = _without_trend(measured - lam_f, trend_width)[mask]
-    return float(np.nansum(d * d))
+    d = _without_trend(measured - lam_f, trend_width)[..., mask]
+    # contiguous rows: each row summed in the order of one row alone
+    sq = np.ascontiguousarray(d * d)
+    return np.asarray(np.where(np.isnan(sq), 0.0, sq).sum(axis=-1), dtype=np.float64)
 
 
 def _profile(measured: FloatArray, phi_hat: FloatArray, time: FloatArray, raster: float,
              pattern: str, grid: FloatArray, mask: NDArray[np.bool_],
              tau_nominal: float, trend_width: int = 0) -> FloatArray:
-    return np.array([_sse(measured, faulted_phi(phi_hat, time, raster, pattern, float(v),
-                                                tau_nominal), mask, trend_width)
-                     for v in grid])
-
-
-def _both(phi_hat: FloatArray, time: FloatArray, raster: float, form: str,
-          values: Sequence[float], tau_nominal: float) -> FloatArray:
-    """φ̂ through a fault of ``form`` in each direction (rich-to-lean, then lean-to-rich)."""
-    out = phi_hat
-    for direction, value in zip(DIRECTIONS, values, strict=True):
-        out = faulted_phi(out, time, raster, f"{direction}_{form}", float(value), tau_nominal)
-    return out
+    return _sse(measured, faulted_phi_rows(phi_hat, time, raster, pattern, grid, tau_nominal),
+                mask, trend_width)
 
 
 def _coordinate_search(measured: FloatArray, phi_hat: FloatArray, time: FloatArray,
@@ -182,22 +174,31 @@ def _coordinate_search(measured: FloatArray, phi_hat: FloatArray, time: FloatArr
                        tau_nominal: float, trend_width: int) -> list[FloatArray]:
     """Each direction's loss profile of ``form`` at the two directions' best joint values:
     from the best symmetric value, each direction's grid searched with the other's held, in
-    turn, until neither moves (the minimum of each profile is that direction's value)."""
-    def loss(values: Sequence[float]) -> float:
-        return _sse(measured, _both(phi_hat, time, raster, form, values, tau_nominal), mask,
-                    trend_width)
+    turn, until neither moves (the minimum of each profile is that direction's value).
 
-    symmetric = np.array([loss((v, v)) for v in grid])
+    The faulted λ̂ carries the rich-to-lean fault first, then the lean-to-rich one; each
+    sweep of the grid is one batch of rows."""
+    first, second = (f"{d}_{form}" for d in DIRECTIONS)
+    # rich-to-lean at every grid value: the symmetric sweep's and each rich-to-lean sweep's
+    # first stage
+    firsts = faulted_phi_rows(phi_hat, time, raster, first, grid, tau_nominal)
+
+    def then(rows: FloatArray, values: FloatArray) -> FloatArray:
+        return _sse(measured, faulted_phi_rows(rows, time, raster, second, values,
+                                               tau_nominal), mask, trend_width)
+
+    symmetric = then(firsts, grid)
     x = [float(grid[int(np.argmin(symmetric))])] * 2
     profiles = [symmetric, symmetric]
     for _ in range(_JOINT_ROUNDS):
         before = list(x)
         for j in (1, 0):
-            trial = list(x)
-            sse = np.empty(grid.size)
-            for i, v in enumerate(grid):
-                trial[j] = float(v)
-                sse[i] = loss(trial)
+            if j == 1:  # lean-to-rich swept behind the held rich-to-lean value
+                held = faulted_phi(phi_hat, time, raster, first, x[0], tau_nominal)
+                sse = _sse(measured, faulted_phi_rows(held, time, raster, second, grid,
+                                                   tau_nominal), mask, trend_width)
+            else:
+                sse = then(firsts, np.full(grid.size, x[1]))
             x[j] = float(grid[int(np.argmin(sse))])
             profiles[j] = sse
         if x == before:

@@ -42,8 +42,8 @@ from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording, Segment
 from o2diag.sim.params import Fault
 
-__all__ = ["MUST_PASS", "faulted_phi", "inject_fault", "inject_must_pass", "inject_slow",
-           "lambda_quantum", "lean_clamp", "refresh_mask", "unclamped_phi"]
+__all__ = ["MUST_PASS", "faulted_phi", "faulted_phi_rows", "inject_fault", "inject_must_pass",
+           "inject_slow", "lambda_quantum", "lean_clamp", "refresh_mask", "unclamped_phi"]
 
 #: The ``injected`` label of a worst-acceptable copy (:func:`inject_must_pass`).
 MUST_PASS = "must_pass"
@@ -201,28 +201,27 @@ def unclamped_phi(phi: FloatArray, time: FloatArray, phi_clamp: float, tau: floa
 
 @njit(cache=True)
 def _lag_kernel(phi, a, mode):  # type: ignore[no-untyped-def]
-    """The lag's recursion (compiled: the estimator runs it for every trial value)."""
+    """The lag's recursion over each row of ``phi`` with that row's factor ``a`` (compiled:
+    the estimator runs it for every trial value)."""
     out = np.empty_like(phi)
-    s = phi[0]
-    for i in range(phi.size):
-        x = phi[i]
-        if not (np.isfinite(x) and np.isfinite(s)):
-            s = x
-        elif mode == 0 or (x > s) == (mode > 0):
-            s = s + a * (x - s)
-        else:
-            s = x
-        out[i] = s
+    for r in range(phi.shape[0]):
+        s = phi[r, 0]
+        for i in range(phi.shape[1]):
+            x = phi[r, i]
+            if not (np.isfinite(x) and np.isfinite(s)):
+                s = x
+            elif mode == 0 or (x > s) == (mode > 0):
+                s = s + a[r] * (x - s)
+            else:
+                s = x
+            out[r, i] = s
     return out
 
 
-def _lag(phi: FloatArray, dt: float, tau: float, rising: bool | None) -> FloatArray:
-    """First-order lag on samples held between instants (exact for a zero-order-held input);
-    ``rising`` True: lags only while the input is above the state, False: below, None: both."""
-    a = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
-    mode = 0 if rising is None else (1 if rising else -1)
-    out: FloatArray = _lag_kernel(np.ascontiguousarray(phi, dtype=np.float64), float(a), mode)
-    return out
+def _direction(pattern: str) -> bool | None:
+    """The faulted direction of ``pattern``: True lean-to-rich (φ rising), False rich-to-lean,
+    None both."""
+    return None if pattern.startswith("symmetric") else pattern.startswith("lean_to_rich")
 
 
 def faulted_phi(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
@@ -246,8 +245,7 @@ def faulted_phi(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
     tau_nominal : float
         τ_nom for the slow patterns. [s]
     """
-    direction: bool | None = (None if pattern.startswith("symmetric")
-                              else pattern.startswith("lean_to_rich"))
+    direction = _direction(pattern)
     if pattern.endswith("_slow"):
         return _lag(phi, raster, (severity - 1.0) * tau_nominal, direction)
     good = np.isfinite(phi)
@@ -258,6 +256,82 @@ def faulted_phi(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
     if direction is None:
         return np.asarray(late, dtype=np.float64)
     return np.minimum(phi, late) if direction else np.maximum(phi, late)
+
+
+def _lag(phi: FloatArray, dt: float, tau: float, rising: bool | None) -> FloatArray:
+    """First-order lag on samples held between instants (exact for a zero-order-held input);
+    ``rising`` True: lags only while the input is above the state, False: below, None: both."""
+    row = np.ascontiguousarray(phi, dtype=np.float64)[None, :]
+    out: FloatArray = _lag_kernel(row, np.array([_lag_factor(dt, tau)]), _lag_mode(rising))[0]
+    return out
+
+
+def _lag_factor(dt: float, tau: float) -> float:
+    """The lag's step from sample to sample: 1 − e^(−dt/τ) (1 without a lag). [-]"""
+    return float(1.0 - np.exp(-dt / tau)) if tau > 0 else 1.0
+
+
+def _lag_mode(rising: bool | None) -> int:
+    """The kernel's direction code: 0 both, 1 rising only, −1 falling only."""
+    return 0 if rising is None else (1 if rising else -1)
+
+
+def faulted_phi_rows(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
+                     severities: FloatArray, tau_nominal: float = 0.075) -> FloatArray:
+    """:func:`faulted_phi` at many severities at once, one row each (what a grid search
+    over ΔT or k needs, in one pass instead of a call per value).
+
+    Parameters
+    ----------
+    phi : array, (n_samples,) or (n_severities, n_samples)
+        φ = 1/λ: one stretch for every severity, or a stretch per severity. [-]
+    time : array, (n_samples,)
+        Its time stamps. [s]
+    raster : float
+        The raster. [s]
+    pattern : str
+        One of the six fault patterns.
+    severities : array, (n_severities,)
+        ΔT [s] or k [-] of each row.
+    tau_nominal : float
+        τ_nom for the slow patterns. [s]
+
+    Returns
+    -------
+    array, (n_severities, n_samples)
+        Row i equals ``faulted_phi(phi_i, time, raster, pattern, severities[i])``, sample for
+        sample (the delays interpolate every shifted instant of a shared stretch at once).
+    """
+    values = np.asarray(severities, dtype=np.float64).ravel()
+    phi = np.asarray(phi, dtype=np.float64)
+    rows = np.broadcast_to(phi, (values.size, phi.shape[-1]))
+    direction = _direction(pattern)
+    if pattern.endswith("_slow"):
+        a = np.array([_lag_factor(raster, (float(k) - 1.0) * tau_nominal) for k in values])
+        out: FloatArray = _lag_kernel(np.ascontiguousarray(rows), a, _lag_mode(direction))
+        return out
+    if phi.ndim == 2:  # a stretch per row: each row's own interpolation
+        out = rows.copy()
+        for i, row in enumerate(rows):
+            out[i] = _delayed(row, time, values[i:i + 1], direction)[0]
+        return out
+    return _delayed(phi, time, values, direction)
+
+
+def _delayed(phi: FloatArray, time: FloatArray, values: FloatArray,
+             direction: bool | None) -> FloatArray:
+    """One stretch of φ behind each dead time of ``values``, a row each (the first sample
+    held before the stretch); lean-to-rich: only its rises late, rich-to-lean: its falls."""
+    good = np.isfinite(phi)
+    if good.sum() < 2:
+        return np.array(np.broadcast_to(phi, (values.size, phi.size)))
+    shifted = time[None, :] - values[:, None]
+    late = np.interp(shifted, time[good], phi[good])
+    late = np.where(shifted < time[0], phi[0], late)
+    if direction is not None:
+        late = np.minimum(phi, late) if direction else np.maximum(phi, late)
+    late[values == 0] = phi
+    return np.asarray(late, dtype=np.float64)
 
 
 def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
