@@ -67,6 +67,27 @@ def test_resampling_adds_no_delay(tmp_path, target):
     np.testing.assert_allclose(rec["ref"][inner], grid[inner], atol=1e-9)
 
 
+def test_channels_resampled_together_are_each_resampled_alone():
+    # the channels of a segment are filtered as one block: no channel may leak into another,
+    # and a channel with NaN (bridged, then restored) or none at all keeps its own samples
+    from o2diag.io.resample import resample_continuous, resample_recording
+    from o2diag.recording import Recording
+
+    t = np.arange(0, 30.0, 0.01)
+    rng = np.random.default_rng(3)
+    chans = {"lambda_sensor": 1 + 0.05 * np.sign(np.sin(2 * np.pi * 0.7 * t)),
+             "engine_speed": 2000 + 300 * np.sin(t) + rng.standard_normal(t.size),
+             "maf": 40 + 0.2 * t, "throttle": np.full(t.size, np.nan)}
+    chans["maf"][1000:1040] = np.nan
+    rec = Recording.from_arrays(t, chans, {k: "-" for k in chans})
+    out = resample_recording(rec, 0.1)
+    for name, values in chans.items():
+        alone = resample_continuous(t, values, out.time, 0.1)
+        np.testing.assert_array_equal(out[name], alone, err_msg=name)
+    assert np.isnan(out["maf"][(out.time > 10.0) & (out.time < 10.4)]).all()
+    assert np.isnan(out["throttle"]).all() and np.isfinite(out["engine_speed"]).all()
+
+
 def test_csv_delimiter_decimal_units_and_gaps(tmp_path):
     path = tmp_path / "export.csv"
     t = np.r_[np.arange(0, 10, 0.1), np.arange(20, 30, 0.1)]

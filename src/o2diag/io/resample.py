@@ -3,12 +3,13 @@
 Continuous channels: when the source is faster than the target, a zero-phase low-pass
 (Butterworth, second-order sections, forward and backward) at 0.8 × the target's Nyquist
 frequency removes what would alias, then linear interpolation samples the target instants;
-slower sources are interpolated linearly. Neither adds delay (a zero-order hold would add
-half a sample). Flags and steps are held: the last source value at or before each instant.
-Irregular sources (logger jitter) are first put on their own median raster by linear
-interpolation. The filtered signal is bounded by the source's own range within one target
-raster around each instant, so steps do not ring past what was measured: a sensor reading at
-its clamp stays exactly at the clamp, a ramp stays a ramp.
+slower sources are interpolated linearly. Neither adds delay (a zero-order hold would add half a
+sample). Flags and steps are held: the last source value at or before each instant. Irregular
+sources (logger jitter) are first put on their own median raster by linear interpolation. The
+channels of one segment share their instants and are filtered together. The filtered signal is
+bounded by the source's own range within one target raster around each instant, so steps do not
+ring past what was measured: a sensor reading at its clamp stays exactly at the clamp, a ramp
+stays a ramp.
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from o2diag.recording import Recording
 __all__ = ["resample_continuous", "resample_hold", "resample_recording"]
 
 FloatArray = NDArray[np.float64]
+
+#: Source samples filtered in one block (channels × samples): the memory of a block's
+#: intermediate arrays stays near 8 bytes × this × a few.
+_BLOCK_SAMPLES = 1_000_000
 
 
 def resample_hold(time: FloatArray, values: FloatArray, grid: FloatArray) -> FloatArray:
@@ -59,31 +64,55 @@ def resample_continuous(time: FloatArray, values: FloatArray, grid: FloatArray,
         Target raster T_s. [s]
     """
     x = np.asarray(values, dtype=np.float64)
+    return _resample_channels(time, x[None, :], grid, raster)[0]
+
+
+def _resample_channels(time: FloatArray, values: FloatArray, grid: FloatArray,
+                       raster: float) -> FloatArray:
+    """:func:`resample_continuous` of channels sampled at the same instants, a row each,
+    filtered together (one filter design, one pass over every row)."""
+    x = np.asarray(values, dtype=np.float64)
+    out = np.full((x.shape[0], grid.size), np.nan)
     if time.size < 2:
-        return np.full(grid.shape, x[0] if x.size else np.nan)
-    step = float(np.median(np.diff(time)))
+        out[:] = x[:, :1] if x.shape[1] else np.nan
+        return out
     finite = np.isfinite(x)
-    if not finite.any():
-        return np.full(grid.shape, np.nan)
+    rows = np.flatnonzero(finite.any(axis=1))
+    if not rows.size:
+        return out
+    step = float(np.median(np.diff(time)))
     if step < 0.5 * raster and time.size > 15:
         regular = np.arange(time[0], time[-1] + 0.5 * step, step)
-        filled = np.interp(regular, time[finite], x[finite])
+        filled = np.stack([np.interp(regular, time[finite[r]], x[r, finite[r]]) for r in rows])
         sos = butter(4, 0.8 * step / raster, output="sos")  # 0.8 × target Nyquist
         # filter the residual of a straight line and add the line back: exact for ramps,
         # and the filter's edge transients stay small
-        line = np.polyval(np.polyfit(regular - regular[0], filled, 1), regular - regular[0])
-        pad = min(filled.size - 1, 3 * int(np.ceil(raster / step)) * 10)
-        smooth = sosfiltfilt(sos, filled - line, padlen=pad) + line
+        line = _straight_lines(regular - regular[0], filled)
+        pad = min(filled.shape[1] - 1, 3 * int(np.ceil(raster / step)) * 10)
+        smooth = sosfiltfilt(sos, filled - line, padlen=pad, axis=-1) + line
         width = 2 * int(np.ceil(raster / step)) + 1
-        lo = minimum_filter1d(filled, width, mode="nearest")
-        hi = maximum_filter1d(filled, width, mode="nearest")
-        out = np.interp(grid, regular, np.clip(smooth, lo, hi))
-        lost = np.interp(grid, time, (~finite).astype(np.float64)) > 0
+        lo = minimum_filter1d(filled, width, axis=-1, mode="nearest")
+        hi = maximum_filter1d(filled, width, axis=-1, mode="nearest")
+        bounded = np.clip(smooth, lo, hi)
+        for i, r in enumerate(rows):
+            out[r] = np.interp(grid, regular, bounded[i])
     else:
-        out = np.interp(grid, time[finite], x[finite])
-        lost = np.interp(grid, time, (~finite).astype(np.float64)) > 0
-    out[lost] = np.nan
-    return np.asarray(out, dtype=np.float64)
+        for r in rows:
+            out[r] = np.interp(grid, time[finite[r]], x[r, finite[r]])
+    for r in rows:
+        if not finite[r].all():
+            out[r, np.interp(grid, time, (~finite[r]).astype(np.float64)) > 0] = np.nan
+    return out
+
+
+def _straight_lines(x: FloatArray, y: FloatArray) -> FloatArray:
+    """The least-squares straight line through each row of ``y`` over ``x``, on ``x``."""
+    dx = x - x.mean()
+    ym = y.mean(axis=-1, keepdims=True)
+    # row by row: a row's line does not depend on the rows filtered beside it
+    slope = (np.array([[np.dot(r, dx)] for r in y - ym]) / np.dot(dx, dx) if dx.any()
+             else np.zeros_like(ym))
+    return np.asarray(ym + slope * dx, dtype=np.float64)
 
 
 def resample_recording(recording: Recording, raster: float) -> Recording:
@@ -123,13 +152,16 @@ def resample_recording(recording: Recording, raster: float) -> Recording:
         if last - first < 2:
             continue
         grid = np.arange(first, last + 1) * raster + 0.0
-        data = {}
-        for name, values in seg.data.items():
-            if is_flag(name) or name == "gear":
-                data[name] = resample_hold(seg.time, values, grid)
-            else:
-                data[name] = resample_continuous(seg.time, values, grid, raster)
-        segments.append(Segment(grid, data))
+        held = [n for n in seg.data if is_flag(n) or n == "gear"]
+        continuous = [n for n in seg.data if n not in held]
+        data = {n: resample_hold(seg.time, seg.data[n], grid) for n in held}
+        rows = max(1, _BLOCK_SAMPLES // max(seg.time.size, 1))  # bounded memory
+        for i in range(0, len(continuous), rows):
+            names = continuous[i:i + rows]
+            block = _resample_channels(seg.time, np.stack([seg.data[n] for n in names]),
+                                       grid, raster)
+            data.update(zip(names, block, strict=True))
+        segments.append(Segment(grid, {n: data[n] for n in seg.data}))
     if not segments:
         raise ParameterError(f"{recording.origin or 'recording'}: no segment spans three "
                              f"rasters of {raster} s")
