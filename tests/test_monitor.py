@@ -460,6 +460,8 @@ def test_trip_record_round_trip_is_exact_and_decides_the_same(small_model, calib
         elif f.name in ("transitions", "model_estimates", "joint_estimates"):
             assert [repr(t) for t in a] == [repr(t) for t in b]  # NaN: compare as written
             assert f.name == "transitions" or a  # the delay gives stretches to estimate
+        elif f.name == "timings":  # wall times of the analysis that made it, not the trip's
+            assert set(a) == {"answers", "residuals", "estimation"} and b == {}
         else:
             assert a == b, f.name
     assert diagnose(back, calibrated) == diagnose(analysis, calibrated)

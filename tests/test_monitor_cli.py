@@ -94,7 +94,7 @@ def chain(trips):
         ("diagnose", ["diagnose", calibrated, str(trips / "healthy0.csv"),
                       str(trips / "faulty_slow.csv"), str(trips / "faulty_delay.csv"),
                       "--channels", cmap, "--json", "--workdir", str(trips),
-                      "--plots", str(trips / "figures")]),
+                      "--plots", str(trips / "figures"), "--workers", "2"]),
     ):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
@@ -216,24 +216,30 @@ def test_monitor_commands_refuse_bad_input(trips, tmp_path, capsys):
 
 
 def test_parallel_diagnosis_and_recalibration_are_identical(chain, tmp_path):
-    """The same verdicts one by one and on two dask workers; the same calibration twice gives
-    byte-identical model files (no time stamps, no absolute paths inside)."""
+    """The same verdicts in this process and on two worker processes; the same calibration
+    twice gives byte-identical model files (no time stamps, no absolute paths inside)."""
     import contextlib
     import io
+
+    def verdicts(text):  # every field but the wall times
+        docs = [json.loads(line) for line in text.strip().splitlines()]
+        stages = {"reading", "answers", "residuals", "estimation", "decision"}
+        assert all(set(d.pop("timings")) == stages for d in docs)
+        return docs
 
     trips, cmap, calibrated, out = chain
     files = [str(trips / f) for f in ("healthy0.csv", "faulty_slow.csv", "faulty_delay.csv")]
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         assert main(["diagnose", calibrated, *files, "--channels", cmap, "--json",
-                     "--workers", "2"]) == 0
-    assert buf.getvalue() == out["diagnose"]
+                     "--workers", "1"]) == 0  # the chain ran on two workers
+    assert verdicts(buf.getvalue()) == verdicts(out["diagnose"])
     # every one of these trips decides both directions, so carrying over changes nothing
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         assert main(["diagnose", calibrated, *files, "--channels", cmap, "--json",
                      "--carry-over"]) == 0
-    assert buf.getvalue() == out["diagnose"]
+    assert verdicts(buf.getvalue()) == verdicts(out["diagnose"])
     again = tmp_path / "again.o2m"
     assert main(["calibrate", str(trips / "model.o2m"),
                  *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,

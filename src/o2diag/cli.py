@@ -33,6 +33,8 @@ _USAGE_ERROR: type[Exception] = next(c for c in typer.BadParameter.__mro__
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")]
+WorkersOpt = Annotated[int | None, typer.Option(help="Local worker processes (default: one "
+                                                     "per core; 1: in this process).")]
 T = TypeVar("T")
 
 
@@ -253,6 +255,7 @@ def demo(
     = Path("o2diag-demo"),
     seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
     raster: Annotated[float, typer.Option(help="Logging raster of the trips [s].")] = 0.01,
+    workers: WorkersOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """The whole job on the embedded default: simulate training data and test trips, train
@@ -260,11 +263,13 @@ def demo(
     never saw."""
     from o2diag.jobs import run_demo
 
+    workers = _parallel(workers, None)
     workdir.mkdir(parents=True, exist_ok=True)
     if not os.access(workdir, os.W_OK):
         raise ParameterError(f"{workdir}: folder is not writable")
     result = run_demo(workdir, seed=seed, raster=raster,
-                      progress=lambda items, label: _progress(items, label, json_out))
+                      progress=lambda items, label: _progress(items, label, json_out),
+                      workers=workers)
     if json_out:
         _emit_json(result)
         return
@@ -448,7 +453,7 @@ def sweep(
     epochs: Annotated[int, typer.Option(help="Epoch cap for every trainer (200 keeps the "
                                              "29-row search within minutes; BR, which never "
                                              "stops early, would run 1000).")] = 200,
-    workers: Annotated[int | None, typer.Option(help="Start a local dask cluster.")] = None,
+    workers: WorkersOpt = None,
     scheduler: Annotated[str | None, typer.Option(help="Address of a dask scheduler.")]
     = None,
     raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
@@ -459,7 +464,7 @@ def sweep(
     """The NARX configuration search of thesis Table 4.8, serial or on dask."""
     from o2diag.jobs import sweep_models
 
-    _parallel(workers, scheduler)
+    workers = _parallel(workers, scheduler)
     _make_folders(workdir)
     names = [c.strip() for c in inputs.split(",") if c.strip()] if inputs else None
     result = sweep_models(files, grid, channels, raster, names, epochs=epochs,
@@ -514,13 +519,20 @@ def _bar(label: str, quiet: bool) -> Any:
     return wrap
 
 
-def _parallel(workers: int | None, scheduler: str | None) -> None:
+def _parallel(workers: int | None, scheduler: str | None) -> int | None:
+    """The local workers a command runs on: ``--workers``, else every core this process may
+    use; none with ``--scheduler``."""
+    from o2diag._parallel import available_cores
+
     if workers is not None and scheduler is not None:
         raise ParameterError("give --workers or --scheduler, not both")
+    if scheduler is not None:
+        return None
+    if workers is not None and workers < 1:
+        raise ParameterError(f"--workers {workers} must be ≥ 1")
+    return workers if workers is not None else available_cores()
 
 
-WorkersOpt = Annotated[int | None, typer.Option(help="Start a local dask cluster with N "
-                                                     "workers.")]
 SchedulerOpt = Annotated[str | None, typer.Option(help="Address of a dask scheduler.")]
 ChannelsOpt = Annotated[Path | None, typer.Option("--channels", help="TOML channel map of "
                                                                      "the trips.")]
@@ -579,7 +591,7 @@ def calibrate(
     from o2diag.jobs import calibrate_model
     from o2diag.monitor import MonitorConfig
 
-    _parallel(workers, scheduler)
+    workers = _parallel(workers, scheduler)
     if output is not None:
         _check_output(output, (".o2m",), "a model file")
     _make_folders(workdir)
@@ -667,7 +679,7 @@ def diagnose(
     the model is used unless --channels is given."""
     from o2diag.jobs import diagnose_files, write_diagnoses
 
-    _parallel(workers, scheduler)
+    workers = _parallel(workers, scheduler)
     _make_folders(workdir, plots)
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
                              _bar("diagnosing", json_out), plots, trip_pause, trip_length,
@@ -757,7 +769,7 @@ def evaluate(
     from o2diag.jobs import evaluate_labels, evaluate_simulated
     from o2diag.jobs.evaluation import evaluate_injected
 
-    _parallel(workers, scheduler)
+    workers = _parallel(workers, scheduler)
     if sum(x is not None for x in (labels, simulate_n, inject or None)) != 1:
         raise ParameterError("give one of --labels FILE, --simulate N or --inject LOG")
     _make_folders(workdir)
@@ -1021,6 +1033,11 @@ def _print_demo(result: dict[str, Any], workdir: Path) -> None:
                          ("a fresh simulated fleet", result["evaluation"]["fleet"])):
             console.print(f"Evaluation on {name}:")
             _print_evaluation(ev)
+    times = result.get("timings") or {}
+    if times:
+        console.print("wall time per stage: " + ", ".join(f"{k} {v:.1f} s"
+                                                          for k, v in times.items())
+                      + f" (total {sum(times.values()):.1f} s)")
     console.print(f"files, summary and report.html in {workdir}")
 
 

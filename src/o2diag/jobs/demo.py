@@ -12,11 +12,13 @@ import logging
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from time import perf_counter
 from typing import Any
 
 import numpy as np
 
 from o2diag._files import write_json, write_text
+from o2diag._timing import timed
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.jobs.inspection import inspect_file
 from o2diag.jobs.linear import linear_tables
@@ -61,7 +63,8 @@ def _no_progress(items: Sequence[Any], label: str) -> Iterable[Any]:
 
 
 def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
-             progress: Progress = _no_progress, stages: bool = True) -> dict[str, Any]:
+             progress: Progress = _no_progress, stages: bool = True,
+             workers: int | None = None) -> dict[str, Any]:
     """Run the demo into ``workdir`` and return its summary (also in ``simulation.json``).
 
     Parameters
@@ -78,6 +81,9 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
         Also run the later stages on the simulated files: inspect the healthy WLTC, the
         linear tables on the training data, a NARX (Model 28) trained on it, and each test
         trip's closed-loop residual.
+    workers : int, optional
+        Local worker processes for the trips' analyses (the calibration and evaluation
+        fleets, the diagnoses); None: in this process. The results do not depend on it.
     """
     from o2diag.io import write_recording
     from o2diag.sim import Fault, SensorParams, simulate
@@ -87,6 +93,8 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
     sensor = SensorParams()
     trips_out = []
     plan = _plan()
+    timings: dict[str, float] = {}
+    start = perf_counter()
     for i, trip in enumerate(progress(plan, "simulating trips")):
         fault = Fault(trip.fault, trip.severity) if trip.fault and trip.severity else None
         part = replace(sensor, aged_tau_factor=1.4, aged_extra_delay=0.04) if trip.aged else sensor
@@ -110,82 +118,96 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
             row[f"tau_{d}"] = float(np.mean([s.time_constant for s in mine]))
         step_rows.append(row)
     _write_labels(workdir / "labels.csv", trips_out)
+    timings["simulate"] = perf_counter() - start
     result = {"workdir": Path(workdir).name, "seed": seed, "raster": raster, "trips": trips_out,
               "step_tests": step_rows}
     if stages:
-        result.update(_later_stages(workdir, plan, progress, seed))
+        result.update(_later_stages(workdir, plan, progress, seed, workers, timings))
     write_json(workdir / "simulation.json", result)
-    return result
+    # wall times go to the caller, not into the result files (a rerun writes the same bytes)
+    return {**result, "timings": timings}
 
 
-def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: int
+def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: int,
+                  workers: int | None = None, timings: dict[str, float] | None = None
                   ) -> dict[str, Any]:
-    """Inspect, linear tables, NARX training and residuals on the demo's files."""
-    from o2diag.io import load_measurement
-    from o2diag.narx import load
-
+    """Inspect, linear tables, NARX training and residuals on the demo's files; each step's
+    wall time added to ``timings`` [s]."""
     train_files = [workdir / t.file for t in plan if t.file.startswith("train_")]
     steps = ["inspect", "linear", "train", "sweep", "residuals", "calibrate", "diagnose",
              "evaluate", "report"]
     figures = workdir / "figures"
     figures.mkdir(exist_ok=True)
     out: dict[str, Any] = {}
+    timings = {} if timings is None else timings
     for step in progress(steps, "later stages"):
-        if step == "inspect":
-            report = inspect_file(workdir / "wltc_healthy.mf4", raster=0.1, plots=figures)
-            write_json(workdir / "inspect.json", {"kind": "inspection", "version": 1,
-                                                  "files": [report]})
-            out["inspect"] = {"lines": report["lines"], "pca_table": report["pca"]["table"]
-                              if report["pca"] else None}
-        elif step == "linear":
-            tables = linear_tables(train_files, input_sets=[("air_mass", "fuel_mass"),
-                                                            MODEL28_INPUTS], workdir=workdir,
-                                   plots=figures)
-            best: dict[str, float] = {}
-            for row in tables["rows"]:
-                if row["range"] == "all" and row["fit_simulation"] is not None:
-                    best[row["model_class"]] = max(best.get(row["model_class"], -1e9),
-                                                   row["fit_simulation"])
-            out["linear_best_fit_all"] = best
-        elif step == "train":
-            out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
-                                       training="closed", plots=figures)
-        elif step == "sweep":  # a few rows of Table 4.8 (the whole search: o2diag sweep)
-            sweep = sweep_models(train_files, DEMO_SWEEP, epochs=40, workdir=workdir)
-            out["sweep"] = [{k: r[k] for k in ("number", "r_train", "r_validation", "r_test",
-                                               "closed_loop_fit_test")}
-                            for r in sweep["rows"]]
-        elif step == "residuals":
-            from o2diag.monitor.residuals import generate_residuals
-
-            model, meta = load(workdir / "model.o2m")
-            rows = []
-            for trip in plan:
-                if trip.file.startswith("train_"):
-                    continue
-                rec = load_measurement(workdir / trip.file, raster=0.1)
-                trace = generate_residuals(model, rec, meta["inputs"], meta["output"])
-                r = trace.residual[trace.evaluable]
-                rows.append({"file": trip.file, "label": trip.label,
-                             "residual_rms": float(np.sqrt(np.mean(r ** 2))),
-                             "residual_std": float(np.std(r))})
-            out["residuals"] = rows
-        elif step == "calibrate":
-            out["calibration"] = _demo_calibration(workdir, seed)
-        elif step == "diagnose":  # what the report shows: the verdicts and the trip records
-            from o2diag.jobs.diagnosis import diagnose_files, write_diagnoses
-
-            tests = [workdir / t.file for t in plan if not t.file.startswith("train_")]
-            write_diagnoses(diagnose_files(workdir / "model.o2m", tests,
-                                           records=workdir / "trips"), workdir)
-        elif step == "evaluate":
-            out["evaluation"] = _demo_evaluation(workdir, seed)
-        else:
-            from o2diag.jobs.report import write_report
-
-            out["report"] = str(write_report(workdir, workdir / "report.html"))
+        with timed(timings, step):
+            _later_stage(step, workdir, plan, seed, workers, train_files, figures, out)
     write_json(workdir / "demo.json", out)
     return out
+
+
+def _later_stage(step: str, workdir: Path, plan: list[_Trip], seed: int, workers: int | None,
+                 train_files: list[Path], figures: Path, out: dict[str, Any]) -> None:
+    """One step of :func:`_later_stages`, its result put into ``out``."""
+    from o2diag.io import load_measurement
+    from o2diag.narx import load
+
+    if step == "inspect":
+        report = inspect_file(workdir / "wltc_healthy.mf4", raster=0.1, plots=figures)
+        write_json(workdir / "inspect.json", {"kind": "inspection", "version": 1,
+                                              "files": [report]})
+        out["inspect"] = {"lines": report["lines"], "pca_table": report["pca"]["table"]
+                          if report["pca"] else None}
+    elif step == "linear":
+        tables = linear_tables(train_files, input_sets=[("air_mass", "fuel_mass"),
+                                                        MODEL28_INPUTS], workdir=workdir,
+                               plots=figures)
+        best: dict[str, float] = {}
+        for row in tables["rows"]:
+            if row["range"] == "all" and row["fit_simulation"] is not None:
+                best[row["model_class"]] = max(best.get(row["model_class"], -1e9),
+                                               row["fit_simulation"])
+        out["linear_best_fit_all"] = best
+    elif step == "train":
+        out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
+                                   training="closed", plots=figures)
+    elif step == "sweep":  # a few rows of Table 4.8 (the whole search: o2diag sweep)
+        sweep = sweep_models(train_files, DEMO_SWEEP, epochs=40, workdir=workdir)
+        out["sweep"] = [{k: r[k] for k in ("number", "r_train", "r_validation", "r_test",
+                                           "closed_loop_fit_test")}
+                        for r in sweep["rows"]]
+    elif step == "residuals":
+        from o2diag.monitor.residuals import generate_residuals
+
+        model, meta = load(workdir / "model.o2m")
+        rows = []
+        for trip in plan:
+            if trip.file.startswith("train_"):
+                continue
+            rec = load_measurement(workdir / trip.file, raster=0.1)
+            trace = generate_residuals(model, rec, meta["inputs"], meta["output"])
+            r = trace.residual[trace.evaluable]
+            rows.append({"file": trip.file, "label": trip.label,
+                         "residual_rms": float(np.sqrt(np.mean(r ** 2))),
+                         "residual_std": float(np.std(r))})
+        out["residuals"] = rows
+    elif step == "calibrate":
+        out["calibration"] = _demo_calibration(workdir, seed, workers)
+    elif step == "diagnose":  # what the report shows: the verdicts and the trip records
+        from o2diag.jobs.diagnosis import diagnose_files, write_diagnoses
+
+        tests = [workdir / t.file for t in plan if not t.file.startswith("train_")]
+        write_diagnoses(diagnose_files(workdir / "model.o2m", tests, workers=workers,
+                                       records=workdir / "trips"), workdir)
+    elif step == "evaluate":
+        out["evaluation"] = _demo_evaluation(workdir, seed, workers)
+    else:
+        from o2diag.jobs.report import write_report
+
+        out["report"] = str(write_report(workdir, workdir / "report.html"))
+
+
 
 
 #: Rows of thesis Table 4.8 the demo trains (delay 3 and 5, one and two layers, LM and SCG).
@@ -200,7 +222,7 @@ DEMO_CALIBRATION_TRIPS = 10
 DEMO_EVALUATION_TRIPS = 10
 
 
-def _demo_calibration(workdir: Path, seed: int) -> dict[str, Any]:
+def _demo_calibration(workdir: Path, seed: int, workers: int | None = None) -> dict[str, Any]:
     """Calibrate the demo's model on a simulated healthy fleet; write it into model.o2m."""
     from o2diag.jobs.fleet import calibrate_fleet, simulated_specs
     from o2diag.narx import load, save
@@ -208,7 +230,7 @@ def _demo_calibration(workdir: Path, seed: int) -> dict[str, Any]:
     model, meta = load(workdir / "model.o2m")
     specs = simulated_specs(DEMO_CALIBRATION_TRIPS, seed + 1000, n_aged=0, per_pattern=0,
                             non_sensor=0)
-    cal = calibrate_fleet(model, meta, specs)
+    cal = calibrate_fleet(model, meta, specs, workers=workers)
     meta["monitor"] = cal.to_dict()
     meta["enable"] = {"rule": cal.config.rule, "config": cal.config.to_dict()}
     meta["thresholds"] = {r: t["values"] for r, t in cal.thresholds.items()}
@@ -220,15 +242,16 @@ def _demo_calibration(workdir: Path, seed: int) -> dict[str, Any]:
     return result
 
 
-def _demo_evaluation(workdir: Path, seed: int) -> dict[str, Any]:
+def _demo_evaluation(workdir: Path, seed: int, workers: int | None = None) -> dict[str, Any]:
     """Evaluate the calibrated model on the demo's WLTC files and on a fresh fleet."""
     from o2diag.jobs import evaluate_fleet, evaluate_labels, load_calibrated, simulated_specs
 
-    files = evaluate_labels(workdir / "model.o2m", workdir / "labels.csv")
+    files = evaluate_labels(workdir / "model.o2m", workdir / "labels.csv", workers=workers)
     model, meta, cal = load_calibrated(workdir / "model.o2m")
     fleet = evaluate_fleet(model, meta, cal, simulated_specs(DEMO_EVALUATION_TRIPS, seed + 2000,
                                                              n_aged=5, per_pattern=1,
-                                                             non_sensor=1))
+                                                             non_sensor=1),
+                           workers=workers)
     result = {"kind": "evaluation", "version": 1, "files": files, "fleet": fleet}
     write_json(workdir / "evaluation.json", result)
     return result

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from o2diag._timing import timed
 from o2diag.exceptions import ParameterError
 from o2diag.jobs._shared import (
     Progress,
@@ -85,6 +86,13 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     carry_over : bool
         A direction a trip leaves undecided for too few windows hands them on to the next trip
         (:func:`o2diag.monitor.diagnose.diagnose_trips`).
+
+    Returns
+    -------
+    list of dict
+        One diagnosis per trip; ``timings`` holds the wall time of each stage for that trip
+        (``reading``, ``answers``, ``residuals``, ``estimation``, ``decision``; [s]), which
+        :func:`write_diagnoses` leaves out of the result file.
     """
     model, meta, cal = load_calibrated(model_path)
     if rule is not None and rule not in RULES:
@@ -95,8 +103,13 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                               progress, trips)
     analyses = _flatten(per_file)
     paths = [str(f) for f, trips_ in zip(files, per_file, strict=True) for _ in trips_]
-    out = [{**d, "path": p} for d, p in
-           zip(diagnose_trips(analyses, cal, rule, carry_over), paths, strict=True)]
+    decision: dict[str, float] = {}
+    with timed(decision, "decision"):
+        decided = diagnose_trips(analyses, cal, rule, carry_over)
+    total = max(sum(a.duration for a in analyses), 1e-9)
+    out = [{**d, "path": p,
+            "timings": {**a.timings, "decision": decision["decision"] * a.duration / total}}
+           for d, p, a in zip(decided, paths, analyses, strict=True)]
     codes = trouble_codes([d["pattern"] if d["verdict"] == "fault" else None for d in out],
                           [d["verdict"] for d in out])
     if records is not None:
@@ -146,5 +159,7 @@ def write_diagnoses(results: Sequence[dict[str, Any]], workdir: Path) -> Path:
     lines = []
     for r in results:
         rel = os.path.relpath(Path(r["path"]).resolve(), workdir.resolve())
-        lines.append(json.dumps({**r, "path": rel}, sort_keys=True, allow_nan=False) + "\n")
+        # no wall times in the result file: the same trips give the same bytes
+        doc = {k: v for k, v in r.items() if k != "timings"}
+        lines.append(json.dumps({**doc, "path": rel}, sort_keys=True, allow_nan=False) + "\n")
     return write_text(workdir / "diagnosis.ndjson", "".join(lines))

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from o2diag._timing import timed
 from o2diag.io.fallbacks import fuel_cut_source
 from o2diag.monitor.asymmetry import RiseShare, rise_share
 from o2diag.monitor.config import MonitorConfig
@@ -59,6 +60,9 @@ class TripAnalysis:
         (:func:`o2diag.prep.inject.inject_fault`), None for a trip as logged
     rise_share : how the reading moved in closed loop (:func:`~o2diag.monitor.asymmetry.
         rise_share`), None where it hardly did
+    timings : wall time of each stage of the analysis (``reading`` and resampling, a share
+        of its file's; ``answers``, the fuel cut-off answers; ``residuals``, the model's
+        closed-loop run; ``estimation``, the model-based estimates) [s]
     """
 
     name: str
@@ -80,6 +84,7 @@ class TripAnalysis:
     injected: str | None = None
     joint_estimates: list[ModelEstimate] = field(default_factory=list)
     rise_share: RiseShare | None = None
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -309,13 +314,17 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
     inputs = list(metadata["inputs"])
     ranges = {k: v for k, v in dict(metadata.get("training_ranges") or {}).items()
               if not k.startswith("|") or k == f"|d{output}/dt|"}
-    transitions = find_transitions(answers or fine, window=config.event_window,
-                                   min_cut=config.min_cut, settle=config.settle,
-                                   levels=config.levels,
-                                   min_span=config.min_span, lambda_channel=output,
-                                   timing=config.answer_timing, pre=config.answer_pre)
-    transitions = _enable(transitions, fine, config)
-    trace = generate_residuals(model, recording, inputs, output, ranges, config.range_margin)
+    timings: dict[str, float] = {}
+    with timed(timings, "answers"):
+        transitions = find_transitions(answers or fine, window=config.event_window,
+                                       min_cut=config.min_cut, settle=config.settle,
+                                       levels=config.levels,
+                                       min_span=config.min_span, lambda_channel=output,
+                                       timing=config.answer_timing, pre=config.answer_pre)
+        transitions = _enable(transitions, fine, config)
+    with timed(timings, "residuals"):
+        trace = generate_residuals(model, recording, inputs, output, ranges,
+                                   config.range_margin)
     steady = steady_windows(trace, recording, config.window, config.coolant_min)
     events = [(t.time, t.direction) for t in transitions]
     events += lambda_steps(trace, recording.raster)
@@ -339,6 +348,9 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
     stretches = (trace, recording.raster, config.model_stretch, config.model_min_samples,
                  config.tau_nominal, config.model_detrend, speed, enabled,
                  config.model_mismatch_limit)
+    with timed(timings, "estimation"):
+        alone = stretch_estimates(*stretches)
+        jointly = stretch_estimates(*stretches, jointly=True)
     return TripAnalysis(
         name=name, duration=float(recording.duration), transitions=transitions, trace=trace,
         steady=steady, events=ev_windows,
@@ -348,10 +360,10 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         file=str(recording.metadata.get("file") or name), trip=int(trip.get("index", 1)),
         trip_start=trip.get("start"), trip_stop=trip.get("stop"),
         fuel_cut_source=fuel_cut_source(fine), logger=recording.metadata.get("logger"),
-        model_estimates=stretch_estimates(*stretches),
+        model_estimates=alone,
         injected=(recording.metadata.get("injected") or {}).get("pattern"),
-        joint_estimates=stretch_estimates(*stretches, jointly=True),
-        rise_share=rise_share(answers or fine, config, output))
+        joint_estimates=jointly,
+        rise_share=rise_share(answers or fine, config, output), timings=timings)
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,
@@ -422,13 +434,19 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
     output = str(metadata.get("output", "lambda_sensor"))
     # with the log on its own step too: a coarse log's answers are fitted on its samples
     least = config.answer_timing == "least_squares"
-    parts = load_trips(path, channel_map, (raster, config.event_raster), trips,
-                       native=output if least else None)
+    reading: dict[str, float] = {}
+    with timed(reading, "reading"):
+        parts = load_trips(path, channel_map, (raster, config.event_raster), trips,
+                           native=output if least else None)
     out = []
     for trip, recs in parts:
         coarse, fine = recs[0], recs[1]
         coarse.metadata["file"] = file
         own = recs[2] if least and _coarse(recs[2].raster, config) else None
-        out.append(analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
-                                metadata, config, iumpr, own))
+        analysis = analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
+                                metadata, config, iumpr, own)
+        # each trip carries its share of the file's reading, by duration
+        share = analysis.duration / max(sum(r[0].duration for _, r in parts), 1e-9)
+        analysis.timings["reading"] = reading["reading"] * share
+        out.append(analysis)
     return out

@@ -34,7 +34,7 @@ __all__ = ["RECORD_VERSION", "load_trip_record", "record_name", "save_trip_recor
 RECORD_VERSION = 1
 _TRACE = ("time", "segment", "measured", "predicted", "residual", "in_range")
 _LISTS = ("transitions", "trace", "steady", "events", "model_estimates", "joint_estimates",
-          "rise_share")
+          "rise_share", "timings")  # timings: wall times, not the trip's (a record is data)
 
 
 def record_name(analysis: TripAnalysis) -> str:
