@@ -12,6 +12,11 @@ CASES = [  # value, from, value, to — each checked both ways
     (300.0, "K", 26.85, "degC"),
     (20.0, "°C", 20.0, "degC"),
     (20.0, "grad C", 293.15, "K"),
+    (212.0, "F", 100.0, "degC"),        # COBB "Coolant Temp (F)": Fahrenheit, not farad
+    (41.0, "° F", 5.0, "degC"),         # "Coolant Temp (° F)"
+    (-40.0, "ºF", -40.0, "°C"),
+    (50.0, "degF", 10.0, "° C"),
+    (40.0, "DK", 0.4, "-"),             # ME7Logger's throttle in % of travel
     (3000.0, "1/min", 3000.0, "rpm"),
     (3000.0, "U/min", 3000.0, "rpm"),
     (12.5, "mg/Hub", 12.5, "mg/stroke"),
@@ -59,3 +64,13 @@ def test_spellings():
     assert normalize_unit("-") == normalize_unit("") == normalize_unit("1") == ""
     assert normalize_unit("kpa") == "kPa"  # as MegaLogViewer writes it
     assert normalize_unit("degC") == normalize_unit("°C") == "degC"
+
+
+def test_headers_with_fahrenheit_split_into_name_and_unit():
+    from o2diag.io.raw import header_parts
+
+    assert header_parts("Coolant Temp (F)") == (("Coolant Temp",), "F")
+    assert header_parts("Coolant Temp (° F)") == (("Coolant Temp",), "° F")
+    assert header_parts("Throttle Pos (DK)") == (("Throttle Pos",), "DK")
+    # a count in parentheses is not a unit: the whole header is the name
+    assert header_parts("Fuel Cut (cylinders)") == ((), None)

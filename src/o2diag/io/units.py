@@ -1,7 +1,8 @@
 """Units as measurement tools write them, converted with pint (DESIGN.md §3).
 
 Spellings are normalised first (``-``, ``1`` or empty for dimensionless; ``degC``, ``°C``,
-``grad C``; ``1/min``, ``U/min``; ``mg/Hub``, ``mg/stroke``; ``kpa`` as MegaLogViewer writes it),
+``grad C``; ``F``, ``° F``, ``degF`` for Fahrenheit, never farad; ``1/min``, ``U/min``;
+``mg/Hub``, ``mg/stroke``; ``kpa`` as MegaLogViewer writes it; ``DK`` and ``%DK`` for throttle),
 then pint converts. Two conversions are not units but conventions, named in the channel map:
 air/fuel ratio → λ with a stoichiometric ratio, and the λ controller's output as a factor
 (``factor``, ``percent_neutral_100`` as Speeduino's ``Gego``, ``fuel_trim_percent`` as OBD's
@@ -46,6 +47,13 @@ _SPELLINGS = {
     # "(% PED)", "(%DK)", "(raw)", ME7Logger "sec.ms" and "°KW"
     "*c": "degC", "*f": "degF", "*": "degree", "grad": "degree", "grad kw": "degree",
     "°kw": "degree", "deg kw": "degree", "°crk": "degree",
+    # temperatures as tuners' loggers write them (COBB "(F)", "(° F)"; "ºF" with the ordinal
+    # sign): on an engine log an "F" is a Fahrenheit temperature, never a farad
+    "f": "degF", "° f": "degF", "º f": "degF", "ºf": "degF", "deg f": "degF", "deg. f": "degF",
+    "degrees f": "degF", "fahrenheit": "degF", "° c": "degC", "º c": "degC", "ºc": "degC",
+    "degrees c": "degC", "deg. c": "degC",
+    # throttle angle in % of its travel (ME7Logger "DK", Drosselklappe)
+    "dk": "percent",
     "% ped": "percent", "%ped": "percent", "%dk": "percent", "% dk": "percent",
     "raw": "", "dez": "", "bit": "", "sec.ms": "s", "secs": "s", "upm": "rpm",
     "/min": "rpm", "l/h": "l/hour", "g/min": "g/minute", "kg/min": "kg/minute",
