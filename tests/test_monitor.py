@@ -887,3 +887,22 @@ def test_the_batched_joint_search_is_the_search_value_by_value(healthy_reading, 
     for j in (0, 1):
         np.testing.assert_array_equal(got[j], expected[j])
     assert x[0] < x[1] and x[1] > grid[0]  # the lean-to-rich fault is seen, in its direction
+
+
+@pytest.mark.parametrize("name", ["thesis", "residual_events"])
+def test_an_uncalibrated_residual_rule_is_not_evaluated_never_ok(small_model, calibrated, name):
+    # a rule without thresholds has seen no evidence: its verdict is not_evaluated, with the
+    # reason, however many windows the trip holds; the calibrated rule decides the same trip
+    from o2diag.monitor.rules import ResidualRule
+
+    _, trip = _trip(small_model, 31)
+    rules = dict(calibrated.rules)
+    rules[name] = ResidualRule(calibrated.config, name)
+    bare = replace(calibrated, rules=rules)
+    d = diagnose(trip, bare, name)
+    windows = trip.steady if name == "thesis" else trip.events
+    assert len(windows) >= calibrated.config.maturation_last
+    assert d["verdict"] == "not_evaluated" and d["windows_failed"] == 0
+    assert f"the {name} rule is not calibrated" in d["reason"]
+    if calibrated.rule(name).calibrated:
+        assert diagnose(trip, calibrated, name)["verdict"] in ("ok", "fault")

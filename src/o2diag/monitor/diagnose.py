@@ -149,6 +149,9 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         if rule in ("model", "combined") and not calibration.rule(rule).calibrated:
             reason = ("the calibration trips gave too few model-based estimates, so the "
                       f"{rule} rule cannot decide; " + "; ".join(th.get("notes", [])))
+        elif rule in ("thesis", "residual_events") and not calibration.rule(rule).calibrated:
+            reason = (f"the {rule} rule is not calibrated, so it cannot decide"
+                      + "".join(f"; {n}" for n in th.get("notes", [])))
         elif not analysis.model_estimates and (rule == "model" or (
                 isinstance(combined := calibration.rule(rule), CombinedRule)
                 and combined.uses_model

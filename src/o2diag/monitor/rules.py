@@ -675,8 +675,11 @@ class ResidualRule:
         m, n = self.config.maturation_failing, self.config.maturation_last
         wins = self._windows(analysis)
         th = self.values
-        fails = [th is not None and abs(w.mean) >= th.J_mu and w.std >= th.J_sigma
-                 for w in wins]
+        if th is None:  # no thresholds, no evidence: undecided, never a pass
+            return Decision(self.name, {"all": DirectionDecision(
+                wins, [False] * len(wins), Maturity("pending", None, len(wins), 0),
+                self.name)})
+        fails = [abs(w.mean) >= th.J_mu and w.std >= th.J_sigma for w in wins]
         return Decision(self.name, {"all": DirectionDecision(wins, fails,
                                                              mature(fails, m, n), self.name)})
 
