@@ -49,15 +49,42 @@ def _table(name: str, results: list[dict], wall: float) -> None:
 
 def _real_log(name: str, log: Path, cmap: Path, epochs: int, workers: int | None,
               work: Path) -> None:
+    from o2diag.exceptions import ParameterError
     from o2diag.jobs import calibrate_model, diagnose_files, train_model
 
     model = work / f"{log.stem}.o2m"
     train_model([log], model, channel_map=cmap, epochs=epochs)
-    calibrate_model(model, [log], trip_length=300.0)
+    for piece in (300.0, 120.0, 60.0):  # a short log: shorter pieces to calibrate on
+        try:
+            calibrate_model(model, [log], trip_length=piece)
+            break
+        except ParameterError:
+            continue
+    else:
+        _analysis_only(name, log, model)
+        return
     diagnose_files(model, [log], workers=workers)  # warm: compiled code and caches
     start = time.perf_counter()
     results = diagnose_files(model, [log], workers=workers)
     _table(name, results, time.perf_counter() - start)
+
+
+def _analysis_only(name: str, log: Path, model_path: Path) -> None:
+    """The analysis stages of a log on which the monitor cannot be calibrated (no decision)."""
+    from o2diag.jobs import resolve_channel_map
+    from o2diag.monitor import MonitorConfig
+    from o2diag.monitor.analysis import analyse_file
+    from o2diag.narx import load
+
+    model, meta = load(model_path)
+    cmap, _ = resolve_channel_map(meta, None, model_path)
+    analyse_file(log, model, meta, MonitorConfig(), cmap)  # warm
+    start = time.perf_counter()
+    analyses = analyse_file(log, model, meta, MonitorConfig(), cmap)
+    wall = time.perf_counter() - start
+    results = [{"trip_start_s": 0.0, "trip_end_s": a.duration, "timings": a.timings}
+               for a in analyses]
+    _table(f"{name} (not calibratable on itself: analysis only)", results, wall)
 
 
 def _demo(workdir: Path, workers: int | None) -> None:

@@ -379,6 +379,26 @@ def test_bmw_log_train_calibrate_diagnose(shared_dir, tmp_path):
     for v in verdicts:
         assert f"{v['name']}</td>" in summary and v["verdict"] in summary
     assert page.count("trip 5: λ, λ̂") == 2  # its timeline (alt text and caption)
+    # a map without trip_length: calibration cuts the one drive into pieces of its own
+    # default length instead of refusing, says so, and diagnosis cuts the log the same way
+    from o2diag.prep.trips import CALIBRATION_PIECE
+
+    plain = tmp_path / "no_length.toml"
+    plain.write_text("".join(line for line in (EXAMPLES / "bmw_mhd.toml").read_text(
+        encoding="utf-8").splitlines(keepends=True) if not line.startswith("trip_length")),
+        encoding="utf-8")
+    cut = str(tmp_path / "bmw_cut.o2m")
+    code, out, err = _run(["calibrate", model, log, "--channels", str(plain), "-o", cut,
+                           "--json"])
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["trips"]["healthy"] == 5 and doc["trips"]["rule"]["length_s"] == CALIBRATION_PIECE
+    assert sum(f"pieces of at most {CALIBRATION_PIECE:g} s" in line
+               for line in err.splitlines()) == 1
+    code, out, err = _run(["diagnose", cut, log, "--channels", str(plain), "--json"])
+    assert code == 0, err
+    assert [round(v["trip_end_s"] - v["trip_start_s"]) for v in
+            map(json.loads, out.splitlines())] == [292] * 5
 
 
 # --- one line, exit 2, in text and JSON mode ------------------------------------------------
@@ -422,11 +442,16 @@ def test_bad_logs_give_one_line(small_model, tmp_path, mode):
     code, out, err = _run(["calibrate", str(model), str(no_ctl), str(no_ctl), *json_flag])
     assert code == 2 and err.count("\n") == 1 and "lambda_controller" in err \
         and "no_ctl.csv" in err, err
-    # one trip: refused, nothing written
+    # one trip shorter than a calibration piece: refused, nothing written
+    from o2diag.prep.trips import CALIBRATION_PIECE, slice_recording
+
+    short = write_recording(slice_recording(ok, 0.0, 0.8 * CALIBRATION_PIECE),
+                            tmp_path / "short.csv")
     target = tmp_path / "c.o2m"
-    code, out, err = _run(["calibrate", str(model), str(root / "ok1.csv"), "-o", str(target),
+    code, out, err = _run(["calibrate", str(model), str(short), "-o", str(target),
                            *json_flag])
     assert code == 2 and err.count("\n") == 1 and "at least 2 healthy trips" in err
+    assert "pieces are at most" in err
     assert not target.exists()
     # no cut-off: --rule transitions cannot be calibrated, one line
     no_cut = write_recording(_never_cut(ok), tmp_path / "no_cut.csv")

@@ -22,7 +22,7 @@ from o2diag.jobs._shared import (
 )
 from o2diag.monitor.calibration import Calibration, calibrate
 from o2diag.monitor.config import MonitorConfig, window_samples
-from o2diag.prep.trips import TripRule
+from o2diag.prep.trips import CALIBRATION_PIECE, TripRule
 
 __all__ = ["FEW_TRIPS", "WIDE_RESIDUAL_THRESHOLD", "calibrate_model", "calibration_warnings"]
 
@@ -62,7 +62,10 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     window : str or int, optional
         Residual window: samples (``50``) or seconds (``"5s"``); overrides ``config``'s.
     trip_pause, trip_length : float, optional
-        How logs split into trips [s]; default the channel map's.
+        How logs split into trips [s]; default the channel map's. Where neither gives a
+        length and the logs hold fewer than two healthy trips, the drives are cut into pieces
+        of :data:`~o2diag.prep.trips.CALIBRATION_PIECE` (said in the notes and stored with
+        the calibration, so that diagnosis cuts logs the same way).
     rule : str, optional
         The default decision rule; overrides ``config``'s. None: ``config``'s rule, or
         ``residual_events`` when no healthy trip shows a fuel cut-off answer (said in the
@@ -88,13 +91,27 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     per_file = _analyse_files([*healthy, *faulty], model, meta, config, cmap, workers,
                               scheduler, progress, trips)
     good = _flatten(per_file[:len(healthy)])
+    cut_note = None
+    if len(good) < 2 and trips.length is None:
+        # one long drive: calibrate on pieces of it, and diagnose with the same pieces
+        trips = replace(trips, length=CALIBRATION_PIECE)
+        cut_note = (f"{len(good)} healthy trip(s) in {len(healthy)} file(s): drives cut into "
+                    f"pieces of at most {CALIBRATION_PIECE:g} s to calibrate on "
+                    "(--trip-length to choose); diagnose cuts logs the same way")
+        per_file = _analyse_files([*healthy, *faulty], model, meta, config, cmap, workers,
+                                  scheduler, progress, trips)
+        good = _flatten(per_file[:len(healthy)])
     bad = _flatten(per_file[len(healthy):])
     if len(good) < 2:
         raise ParameterError(
             f"calibration needs at least 2 healthy trips, got {len(good)} from "
             f"{len(healthy)} file(s) (a trip ends where the engine is off or the log pauses "
-            f"for more than {trips.pause:g} s); give more logs, or cut a long drive into "
-            "pieces with --trip-length SECONDS")
+            f"for more than {trips.pause:g} s"
+            + (f", and pieces are at most {trips.length:g} s" if trips.length else "")
+            + "); give more logs, or cut a long drive into shorter pieces with "
+            "--trip-length SECONDS")
+    if cut_note is not None:
+        _log.warning(cut_note)
     if inject:
         from o2diag.jobs.injection import injected_analyses, threshold_parts
 
@@ -111,7 +128,9 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     notes = [f"channel map: {map_note}", *_cut_off_notes(good)]
     if inject:
         notes.append(injected_note)
-    if trips.length is not None:
+    if cut_note is not None:
+        notes.append(cut_note + ": pieces are not OBD driving cycles")
+    elif trips.length is not None:
         notes.append(f"drives cut into pieces of at most {trips.length:g} s (the map's "
                      "trip_length or --trip-length): pieces are not OBD driving cycles")
     cal = calibrate(good, config, bad, model_fit=meta.get("closed_loop_fit_percent_test"))

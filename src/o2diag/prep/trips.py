@@ -21,11 +21,15 @@ from o2diag.exceptions import ParameterError
 from o2diag.prep.segments import mask_runs
 from o2diag.recording import Recording, Segment
 
-__all__ = ["ENGINE_OFF_SPEED", "Trip", "TripRule", "fuel_cut_events", "load_trips",
-           "slice_recording", "split_trips", "trip_name"]
+__all__ = ["CALIBRATION_PIECE", "ENGINE_OFF_SPEED", "Trip", "TripRule", "fuel_cut_events",
+           "load_trips", "slice_recording", "split_trips", "trip_name"]
 
 #: Below this engine speed the engine is off (cranking runs at ≈ 150–300 rpm) [rpm].
 ENGINE_OFF_SPEED = 250.0
+#: Pieces a calibration cuts drives into when the logs hold fewer than two trips: five
+#: minutes, so that a ten-minute drive gives two and each piece holds several overruns of an
+#: ordinary drive [s].
+CALIBRATION_PIECE = 300.0
 
 
 @dataclass(frozen=True)
