@@ -397,8 +397,11 @@ def test_bmw_log_train_calibrate_diagnose(shared_dir, tmp_path):
                for line in err.splitlines()) == 1
     code, out, err = _run(["diagnose", cut, log, "--channels", str(plain), "--json"])
     assert code == 0, err
-    assert [round(v["trip_end_s"] - v["trip_start_s"]) for v in
-            map(json.loads, out.splitlines())] == [292] * 5
+    pieces = [json.loads(line) for line in out.splitlines()]
+    assert [round(v["trip_end_s"] - v["trip_start_s"]) for v in pieces] == [292] * 5
+    assert all(any(n.startswith(f"a piece of at most {CALIBRATION_PIECE:g} s cut from a longer "
+                                "drive (the length the model was calibrated with)")
+                   for n in v["notes"]) for v in pieces)
 
 
 # --- one line, exit 2, in text and JSON mode ------------------------------------------------

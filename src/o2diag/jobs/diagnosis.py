@@ -115,10 +115,16 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     if records is not None:
         records.mkdir(parents=True, exist_ok=True)
     loggers = list(meta.get("loggers") or [])
+    stored = ((meta.get("enable") or {}).get("trips") or {}).get("length_s")
+    cut_by = ("the length the model was calibrated with" if trip_length is None and stored
+              else "the channel map's trip_length or --trip-length")
     for a, d, code in zip(analyses, out, codes, strict=True):
         d["dtc"] = code
         d["channel_map"] = map_note
         d["warnings"] = trip_warnings(d, cal)
+        if a.piece and trips.length is not None:
+            d["notes"].append(f"a piece of at most {trips.length:g} s cut from a longer drive "
+                              f"({cut_by}): not an OBD driving cycle")
         if records is not None:
             d["record"] = save_trip_record(a, records / record_name(a)).name
         if loggers and a.logger and a.logger not in loggers:

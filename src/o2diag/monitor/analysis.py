@@ -60,6 +60,8 @@ class TripAnalysis:
         (:func:`o2diag.prep.inject.inject_fault`), None for a trip as logged
     rise_share : how the reading moved in closed loop (:func:`~o2diag.monitor.asymmetry.
         rise_share`), None where it hardly did
+    piece : the trip is a piece cut from a longer drive (:attr:`o2diag.prep.trips.TripRule.
+        length`), not a driving cycle of its own
     timings : wall time of each stage of the analysis (``reading`` and resampling, a share
         of its file's; ``answers``, the fuel cut-off answers; ``residuals``, the model's
         closed-loop run; ``estimation``, the model-based estimates) [s]
@@ -84,6 +86,7 @@ class TripAnalysis:
     injected: str | None = None
     joint_estimates: list[ModelEstimate] = field(default_factory=list)
     rise_share: RiseShare | None = None
+    piece: bool = False
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -363,7 +366,8 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         model_estimates=alone,
         injected=(recording.metadata.get("injected") or {}).get("pattern"),
         joint_estimates=jointly,
-        rise_share=rise_share(answers or fine, config, output), timings=timings)
+        rise_share=rise_share(answers or fine, config, output),
+        piece=bool(trip.get("piece", False)), timings=timings)
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,
