@@ -216,12 +216,13 @@ def test_bmw_mhd_log(shared_dir, tmp_path):
 
 
 # --- fuel cut-off without a flag ---------------------------------------------------------------
-def _denso_like(path: Path, rec: Recording) -> None:
-    """A log as Denso ECUs give it: injector pulse width, A/F in AFR (0.115 AFR steps,
+def _denso_like(path: Path, rec: Recording, offset: float = 0.0) -> None:
+    """A log as Denso ECUs give it: injector pulse width (with the injector's ``offset``
+    time added, as some ECUs log it, also through a cut), A/F in AFR (0.115 AFR steps,
     refreshed every second frame), no cut-off flag."""
     afr = np.round(rec["lambda_sensor"] * 14.7 / 0.115) * 0.115
     afr[1::2] = afr[0:afr.size - 1:2][:afr[1::2].size]  # refreshed every second frame
-    pw = rec["fuel_mass"] * 0.12  # ms per mg
+    pw = rec["fuel_mass"] * 0.12 + offset  # ms per mg
     lines = ["Time,Engine Speed (rpm),Injector PW (ms),A/F (AFR),Coolant (*C)"]
     lines += [f"{t:.3f},{n:.0f},{p:.3f},{a:.3f},{c:.0f}" for t, n, p, a, c in
               zip(rec.time, rec["engine_speed"], pw, afr, rec["coolant_temperature"],
@@ -245,6 +246,32 @@ def test_cut_off_from_the_injector_pulse_width(tmp_path, wltc_warm):
     assert len(truth) >= 5 and len(found) == len(truth)
     for a, b in zip(truth, found, strict=True):
         assert abs(a["start"] - b["start"]) <= 0.041 and abs(a["end"] - b["end"]) <= 0.041
+
+
+def test_cut_off_from_a_pulse_width_held_at_the_injector_offset(tmp_path, wltc_warm):
+    # the ECU logs the injector's offset time (0.77 ms), not zero, through each cut: that
+    # floor is no injection; the same car without overrun cut-off has no such floor
+    from o2diag.io import resample_recording
+    from o2diag.sim import simulate
+    from o2diag.sim.params import EcuParams
+
+    cmap = channel_map_from_dict({"options": {"raster": 0.04}, "channels": {
+        "engine_speed": "Engine Speed", "injector_pulse_width": "Injector PW",
+        "lambda_sensor": "A/F", "coolant_temperature": "Coolant"}})
+    rec = resample_recording(wltc_warm, 0.04)
+    _denso_like(tmp_path / "offset.csv", rec, offset=0.77)
+    loaded = load_measurement(tmp_path / "offset.csv", cmap)
+    assert "at its floor 0.77 ms" in loaded.metadata["fallbacks"]["fuel_cut"]
+    truth = [e for e in fuel_cut_events(rec) if e["duration"] >= 1.0]
+    found = [e for e in fuel_cut_events(loaded) if e["duration"] >= 1.0]
+    assert len(truth) >= 5 and len(found) == len(truth)
+    for a, b in zip(truth, found, strict=True):
+        assert abs(a["start"] - b["start"]) <= 0.041 and abs(a["end"] - b["end"]) <= 0.041
+    never = simulate("wltc", ecu=EcuParams(fuel_cut_speed_in=1e9), random_state=0)
+    _denso_like(tmp_path / "no_cut.csv", resample_recording(never, 0.04), offset=0.77)
+    plain = load_measurement(tmp_path / "no_cut.csv", cmap)
+    assert "floor" not in plain.metadata["fallbacks"]["fuel_cut"]
+    assert not [e for e in fuel_cut_events(plain) if e["duration"] >= 0.2]
 
 
 def test_cut_off_from_a_ramped_lambda_target_ends_where_its_ramp_begins():

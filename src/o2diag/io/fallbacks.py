@@ -8,7 +8,11 @@
      light-load level while the engine turns (``engine_speed`` above :data:`RUNNING_SPEED`).
      The level is the running :data:`LEVEL_QUANTILE` quantile of the positive values over
      :data:`LEVEL_WINDOW`: a median would sit at full-load values during pulls, where a
-     tip-out's small but real injection would read as a cut-off;
+     tip-out's small but real injection would read as a cut-off. Where the quantity never
+     reaches zero, its floor counts as zero when the ECU logs it as one (a pulse width at the
+     injector's offset time through the cut): the smallest value, held to the logged digit
+     for :data:`FLOOR_HOLD` or longer at least twice, and below :data:`FLOOR_SHARE` of the
+     quantity's median while the engine turns (:func:`_held_floor`);
   3. a logged λ target (``lambda_setpoint``) above a lean limit (default 1.5, the map's
      ``cut_off_lambda_target``): no combustion target is that lean, an overrun target is
      (MHD logs 235 AFR). An ECU ramps that target back over a second or more at the
@@ -32,8 +36,8 @@ from numpy.typing import NDArray
 
 from o2diag.recording import Recording, Segment
 
-__all__ = ["CUT_SHARE", "FUEL_QUANTITIES", "LEVEL_QUANTILE", "LEVEL_WINDOW", "RUNNING_SPEED",
-           "add_fallbacks", "fuel_cut_source"]
+__all__ = ["CUT_SHARE", "FLOOR_HOLD", "FLOOR_SHARE", "FUEL_QUANTITIES", "LEVEL_QUANTILE",
+           "LEVEL_WINDOW", "RUNNING_SPEED", "add_fallbacks", "fuel_cut_source"]
 
 #: Fuel-quantity channels a cut-off is read from, in order of preference.
 FUEL_QUANTITIES = ("injector_pulse_width", "fuel_mass", "fuel_flow")
@@ -46,6 +50,13 @@ LEVEL_QUANTILE = 0.1
 #: Above this engine speed the engine turns under its own power: a fuel quantity of zero is
 #: a cut-off, not a stopped engine [rpm].
 RUNNING_SPEED = 500.0
+#: A floor of the fuel quantity held this long (to the logged digit) is the ECU's value for
+#: no injection: no combustion holds its injection that constant for so long in an overrun,
+#: where engine speed and load fall [s].
+FLOOR_HOLD = 1.0
+#: ... and lies below this share of the quantity's median while the engine turns (an
+#: injector's offset time, e.g. 0.77 ms, against pulse widths of 2–3 ms at idle) [-].
+FLOOR_SHARE = 0.5
 
 
 def fuel_cut_source(recording: Recording) -> str | None:
@@ -87,6 +98,38 @@ def _ramp_edges(cut: NDArray[np.bool_], target: NDArray[np.float64], limit: floa
     return out
 
 
+def _held_floor(recording: Recording, quantity: str) -> float | None:
+    """The value ``quantity`` is logged at through a cut-off where that is not zero (see the
+    module's rule 2), or None where its smallest value is zero or not such a floor."""
+    from o2diag.prep.segments import mask_runs
+
+    values, turning = [], []
+    for seg in recording.segments:
+        x = seg.data[quantity]
+        values.append(x)
+        turning.append(seg.data["engine_speed"] > RUNNING_SPEED if "engine_speed" in seg.data
+                       else np.ones(x.size, bool))
+    x, on = np.concatenate(values), np.concatenate(turning)
+    on &= np.isfinite(x)
+    if not on.any():
+        return None
+    floor = float(x[on].min())
+    at_floor = on & (np.abs(x - floor) <= 1e-9 * max(abs(floor), 1.0))
+    if not floor > 0 or not floor < FLOOR_SHARE * float(np.median(x[on & ~at_floor])
+                                                        if (on & ~at_floor).any() else 0.0):
+        return None
+    hold = max(2, round(FLOOR_HOLD / recording.raster))
+    held = [b - a for seg_at in _split(at_floor, recording) for a, b in mask_runs(seg_at)
+            if b - a >= hold]
+    return floor if len(held) >= 2 else None
+
+
+def _split(mask: NDArray[np.bool_], recording: Recording) -> list[NDArray[np.bool_]]:
+    """``mask`` over the concatenated segments, cut back into one array per segment."""
+    edges = np.cumsum([seg.n_samples for seg in recording.segments])[:-1]
+    return list(np.split(mask, edges))
+
+
 def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> Recording:
     """Add the fallbacks a recording needs; recordings that have the channels pass unchanged.
 
@@ -101,14 +144,22 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     rules: dict[str, str] = {}
     none: str | None = None  # why no cut-off can be read
     source: str | None = "flag" if "fuel_cut" in have else None
+    floor: float | None = None  # a fuel quantity's value through a cut, where not zero
     if "fuel_cut" not in have:
         quantity = next((c for c in FUEL_QUANTITIES if c in have), None)
         running = ("engine_speed" in have)
         if quantity is not None:
             source = quantity
+            floor = _held_floor(recording, quantity)
+            unit = recording.units.get(quantity, "")
             rules["fuel_cut"] = (f"{quantity} below {100 * CUT_SHARE:g} % of its light-load "
                                  f"level (running {100 * LEVEL_QUANTILE:g} % quantile of "
                                  f"{LEVEL_WINDOW:g} s)"
+                                 + ("" if floor is None else
+                                    f" or at its floor {floor:g} {unit}".rstrip()
+                                    + " (the ECU's value for no injection: held "
+                                    f"{FLOOR_HOLD:g} s or longer, below {100 * FLOOR_SHARE:g} % "
+                                    "of its median)")
                                  + (f" while engine_speed > {RUNNING_SPEED:g} rpm" if running
                                     else " (no engine_speed: every sample counts)"))
         elif "lambda_setpoint" in have:
@@ -132,9 +183,13 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
         if source in FUEL_QUANTITIES and "fuel_cut" in rules:
             x = data[str(source)]
             window = max(3, round(LEVEL_WINDOW / recording.raster))
-            level = np.nan_to_num(_running_level(x, turning & np.isfinite(x) & (x > 0),
-                                                 window))
+            injecting = turning & np.isfinite(x) & (x > 0)
+            if floor is not None:  # the floor is no injection: out of the level, a cut
+                injecting &= np.abs(x - floor) > 1e-9 * max(abs(floor), 1.0)
+            level = np.nan_to_num(_running_level(x, injecting, window))
             cut = turning & (x < CUT_SHARE * level) & (level > 0)
+            if floor is not None:
+                cut |= turning & (np.abs(x - floor) <= 1e-9 * max(abs(floor), 1.0))
             data["fuel_cut"] = cut.astype(np.float64)
         elif source == "lambda_setpoint" and "fuel_cut" in rules:
             target = data["lambda_setpoint"]
