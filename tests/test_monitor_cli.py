@@ -336,7 +336,7 @@ def test_calibrate_takes_a_monitor_profile(chain, tmp_path, capsys):
     trips, cmap, _, _ = chain
     profile = tmp_path / "profile.toml"
     profile.write_text("[monitor]\ntau_nominal = 0.1\nmust_detect_delay = 0.4\n"
-                       "decision = \"m_of_n\"\n", encoding="utf-8")
+                       "decision = \"m_of_n\"\nwindow = 40\n", encoding="utf-8")
     target = tmp_path / "profiled.o2m"
     assert main(["calibrate", str(trips / "model.o2m"),
                  *(str(trips / f"healthy{i}.csv") for i in (1, 2, 3)), "--channels", cmap,
@@ -347,8 +347,9 @@ def test_calibrate_takes_a_monitor_profile(chain, tmp_path, capsys):
 
     _, meta = load(target)
     config = meta["monitor"]["config"]
+    # the profile's window holds: no command-line default overrides it
     assert (config["tau_nominal"], config["must_detect_delay"], config["decision"],
-            config["false_alarm"]) == (0.1, 0.4, "m_of_n", 1e-4)
+            config["false_alarm"], config["window"]) == (0.1, 0.4, "m_of_n", 1e-4, 40)
     assert "sequential" not in meta["monitor"]["thresholds"]["transitions"]
     bad = tmp_path / "bad.toml"
     bad.write_text("[monitor]\ntau_nominl = 0.1\n", encoding="utf-8")

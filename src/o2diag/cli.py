@@ -562,8 +562,9 @@ def calibrate(
              "where they decide, the model-based estimates elsewhere), transitions, model, "
              "thesis or residual_events (default: combined; residual_events where neither "
              "of its parts can be calibrated).")] = None,
-    window: Annotated[str, typer.Option(help="Residual window N: samples of T_s (50) or "
-                                             "seconds (5s).")] = "50",
+    window: Annotated[str | None, typer.Option(
+        help="Residual window N: samples of T_s (50) or seconds (5s); default: the "
+             "profile's, else 50.")] = None,
     decision: Annotated[str | None, typer.Option(
         help="How the fuel cut-off rule decides a direction: m_of_n (3 of the last 4 "
              "answers fail) or sequential (a sequential test of the answers' running "
