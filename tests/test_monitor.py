@@ -906,3 +906,16 @@ def test_an_uncalibrated_residual_rule_is_not_evaluated_never_ok(small_model, ca
     assert f"the {name} rule is not calibrated" in d["reason"]
     if calibrated.rule(name).calibrated:
         assert diagnose(trip, calibrated, name)["verdict"] in ("ok", "fault")
+
+
+def test_a_trip_whose_lambda_is_all_missing_says_so(small_model, calibrated):
+    from o2diag.sim import simulate
+
+    model, meta = small_model
+    rec = simulate("nedc", raster=0.02, random_state=41)
+    empty = Recording([Segment(s.time, {**s.data, "lambda_sensor": np.full(s.n_samples,
+                                                                          np.nan)})
+                       for s in rec.segments], rec.units, rec.metadata, rec.raster)
+    d = diagnose(analyse_recording("empty", empty, model, meta, MonitorConfig()), calibrated)
+    assert d["verdict"] == "not_evaluated"
+    assert d["reason"].startswith("the λ reading holds no number in this trip")

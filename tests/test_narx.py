@@ -265,6 +265,16 @@ def test_model_files_that_are_refused(saved, tmp_path):
     (tmp_path / "plain.o2m").write_bytes(b"hello")
     with pytest.raises(FileFormatError, match="not a zip archive"):
         load(tmp_path / "plain.o2m")
+    # a compressed member whose deflate stream is damaged: one typed error naming it
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as zf:
+        info = zf.getinfo("weights.npz")
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    assert info.compress_type == zipfile.ZIP_DEFLATED and info.compress_size > 60
+    data[start + 10:start + 50] = bytes(b ^ 0xFF for b in data[start + 10:start + 50])
+    (tmp_path / "deflate.o2m").write_bytes(bytes(data))
+    with pytest.raises(FileFormatError, match="member weights.npz is damaged"):
+        load(tmp_path / "deflate.o2m")
     assert not (tmp_path / "evil.py").exists() and not (tmp_path.parent / "evil.py").exists()
 
 

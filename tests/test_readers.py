@@ -250,3 +250,27 @@ def test_mdf3_file(tmp_path):
     rec = load_measurement(path, cmap, raster=0.1)
     np.testing.assert_allclose(rec["engine_speed"], 1500 + 10 * rec.time, atol=1e-6)
     np.testing.assert_allclose(rec["lambda_sensor"], 1.0)
+
+
+def test_a_binary_file_named_as_a_text_log_is_named_for_what_it_is(tmp_path):
+    from o2diag.io import write_recording
+    from o2diag.recording import Recording
+
+    t = np.arange(0, 5, 0.1)
+    rec = Recording.from_arrays(t, {"lambda_sensor": np.ones(t.size)}, {"lambda_sensor": "-"})
+    mf4 = write_recording(rec, tmp_path / "trip.mf4")
+    parquet = write_recording(rec, tmp_path / "trip.parquet")
+    for source, what, suffix in ((mf4, "an MDF measurement", ".mf4"),
+                                 (parquet, "a Parquet file", ".parquet")):
+        for text in (".csv", ".msl"):
+            renamed = tmp_path / f"renamed{text}"
+            renamed.write_bytes(source.read_bytes())
+            with pytest.raises(FileFormatError, match=f"{what}, not a text log: rename it "
+                                                      f"to renamed{suffix}"):
+                read_raw(renamed)
+    (tmp_path / "blob.csv").write_bytes(b"time,x\n0,1\n\0\0\x01garbage")
+    with pytest.raises(FileFormatError, match="a binary file"):
+        read_raw(tmp_path / "blob.csv")
+    (tmp_path / "wide.csv").write_bytes("time,x\n0,1\n".encode("utf-16"))
+    with pytest.raises(FileFormatError, match="UTF-16"):
+        read_raw(tmp_path / "wide.csv")

@@ -119,6 +119,8 @@ def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,
         raise FileFormatError(f"{path}: no such file")
     if Path(path).stat().st_size == 0:
         raise FileFormatError(f"{path}: empty file")
+    if fmt in ("csv", "msl"):
+        _check_text(path)
     if fmt == "mdf":
         from o2diag.io.foreign import read_raw_mdf
 
@@ -135,6 +137,29 @@ def read_raw(path: str | os.PathLike[str], delimiter: str | None = None,
     from o2diag.io.megalog import read_raw_mlg, read_raw_msl
 
     return read_raw_msl(path) if fmt == "msl" else read_raw_mlg(path)
+
+
+#: How binary formats begin, and the extension that reads each.
+_SIGNATURES = ((b"MDF     ", "an MDF measurement", ".mf4"), (b"UnFinMF ", "an MDF measurement",
+               ".mf4"), (b"MLVLG\0", "a MegaLogViewer binary log", ".mlg"),
+               (b"PAR1", "a Parquet file", ".parquet"), (b"PK\x03\x04", "a zip archive", None))
+
+
+def _check_text(path: str | os.PathLike[str]) -> None:
+    """Refuse a binary file given as a text log, naming what it is where its first bytes
+    say so."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    for magic, what, suffix in _SIGNATURES:
+        if head.startswith(magic):
+            hint = f": rename it to {Path(path).stem}{suffix}" if suffix else ""
+            raise FileFormatError(f"{path}: {what}, not a text log{hint}")
+    if head[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise FileFormatError(f"{path}: a UTF-16 text file; o2diag reads text logs in UTF-8 "
+                              "or Latin-1 (save it as UTF-8)")
+    if b"\0" in head:
+        raise FileFormatError(f"{path}: a binary file (NUL bytes in its first "
+                              f"{len(head)} bytes), not a text log")
 
 
 def _is_own(path: str | os.PathLike[str], fmt: str) -> bool:

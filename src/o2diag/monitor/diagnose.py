@@ -146,7 +146,10 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         need = config.maturation_last
         # the combined rule fell back on the cut-off answers alone: say why they did not decide
         cut_off = rule == "transitions" or (rule == "combined" and not model_answers)
-        if rule in ("model", "combined") and not calibration.rule(rule).calibrated:
+        if not np.isfinite(analysis.trace.measured).any():
+            reason = ("the λ reading holds no number in this trip (every sample of the "
+                      "model's output channel is missing): there is nothing to judge")
+        elif rule in ("model", "combined") and not calibration.rule(rule).calibrated:
             reason = ("the calibration trips gave too few model-based estimates, so the "
                       f"{rule} rule cannot decide; " + "; ".join(th.get("notes", [])))
         elif rule in ("thesis", "residual_events") and not calibration.rule(rule).calibrated:

@@ -11,6 +11,7 @@ import io
 import json
 import os
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -116,7 +117,7 @@ def _read_members(path: Path) -> dict[str, bytes]:
                                       f"{info.file_size} bytes")
             try:
                 out[info.filename] = zf.read(info)
-            except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as exc:
                 raise FileFormatError(f"{path}: member {info.filename} is damaged ({exc})"
                                       ) from None
     return out
