@@ -273,7 +273,7 @@ def test_model_files_that_are_refused(saved, tmp_path):
     assert info.compress_type == zipfile.ZIP_DEFLATED and info.compress_size > 60
     data[start + 10:start + 50] = bytes(b ^ 0xFF for b in data[start + 10:start + 50])
     (tmp_path / "deflate.o2m").write_bytes(bytes(data))
-    with pytest.raises(FileFormatError, match="member weights.npz is damaged"):
+    with pytest.raises(FileFormatError, match=r"member weights\.npz is damaged"):
         load(tmp_path / "deflate.o2m")
     assert not (tmp_path / "evil.py").exists() and not (tmp_path.parent / "evil.py").exists()
 
