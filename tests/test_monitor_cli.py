@@ -358,3 +358,24 @@ def test_calibrate_takes_a_monitor_profile(chain, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "bad.toml" in err and "tau_nominl" in err
     assert not (tmp_path / "x.o2m").exists()
+
+
+def test_one_bad_log_is_named_and_skipped_the_others_diagnosed(chain, tmp_path, capsys):
+    trips, cmap, calibrated, out = chain
+    bad = tmp_path / "broken.csv"
+    bad.write_text("time,rpm\n0,1\n", encoding="utf-8")
+    code = main(["diagnose", calibrated, str(trips / "healthy0.csv"), str(bad),
+                 str(trips / "faulty_slow.csv"), "--channels", cmap, "--json"])
+    got = capsys.readouterr()
+    assert code == 2
+    errors = [line for line in got.err.splitlines() if line.startswith("o2diag: error:")]
+    assert len(errors) == 1 and "broken.csv" in errors[0] and "skipped" in errors[0]
+    before = {d["file"]: d for d in map(json.loads, out["diagnose"].strip().splitlines())}
+    after = [json.loads(line) for line in got.out.strip().splitlines()]
+    assert [d["file"] for d in after] == ["healthy0.csv", "faulty_slow.csv"]
+    for d in after:
+        assert (d["verdict"], d["pattern"]) == (before[d["file"]]["verdict"],
+                                                before[d["file"]]["pattern"])
+    # one log alone that cannot be read is the command's error, as before
+    assert main(["diagnose", calibrated, str(bad), "--channels", cmap, "--json"]) == 2
+    assert capsys.readouterr().out == ""

@@ -677,22 +677,36 @@ def diagnose(
     """One verdict per trip: ok, fault (with the pattern), implausible or not_evaluated.
 
     A log that holds several drives gives one verdict per drive; the channel map stored in
-    the model is used unless --channels is given."""
-    from o2diag.jobs import diagnose_files, write_diagnoses
+    the model is used unless --channels is given. Of several logs, one that cannot be read
+    is named in one line and skipped, the others diagnosed, and the exit code is 2."""
+    from o2diag.jobs import diagnose_files
 
     workers = _parallel(workers, scheduler)
     _make_folders(workdir, plots)
+    skipped: list[tuple[str, str]] = []
     results = diagnose_files(model, trips, channels, rule, workers, scheduler,
                              _bar("diagnosing", json_out), plots, trip_pause, trip_length,
                              records=workdir / "trips" if workdir is not None else None,
-                             carry_over=carry_over)
+                             carry_over=carry_over, skipped=skipped if len(trips) > 1 else None)
+    for _, message in skipped:  # each bad log in one line; the others are diagnosed
+        sys.stderr.write(f"o2diag: error: {message} (skipped; the other logs are "
+                         "diagnosed)\n")
+    _print_diagnoses(results, workdir, json_out)
+    if skipped:
+        raise typer.Exit(code=2)
+
+
+def _print_diagnoses(results: list[dict[str, Any]], workdir: Path | None,
+                     json_out: bool) -> None:
+    from o2diag.jobs import write_diagnoses
+
     # stdout is the same with or without --workdir; the workdir's copy names the records
     lines = [json.dumps({k: v for k, v in r.items() if k != "record"}, sort_keys=True,
                         allow_nan=False) for r in results]
     if workdir is not None:
         write_diagnoses(results, workdir)
     if json_out:
-        sys.stdout.write("\n".join(lines) + "\n")
+        sys.stdout.write("".join(line + "\n" for line in lines))
         return
     from rich.console import Console
 
@@ -1067,8 +1081,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.stdout.write(_ANSI.sub("", command.get_help(ctx)) + "\n")
         return 0
     try:
-        command.main(args=_hoist_global_flags(args), prog_name="o2diag",
-                     standalone_mode=False)
+        # without standalone mode, a command's typer.Exit comes back as its exit code
+        code = command.main(args=_hoist_global_flags(args), prog_name="o2diag",
+                            standalone_mode=False)
+        if isinstance(code, int) and code:
+            return code
     except typer.Exit as exc:
         return int(exc.exit_code)
     except _USAGE_ERROR as exc:

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from o2diag._parallel import map_tasks
-from o2diag.exceptions import FileFormatError, ParameterError
+from o2diag.exceptions import FileFormatError, O2DiagError, ParameterError
 from o2diag.io.channelmap import (
     ChannelMap,
     as_channel_map,
@@ -29,8 +29,14 @@ _log = logging.getLogger(__name__)
 
 
 def _analyse_file_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
-                       channel_map: Any, trips: TripRule | None) -> list[TripAnalysis]:
-    analyses = analyse_file(path, model, meta, config, channel_map, trips=trips)
+                       channel_map: Any, trips: TripRule | None, skip: bool = False
+                       ) -> list[TripAnalysis] | str:
+    try:
+        analyses = analyse_file(path, model, meta, config, channel_map, trips=trips)
+    except O2DiagError as exc:  # a file that cannot be read or analysed, said in one line
+        if not skip:
+            raise
+        return " ".join(str(exc).split())
     for a in analyses:
         _log.info("%s: %d fuel cut-off edges (%d evaluable), %d steady and %d event windows",
                   a.name, len(a.transitions), sum(t.evaluable for t in a.transitions),
@@ -46,6 +52,18 @@ def _analyse_files(files: Sequence[str | Path], model: Any, meta: dict[str, Any]
     another folder)."""
     return map_tasks(_analyse_file_task, [str(Path(f).resolve()) for f in files],
                      (model, meta, config, channel_map, trips), workers, scheduler, progress)
+
+
+def _analyse_files_skipping(files: Sequence[str | Path], model: Any, meta: dict[str, Any],
+                            config: MonitorConfig, channel_map: Any, workers: int | None,
+                            scheduler: str | None, progress: Progress | None,
+                            trips: TripRule | None = None
+                            ) -> list[list[TripAnalysis] | str]:
+    """As :func:`_analyse_files`, but a file that cannot be read or analysed gives its
+    one-line error message in its place instead of stopping the others."""
+    return map_tasks(_analyse_file_task, [str(Path(f).resolve()) for f in files],
+                     (model, meta, config, channel_map, trips, True), workers, scheduler,
+                     progress)
 
 
 def resolve_channel_map(meta: dict[str, Any], channel_map: Any, model_path: str | Path

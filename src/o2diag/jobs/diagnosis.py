@@ -12,6 +12,7 @@ from o2diag.exceptions import ParameterError
 from o2diag.jobs._shared import (
     Progress,
     _analyse_files,
+    _analyse_files_skipping,
     _flatten,
     load_calibrated,
     resolve_channel_map,
@@ -56,8 +57,8 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                    workers: int | None = None, scheduler: str | None = None,
                    progress: Progress | None = None, plots: Path | None = None,
                    trip_pause: float | None = None, trip_length: float | None = None,
-                   records: Path | None = None, carry_over: bool = False
-                   ) -> list[dict[str, Any]]:
+                   records: Path | None = None, carry_over: bool = False,
+                   skipped: list[tuple[str, str]] | None = None) -> list[dict[str, Any]]:
     """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
     order given (taken as consecutive driving cycles of one car).
 
@@ -86,6 +87,10 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     carry_over : bool
         A direction a trip leaves undecided for too few windows hands them on to the next trip
         (:func:`o2diag.monitor.diagnose.diagnose_trips`).
+    skipped : list, optional
+        Where given, a log that cannot be read or analysed is left out and ``(path,
+        message)`` appended here, and the other logs are diagnosed (their trouble codes then
+        count the trips that were read as consecutive); None: the first such log raises.
 
     Returns
     -------
@@ -99,10 +104,19 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         raise ParameterError(f"rule {rule!r}; expected one of {', '.join(RULES)}")
     cmap, map_note = resolve_channel_map(meta, channel_map, model_path)
     trips = TripRule.from_model(meta, cmap, trip_pause, trip_length)
-    per_file = _analyse_files(files, model, meta, cal.config, cmap, workers, scheduler,
-                              progress, trips)
+    if skipped is None:
+        per_file = _analyse_files(files, model, meta, cal.config, cmap, workers, scheduler,
+                                  progress, trips)
+        read = list(files)
+    else:
+        done = _analyse_files_skipping(files, model, meta, cal.config, cmap, workers,
+                                       scheduler, progress, trips)
+        skipped.extend((str(f), d) for f, d in zip(files, done, strict=True)
+                       if isinstance(d, str))
+        read = [f for f, d in zip(files, done, strict=True) if not isinstance(d, str)]
+        per_file = [d for d in done if not isinstance(d, str)]
     analyses = _flatten(per_file)
-    paths = [str(f) for f, trips_ in zip(files, per_file, strict=True) for _ in trips_]
+    paths = [str(f) for f, trips_ in zip(read, per_file, strict=True) for _ in trips_]
     decision: dict[str, float] = {}
     with timed(decision, "decision"):
         decided = diagnose_trips(analyses, cal, rule, carry_over)
