@@ -111,14 +111,26 @@ def test_csv_delimiter_decimal_units_and_gaps(tmp_path):
         == rec.segments[1].data["engine_speed"].tolist()
 
 
-def test_duplicate_time_stamps_dropped_and_backwards_refused(tmp_path):
+def test_duplicate_time_stamps_dropped_rows_out_of_order_repaired_a_restart_refused(tmp_path):
     path = tmp_path / "dup.csv"
     path.write_text("time,x\n0,1\n0.1,2\n0.1,2\n0.2,3\n0.3,4\n0.4,5\n")
     rec = load_measurement(path, raster=0.1)
     assert rec.metadata["time_checks"]["channels"]["x"]["duplicates"] == 1
+    # two rows swapped in a log of 3000: put back in order, said once, the samples as logged
+    t = 0.01 * np.arange(3000)
+    rows = [(f"{a:.2f}", f"{1000 + a:.2f}", f"{2 * a:.2f}") for a in t]
+    rows[2000], rows[2001] = rows[2001], rows[2000]
+    swapped = tmp_path / "swapped.csv"
+    swapped.write_text("time,rpm,x\n" + "".join(",".join(r) + "\n" for r in rows))
+    rec = load_measurement(swapped, raster=0.01)
+    np.testing.assert_allclose(rec["x"], 2 * rec.time, atol=1e-9)
+    notes = [n for n in rec.metadata["notes"] if "out of time order" in n]
+    assert len(notes) == 1 and "2 samples out of time order (at most 0.01 s back)" in notes[0]
+    # a clock that restarts is no local reversal: refused, saying what it looks like
     back = tmp_path / "back.csv"
-    back.write_text("time,x\n0,1\n0.1,2\n0.05,2\n0.2,3\n")
-    with pytest.raises(FileFormatError, match=r"back\.csv: x: time goes backwards at sample 2"):
+    back.write_text("time,x\n" + "".join(f"{a:.1f},1\n" for a in (*range(20), *range(20))))
+    with pytest.raises(FileFormatError, match=r"back\.csv: x: time goes backwards at sample "
+                                              r"20 \(19 s → 0 s.*restarted its clock"):
         load_measurement(back, raster=0.1)
 
 

@@ -9,6 +9,7 @@ raster, split into segments at the logging gaps (never interpolated across).
 from __future__ import annotations
 
 import difflib
+import logging
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,9 +28,17 @@ __all__ = ["ALLOW_TRUNCATED_ENV", "RawChannel", "RawLog", "TimeReport", "build_r
            "check_time", "drop_truncated_row", "header_parts", "match_channel"]
 
 FloatArray = NDArray[np.float64]
+_log = logging.getLogger(__name__)
 
 #: A time step longer than this many median steps (and than 2 rasters) is a logging gap.
 GAP_STEPS = 5.0
+#: Time stamps that step back by at most this many median steps, on at most
+#: :data:`LOCAL_REVERSAL_SHARE` of the samples, are rows written out of order (a logger's
+#: buffer): they are put back in order, with a note. A longer step back (a logger restarting
+#: its clock) refuses the file.
+LOCAL_REVERSAL_STEPS = 10.0
+#: ... on at most this share of the samples (and at least 5 samples) [-].
+LOCAL_REVERSAL_SHARE = 0.01
 
 
 @dataclass
@@ -212,14 +221,18 @@ class TimeReport:
     median_step : median sample time of the source [s]
     duplicates : samples dropped for a repeated time stamp [-]
     gaps : (start, end) of each logging gap [s]
+    reordered : samples that were out of time order and put back (a local reversal) [-]
+    largest_step_back : the largest step back in time among them [s]
     """
 
     median_step: float
     duplicates: int
     gaps: tuple[tuple[float, float], ...]
+    reordered: int = 0
+    largest_step_back: float = 0.0
 
 
-def check_time(time: FloatArray, where: str, raster: float) -> tuple[NDArray[np.bool_],
+def check_time(time: FloatArray, where: str, raster: float) -> tuple[NDArray[np.intp],
                                                                      TimeReport]:
     """Check one time base: finite, monotonic; find duplicates and gaps.
 
@@ -234,8 +247,9 @@ def check_time(time: FloatArray, where: str, raster: float) -> tuple[NDArray[np.
 
     Returns
     -------
-    keep : bool array
-        Samples to keep (duplicates dropped, the first of each kept).
+    keep : int array
+        The samples to keep, in time order (duplicates dropped, the first of each kept; rows
+        out of order by a local reversal put back in order).
     report : TimeReport
     """
     if time.size == 0:
@@ -244,19 +258,31 @@ def check_time(time: FloatArray, where: str, raster: float) -> tuple[NDArray[np.
         bad = int(np.flatnonzero(~np.isfinite(time))[0])
         raise FileFormatError(f"{where}: time stamp {bad} is not a number")
     step = np.diff(time)
-    back = np.flatnonzero(step < 0)
-    if back.size:
-        i = int(back[0])
-        raise FileFormatError(f"{where}: time goes backwards at sample {i + 1} "
-                              f"({time[i]:.6g} s → {time[i + 1]:.6g} s)")
-    keep = np.r_[True, step > 0]
     positive = step[step > 0]
     median = float(np.median(positive)) if positive.size else raster
+    back = np.flatnonzero(step < 0)
+    order = np.arange(time.size)
+    largest = 0.0
+    if back.size:
+        largest = float(-step[back].min())
+        i = int(back[np.argmin(step[back])])
+        if largest > LOCAL_REVERSAL_STEPS * median or \
+                back.size > max(5, LOCAL_REVERSAL_SHARE * time.size):
+            raise FileFormatError(
+                f"{where}: time goes backwards at sample {i + 1} ({time[i]:.6g} s → "
+                f"{time[i + 1]:.6g} s; {back.size} step(s) back in all): more than rows "
+                "written out of order (a logger that restarted its clock?); split the log "
+                "where its time restarts")
+        order = np.argsort(time, kind="stable")
+    ordered = time[order]
+    keep = np.r_[True, np.diff(ordered) > 0]
+    kept = ordered[keep]
     limit = max(GAP_STEPS * median, 2.0 * raster)
-    kept = time[keep]
     jumps = np.flatnonzero(np.diff(kept) > limit)
     gaps = tuple((float(kept[j]), float(kept[j + 1])) for j in jumps)
-    return keep, TimeReport(median, int((~keep).sum()), gaps)
+    kept_order: NDArray[np.intp] = order[keep]
+    return kept_order, TimeReport(median, int((~keep).sum()), gaps,
+                                   int((order != np.arange(time.size)).sum()), largest)
 
 
 def _covered(time: FloatArray, gaps: tuple[tuple[float, float], ...]) -> list[tuple[float,
@@ -340,6 +366,12 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
         ch = raw.channels[key]
         where = f"{raw.path}: {key}"
         keep, report = check_time(ch.time, where, raster)
+        if report.reordered:
+            note = (f"{report.reordered} samples out of time order (at most "
+                    f"{report.largest_step_back:.3g} s back) put back in order")
+            if not any(n.endswith(note) for n in raw.notes):
+                raw.notes.append(f"{key}: {note}")
+                _log.warning("%s: %s: %s", raw.path, key, note)
         file_unit = ch.unit.strip()
         if src.unit and file_unit and normalize_unit(src.unit) != normalize_unit(file_unit):
             raise ChannelError(f"{where}: the file gives unit {file_unit!r}, the channel map "
