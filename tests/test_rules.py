@@ -508,8 +508,11 @@ def test_worst_acceptable_copies_set_the_cut_off_tests_must_pass_level_and_judge
     cal = calibrate(trips, config, copies)
     failed = cal.held_out["model"]["must_pass_copies_failed"]
     assert failed["n"] == 8 and failed["count"] >= 6
-    assert any("worst-acceptable copies" in w and w.startswith("model")
-               for w in calibration_warnings(cal, 8))
+    warnings = calibration_warnings(cal, 8)
+    assert any("worst-acceptable copies" in w and w.startswith("model") for w in warnings)
+    # 0 false alarms in 8 trips: the bound is the interval's upper end, 1 − 0.025^(1/8)
+    few = [w for w in warnings if w.startswith("8 healthy trips")]
+    assert len(few) == 1 and f"below {1 - 0.025 ** (1 / 8):.3f}" in few[0]
 
 
 def test_calibration_says_how_many_answers_a_must_detect_part_needs():
@@ -560,7 +563,9 @@ def test_an_undecided_trip_says_how_many_windows_a_must_detect_part_needs():
     assert d["verdict"] == "not_evaluated"
     half_k = needed["tau_factor"][0]
     assert (f"a must-detect part fails after {half_e} for ΔT, "
-            f"{'never' if half_k is None else half_k} for k here, half the time") in d["reason"]
+            f"{'never' if half_k is None else f'after {half_k}'} for k here, half the time"
+            ) in d["reason"]
+    assert "after never" not in d["reason"]
     # the same trip with as many stretches as a must-detect part needs, at that level, fails
     late = _trip("late", {"rich_to_lean": [0.3] * sure_e, "lean_to_rich": [0.0] * sure_e},
                  form="delay")

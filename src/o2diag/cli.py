@@ -907,6 +907,7 @@ def _print_evaluation(result: dict[str, Any]) -> None:
         table.add_row(name, *(_fmt_rate(get(result["rules"][rule])) for rule in rules))
     table.add_row("IUMPR (numerator / denominator)",
                   *(f"{r['iumpr']['numerator']}/{r['iumpr']['denominator']}"
+                    + ("" if r["iumpr"]["denominator"] else " (no trip meets the denominator)")
                     for r in result["rules"].values()))
     console.print(table)
     default = result["rules"][result["default_rule"]]

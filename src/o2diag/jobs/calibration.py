@@ -22,6 +22,7 @@ from o2diag.jobs._shared import (
 )
 from o2diag.monitor.calibration import Calibration, calibrate
 from o2diag.monitor.config import MonitorConfig, window_samples
+from o2diag.monitor.stats import clopper_pearson
 from o2diag.prep.trips import CALIBRATION_PIECE, TripRule
 
 __all__ = ["FEW_TRIPS", "WIDE_RESIDUAL_THRESHOLD", "calibrate_model", "calibration_warnings"]
@@ -212,11 +213,16 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
                            "must-detect slow sensor can pass")
     for rule in ("thesis", "residual_events"):
         v = cal.thresholds[rule]["values"]
-        if v and v["J_mu"] is not None and \
-                max(v["J_mu"], v["J_sigma"]) > WIDE_RESIDUAL_THRESHOLD:
-            out.append(f"{rule}: J_mu {v['J_mu']:.3f} / J_sigma {v['J_sigma']:.3f} λ are wider "
-                       f"than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on these "
-                       "trips is that large, and few faults will cross them")
+        if not v or v["J_mu"] is None:
+            continue
+        wide = [f"{symbol} {v[key]:.3f} λ" for key, symbol in (("J_mu", "J_μ"),
+                                                               ("J_sigma", "J_σ"))
+                if v[key] > WIDE_RESIDUAL_THRESHOLD]
+        if wide:
+            out.append(f"{rule}: {' and '.join(wide)} {'is' if len(wide) == 1 else 'are'} "
+                       f"wider than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on "
+                       "these trips is that large, and few faults will cross "
+                       f"{'it' if len(wide) == 1 else 'them'}")
     for name in ("transitions", "model", "combined"):
         worst = cal.held_out.get(name, {}).get("must_pass_copies_failed")
         if worst and worst["count"]:
@@ -232,7 +238,8 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
                        "thresholds they placed: a must-detect part like those missed can pass "
                        "on this car")
     if n_healthy < FEW_TRIPS:
-        out.append(f"{n_healthy} healthy trips: 0 false alarms in {n_healthy} bounds the "
-                   f"per-trip rate only at ≈ {min(1.0, 3 / n_healthy):.2f} (95 %); "
-                   "calibrate on more trips for a rate you can defend")
+        upper = clopper_pearson(0, n_healthy)[1]
+        out.append(f"{n_healthy} healthy trips: 0 false alarms in {n_healthy} bound the "
+                   f"per-trip rate only below {upper:.3f} (the 95 % Clopper–Pearson "
+                   "interval's upper end); calibrate on more trips for a rate you can defend")
     return out

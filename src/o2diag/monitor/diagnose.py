@@ -308,9 +308,9 @@ def _windows_needed(calibration: Calibration, source: str, direction: str) -> st
               else {}).get(direction)
     if not needed:
         return ""
-    counts = ", ".join(f"{'never' if half is None else half} for {STATISTIC_SYMBOLS.get(k, k)}"
-                       for k, (half, _) in needed.items())
-    return f"; a must-detect part fails after {counts} here, half the time"
+    counts = ", ".join(("never" if half is None else f"after {half}")
+                       + f" for {STATISTIC_SYMBOLS.get(k, k)}" for k, (half, _) in needed.items())
+    return f"; a must-detect part fails {counts} here, half the time"
 
 
 def _within_specification(calibration: Calibration, decision: Decision) -> set[str]:
