@@ -403,6 +403,10 @@ def test_bmw_log_train_calibrate_diagnose(shared_dir, tmp_path):
     page = (work / "r.html").read_text(encoding="utf-8")
     summary = page[page.index("Summary: diagnosed trips"):page.index("<h2 id='data'>")]
     assert "5 trip(s) from 1 file(s)" in summary
+    # thresholds in words, not as JSON; trip starts in seconds, not as 3.5e+04
+    assert "; thresholds " in summary and "-to-" in summary and "ΔT " in summary
+    assert "&quot;" not in summary
+    assert "e+0" not in summary
     for v in verdicts:
         assert f"{v['name']}</td>" in summary and v["verdict"] in summary
     assert page.count("trip 5: λ, λ̂") == 2  # its timeline (alt text and caption)

@@ -61,6 +61,27 @@ def _fmt(x: object, digits: int = 3) -> str:
     return _esc(x)
 
 
+#: How the summary names each threshold value (format, unit).
+_THRESHOLD_WORDS = {"extra_delay_s": ("ΔT", "{:.3f} s"), "tau_factor": ("k", "{:.2f}"),
+                    "J_mu": ("J_μ", "{:.4f} λ"), "J_sigma": ("J_σ", "{:.4f} λ")}
+
+
+def _threshold_words(values: object) -> str:
+    """A rule's thresholds in words: per part and direction, each value with its symbol and
+    unit (``transitions: rich-to-lean ΔT 0.174 s, k 1.69; …``); parts without thresholds
+    read 'not calibrated'."""
+    if values is None:
+        return "not calibrated"
+    if not isinstance(values, dict):
+        return str(values)
+    if set(values) <= set(_THRESHOLD_WORDS):
+        return ", ".join(f"{_THRESHOLD_WORDS[k][0]} "
+                         + ("–" if v is None else _THRESHOLD_WORDS[k][1].format(v))
+                         for k, v in values.items())
+    return "; ".join(f"{str(k).replace('_', '-')}: {_threshold_words(v)}"
+                     for k, v in values.items())
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[object]], left: int = 1) -> str:
     head = "".join(f"<th class='l'>{_esc(h)}</th>" if i < left else f"<th>{_esc(h)}</th>"
                    for i, h in enumerate(header))
@@ -317,10 +338,13 @@ def _summary(diagnoses: list[dict[str, Any]], meta: dict[str, Any] | None) -> st
         rule = (monitor.get("config") or {}).get("rule")
         th = (monitor.get("thresholds") or {}).get(rule or "", {})
         if th:
+            bound = th.get("bound_by")
+            by = ("" if not bound else
+                  f"set by {bound if isinstance(bound, str) else json.dumps(bound)}, ")
             out += (f"<p>Default rule {_esc(rule)}; thresholds "
-                    f"{_esc(json.dumps(th.get('values'), sort_keys=True))}, set by "
-                    f"{_esc(json.dumps(th.get('bound_by', 'the healthy trips')))} on "
-                    f"{len((monitor.get('data') or {}).get('healthy', []))} healthy trips.</p>")
+                    f"{_esc(_threshold_words(th.get('values')))} ({_esc(by)}calibrated on "
+                    f"{len((monitor.get('data') or {}).get('healthy', []))} healthy "
+                    "trips).</p>")
     if not diagnoses:
         return out + _missing("diagnosis.ndjson", "o2diag diagnose MODEL TRIP... --workdir "
                                                   "WORKDIR")
@@ -333,7 +357,9 @@ def _summary(diagnoses: list[dict[str, Any]], meta: dict[str, Any] | None) -> st
     rows = []
     for d in diagnoses:
         codes = ",".join(d.get("dtc", {}).get("codes", []))
-        rows.append((d.get("name", d["file"]), d.get("trip_start_s"), d["verdict"],
+        start = d.get("trip_start_s")
+        rows.append((d.get("name", d["file"]), None if start is None else f"{start:.1f}",
+                     d["verdict"],
                      d.get("pattern"), d.get("rule"), codes or None, d["reason"]))
     return out + _table(["trip", "start [s]", "verdict", "pattern", "rule", "DTC", "reason"],
                         rows, left=7)
@@ -509,6 +535,11 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                                                          tmp / "normalized.png", path.name),
                                          "Figs 5.4–5.5: model inputs and output, "
                                          "normalized — look for inputs that move with λ"))
+        elif named := list((meta or {}).get("training_files") or []):
+            names = ", ".join(str(f) for f in named[:3]) + (" …" if len(named) > 3 else "")
+            parts.append(_missing(f"the training data ({names}, named by the model)",
+                                  "the report draws the training files that lie in the "
+                                  "workdir; copy or link them there"))
         else:
             parts.append(_missing("training data", "o2diag train FILE... -o WORKDIR/model.o2m "
                                   "with the files in WORKDIR"))
