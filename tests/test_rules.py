@@ -269,13 +269,13 @@ def test_a_running_median_beyond_the_grey_zones_middle_never_passes():
     assert test.pass_level(1) == pytest.approx(1.85 - 1.64 * test._sd(1))
 
 
-def test_a_statistic_that_cannot_close_passes_at_the_trips_end_and_still_fails():
+def test_a_statistic_that_cannot_close_fails_but_never_passes():
     """The transfer fleet's 50 ms car with a lag on λ and a λ 2 clamp: injected lean-to-rich
     slow copies read f 1.33 against the must-pass level 1.19, with σ_b 0.107 between trips.
-    The pass level μ1 − z_pass·sd stays below 1.16 however many answers come, so an aged
-    part reading f 1.28 on 42 answers (e well within specification) stayed undecided and its
-    trip `not_evaluated`. Such a statistic fails what crosses its boundary and passes at the
-    last answer what did not; a test that can close keeps its grey zone."""
+    The pass level μ1 − z_pass·sd stays below 1.16 however many answers come, so f cannot
+    tell an aged part reading 1.28 from a must-detect one: the direction stays undecided
+    (no ok without evidence), while a reading beyond the boundary still fails on f alone; a
+    test that can close keeps its grey zone."""
     from o2diag.monitor.decision import sequential
 
     e = SequentialTest(0.069, 0.276, 0.023, 0.021, 4.39, 1.64)
@@ -286,7 +286,10 @@ def test_a_statistic_that_cannot_close_passes_at_the_trips_end_and_still_fails()
     tests = {"extra_delay_s": e, "tau_factor": f}
     assert f.run(aged["tau_factor"]) == ("pending", None)
     mat, _ = sequential(aged, tests, 3)
-    assert (mat.state, mat.decided_at) == ("pass", 41)
+    assert (mat.state, mat.decided_at) == ("pending", None)
+    # e alone passes the same answers: it is f that cannot
+    assert sequential({"extra_delay_s": aged["extra_delay_s"]}, {"extra_delay_s": e},
+                      3)[0].state == "pass"
     # a reading beyond the boundary still fails, on f alone
     slow = {"extra_delay_s": [0.04] * 12, "tau_factor": [2.6] * 12}
     assert sequential(slow, tests, 3)[0].state == "fault"
@@ -570,3 +573,11 @@ def test_an_undecided_trip_says_how_many_windows_a_must_detect_part_needs():
     late = _trip("late", {"rich_to_lean": [0.3] * sure_e, "lean_to_rich": [0.0] * sure_e},
                  form="delay")
     assert diagnose(late, cal, "model")["verdict"] == "fault"
+    # a statistic that cannot close is named in the reason of a direction it leaves open
+    stored = cal.to_dict()
+    k_test = stored["thresholds"]["model"]["sequential"]["rich_to_lean"]["tau_factor"]
+    k_test["sigma_between"] = 10 * (k_test["mu1"] - k_test["mu0"])
+    blind = Calibration.from_dict(stored)
+    reason = diagnose(grey, blind, "model")["reason"]
+    assert "k cannot pass a part in specification here" in reason
+    assert "cannot pass" not in d["reason"]

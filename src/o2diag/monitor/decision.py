@@ -245,10 +245,9 @@ class SequentialTest:
         """Whether enough windows can pass a part in specification: μ1 lies at least z_pass·σ_b
         above μ0. Where it does not (a must-detect part reads little more than a
         worst-acceptable one against the scatter between trips), the pass level stays below
-        what most worst-acceptable trips read however many windows come, and such a trip
-        would stay undecided for ever: the statistic then still fails what crosses its
-        boundary, and passes at the trip's last window what did not
-        (:func:`sequential`)."""
+        what most worst-acceptable trips read however many windows come: the statistic
+        then still fails what crosses its boundary, but passes nothing, and a direction it
+        has not failed stays undecided (:func:`sequential`)."""
         return self.mu1 - self.mu0 >= self.z_pass * self.sigma_between
 
     def beyond_must_pass(self, values: Sequence[float]) -> bool:
@@ -396,8 +395,8 @@ def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, Sequen
     """One direction's decision by sequential tests on several statistics of the same
     windows: a fault as soon as one statistic fails, a pass once every statistic has passed
     (each after at least ``min_windows`` windows), pending otherwise. A statistic whose test
-    cannot close (:attr:`SequentialTest.closes`) and that has not failed by the last window
-    counts as passed there.
+    cannot close (:attr:`SequentialTest.closes`) still fails what crosses its boundary, but
+    never passes: a direction it has not failed stays pending (no pass without evidence).
 
     Parameters
     ----------
@@ -425,12 +424,13 @@ def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, Sequen
     (Maturity(state='pass', decided_at=0, evaluated=3, failed=0), [False, False, False])
 
     A second statistic whose must-detect level lies within the trips' scatter of its
-    must-pass one passes at the last window where it did not fail:
+    must-pass one cannot pass a part in specification, so the direction stays undecided
+    where that statistic did not fail:
 
     >>> narrow = SequentialTest(1.2, 1.33, 0.07, 0.11, 3.0, 1.64)
     >>> sequential({"e": [0.0, 0.02, 0.01], "f": [1.3, 1.25, 1.28]},
     ...            {"e": t, "f": narrow})[0]
-    Maturity(state='pass', decided_at=2, evaluated=3, failed=2)
+    Maturity(state='pending', decided_at=None, evaluated=3, failed=2)
     """
     n = min(len(v) for v in values.values()) if values else 0
     failing = [False] * n
@@ -447,8 +447,6 @@ def sequential(values: Mapping[str, Sequence[float]], tests: Mapping[str, Sequen
             first_fault = at if first_fault is None else min(first_fault, at)
         elif state == "pass" and at is not None:
             passed_at.append(at)
-        elif not test.closes:
-            passed_at.append(n - 1)
     if first_fault is not None:
         return Maturity("fault", first_fault, n, failed), failing
     if len(passed_at) == len(tests):

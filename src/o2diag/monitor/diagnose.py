@@ -12,6 +12,7 @@ import numpy as np
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.asymmetry import RiseShareTest
 from o2diag.monitor.calibration import DIRECTIONS, Calibration
+from o2diag.monitor.decision import SequentialTest
 from o2diag.monitor.isolation import (
     estimates,
     isolate,
@@ -306,11 +307,17 @@ def _windows_needed(calibration: Calibration, source: str, direction: str) -> st
     rule = calibration.rules.get(source)
     needed = ((rule.record.get("windows_to_detect") or {}) if rule is not None
               else {}).get(direction)
+    stored = ((rule.record.get("sequential") or {}) if rule is not None else {}).get(direction)
+    blind = [STATISTIC_SYMBOLS.get(k, k) for k, t in (stored or {}).items()
+             if not SequentialTest.from_dict(t).closes]
+    blind_words = ("" if not blind else
+                   f"; {' and '.join(blind)} cannot pass a part in specification here (its "
+                   "must-detect level lies within the trips' scatter of the must-pass one)")
     if not needed:
-        return ""
+        return blind_words
     counts = ", ".join(("never" if half is None else f"after {half}")
                        + f" for {STATISTIC_SYMBOLS.get(k, k)}" for k, (half, _) in needed.items())
-    return f"; a must-detect part fails {counts} here, half the time"
+    return f"; a must-detect part fails {counts} here, half the time" + blind_words
 
 
 def _within_specification(calibration: Calibration, decision: Decision) -> set[str]:

@@ -554,7 +554,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                              f"z_pass·σ_b = {z_pass * sigma_b:.3g} (the scatter between "
                              "trips): no number of answers passes a part in specification "
                              "here, so this statistic fails what crosses its boundary and "
-                             "passes at a trip's last answer what did not")
+                             "leaves the direction undecided otherwise")
             tests[d][key] = test.to_dict()
             values[d][key] = test.boundary(looks)
             iso[d][key] = test.middle
