@@ -277,7 +277,7 @@ def _lag_mode(rising: bool | None) -> int:
 
 
 def faulted_phi_rows(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
-                     severities: FloatArray, tau_nominal: float = 0.075) -> FloatArray:
+                     severities: FloatArray, tau_nominal: float) -> FloatArray:
     """:func:`faulted_phi` at many severities at once, one row each (what a grid search
     over ΔT or k needs, in one pass instead of a call per value).
 
