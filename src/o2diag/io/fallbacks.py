@@ -98,6 +98,18 @@ def _ramp_edges(cut: NDArray[np.bool_], target: NDArray[np.float64], limit: floa
     return out
 
 
+def _turning(data: dict[str, NDArray[np.float64]], n: int) -> NDArray[np.bool_]:
+    """Where the engine turns under its own power (every sample without engine_speed)."""
+    if "engine_speed" in data:
+        return np.asarray(data["engine_speed"] > RUNNING_SPEED)
+    return np.ones(n, bool)
+
+
+def _at(x: NDArray[np.float64], floor: float) -> NDArray[np.bool_]:
+    """The samples logged at ``floor`` (to the logged digit)."""
+    return np.asarray(np.abs(x - floor) <= 1e-9 * max(abs(floor), 1.0))
+
+
 def _held_floor(recording: Recording, quantity: str) -> float | None:
     """The value ``quantity`` is logged at through a cut-off where that is not zero (see the
     module's rule 2), or None where its smallest value is zero or not such a floor."""
@@ -107,14 +119,13 @@ def _held_floor(recording: Recording, quantity: str) -> float | None:
     for seg in recording.segments:
         x = seg.data[quantity]
         values.append(x)
-        turning.append(seg.data["engine_speed"] > RUNNING_SPEED if "engine_speed" in seg.data
-                       else np.ones(x.size, bool))
+        turning.append(_turning(seg.data, x.size))
     x, on = np.concatenate(values), np.concatenate(turning)
     on &= np.isfinite(x)
     if not on.any():
         return None
     floor = float(x[on].min())
-    at_floor = on & (np.abs(x - floor) <= 1e-9 * max(abs(floor), 1.0))
+    at_floor = on & _at(x, floor)
     if not floor > 0 or not floor < FLOOR_SHARE * float(np.median(x[on & ~at_floor])
                                                         if (on & ~at_floor).any() else 0.0):
         return None
@@ -178,18 +189,17 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     segments = []
     for seg in recording.segments:
         data = dict(seg.data)
-        turning = (data["engine_speed"] > RUNNING_SPEED if "engine_speed" in data
-                   else np.ones(seg.n_samples, bool))
+        turning = _turning(data, seg.n_samples)
         if source in FUEL_QUANTITIES and "fuel_cut" in rules:
             x = data[str(source)]
             window = max(3, round(LEVEL_WINDOW / recording.raster))
             injecting = turning & np.isfinite(x) & (x > 0)
             if floor is not None:  # the floor is no injection: out of the level, a cut
-                injecting &= np.abs(x - floor) > 1e-9 * max(abs(floor), 1.0)
+                injecting &= ~_at(x, floor)
             level = np.nan_to_num(_running_level(x, injecting, window))
             cut = turning & (x < CUT_SHARE * level) & (level > 0)
             if floor is not None:
-                cut |= turning & (np.abs(x - floor) <= 1e-9 * max(abs(floor), 1.0))
+                cut |= turning & _at(x, floor)
             data["fuel_cut"] = cut.astype(np.float64)
         elif source == "lambda_setpoint" and "fuel_cut" in rules:
             target = data["lambda_setpoint"]
