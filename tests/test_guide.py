@@ -24,6 +24,50 @@ def _walkthrough_blocks() -> list[str]:
     return re.findall(r"```bash\n(.*?)```", section, flags=re.S)
 
 
+def _start_block() -> str:
+    text = GUIDE.read_text(encoding="utf-8")
+    section = text[text.index("## Start here"):]
+    section = section[:section.index("\n## ", 5)]
+    blocks = re.findall(r"```bash\n(.*?)```", section, flags=re.S)
+    assert len(blocks) == 1
+    return blocks[0]
+
+
+START_LOGS = {"bmw_mhd": "bmw_n55_mhd_2020-02-25_drive_13hz.csv",
+              "med17_ds1": "audi_rs3_med17_ds1_2023-05-19_90hz.csv",
+              "mx5_speeduino": "speeduino_mx5_2020-08-16_long.mlg"}
+
+
+@pytest.mark.parametrize("log", sorted(START_LOGS))
+def test_start_page_runs_on_each_shared_log(shared_dir, tmp_path, log):
+    """The guide's first page, map → train → calibrate --inject → diagnose → report, as
+    written (only the log chosen), with no map written by hand."""
+    script = _start_block()
+    first, rest = script.split("\n", 1)
+    assert first.startswith("LOG=../shared/data/logs/")
+    script = f"LOG=../shared/data/logs/{START_LOGS[log]}\n{rest}"
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    (tmp_path / "shared").symlink_to(shared_dir)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
+                                 f"{os.environ.get('PATH', '')}", "COLUMNS": "80"}
+    run = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=repo, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "Traceback" not in run.stdout + run.stderr
+    work = repo / "work"
+    assert "# " in (work / "map.toml").read_text(encoding="utf-8")
+    verdicts = [json.loads(line) for line in
+                (work / "diagnosis.ndjson").read_text(encoding="utf-8").splitlines()]
+    assert verdicts and all(v["verdict"] in ("ok", "fault", "not_evaluated")
+                            for v in verdicts)
+    if log == "med17_ds1":  # 54 s: two pieces, nothing calibrates, nothing decided
+        assert {v["verdict"] for v in verdicts} == {"not_evaluated"}
+    page = (work / "report.html").read_text(encoding="utf-8")
+    for v in verdicts:
+        assert f"{v['name']}</td>" in page
+
+
 def test_the_guide_has_a_walkthrough():
     blocks = _walkthrough_blocks()
     assert len(blocks) == 2

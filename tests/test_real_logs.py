@@ -476,10 +476,11 @@ def test_bad_logs_give_one_line(small_model, tmp_path, mode):
     code, out, err = _run(["calibrate", str(model), str(no_ctl), str(no_ctl), *json_flag])
     assert code == 2 and err.count("\n") == 1 and "lambda_controller" in err \
         and "no_ctl.csv" in err, err
-    # one trip shorter than a calibration piece: refused, nothing written
-    from o2diag.prep.trips import CALIBRATION_PIECE, slice_recording
+    # one trip too short to halve (under four times a trip's minimum duration): refused,
+    # nothing written (a drive shorter than two pieces is otherwise halved)
+    from o2diag.prep.trips import TripRule, slice_recording
 
-    short = write_recording(slice_recording(ok, 0.0, 0.8 * CALIBRATION_PIECE),
+    short = write_recording(slice_recording(ok, 0.0, 3.5 * TripRule().min_duration),
                             tmp_path / "short.csv")
     target = tmp_path / "c.o2m"
     code, out, err = _run(["calibrate", str(model), str(short), "-o", str(target),

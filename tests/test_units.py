@@ -68,9 +68,15 @@ def test_spellings():
 
 def test_headers_with_fahrenheit_split_into_name_and_unit():
     from o2diag.io.raw import header_parts
+    from o2diag.io.units import normalize_unit
 
     assert header_parts("Coolant Temp (F)") == (("Coolant Temp",), "F")
     assert header_parts("Coolant Temp (° F)") == (("Coolant Temp",), "° F")
     assert header_parts("Throttle Pos (DK)") == (("Throttle Pos",), "DK")
-    # a count in parentheses is not a unit: the whole header is the name
-    assert header_parts("Fuel Cut (cylinders)") == ((), None)
+    # a count in parentheses (COBB's cylinders cut) is dimensionless: "Fuel Cut" finds it
+    assert header_parts("Fuel Cut (cylinders)") == (("Fuel Cut",), "cylinders")
+    assert normalize_unit("cylinders") == ""
+    # text in parentheses that is neither a unit nor a count stays part of the name
+    assert header_parts("Lambda (bank 2)") == ((), None)
+    # gauge pressures are units, made absolute on loading
+    assert header_parts("Boost (psig)") == (("Boost",), "psig")

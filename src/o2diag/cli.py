@@ -276,6 +276,47 @@ def demo(
     _print_demo(result, workdir)
 
 
+@app.command(name="map")
+def map_(
+    files: Annotated[list[Path], typer.Argument(help="Measurement files: .mf4, .mdf, .dat, "
+                                                     ".csv, .parquet, .msl, .mlg.")],
+    output: Annotated[Path | None, typer.Option("-o", "--output",
+                                                help="Write the map here (.toml); default: "
+                                                     "print it.")] = None,
+    delimiter: Annotated[str | None, typer.Option(help="CSV column separator (detected).")]
+    = None,
+    decimal: Annotated[str | None, typer.Option(help="CSV decimal mark (detected).")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Propose a channel map from the log(s): each channel's column, unit and convention,
+    with the evidence as comments; what is missing and what the monitor loses without it."""
+    from o2diag.jobs import propose_map
+
+    if output is not None:
+        _check_output(output, (".toml",), "the channel map")
+    result = propose_map(list(files), output, delimiter, decimal)
+    if json_out:
+        _emit_json(result)
+        return
+    if output is None:
+        sys.stdout.write(result["toml"])
+        return
+    from rich.console import Console
+
+    console = Console()
+    console.print(f"{output}: {len(result['channels'])} channels mapped from "
+                  f"{', '.join(result['files'])}", markup=False, highlight=False)
+    for target, c in result["channels"].items():
+        console.print(f"  {target} <- {c['column']}", markup=False, highlight=False)
+    if result["missing"]:
+        console.print(f"  not found: {', '.join(result['missing'])} (the map's comments say "
+                      "what each would add)", markup=False, highlight=False)
+    source = result["check"]["fuel_cut_source"] or (
+        "flag" if "fuel_cut" in result["channels"] else None)
+    console.print(f"  fuel cut-offs read from: {source or 'nothing (none can be seen)'}",
+                  markup=False, highlight=False)
+
+
 @app.command()
 def inspect(
     files: Annotated[list[Path], typer.Argument(help="Measurement files: .mf4, .mdf, .dat, "
@@ -297,6 +338,9 @@ def inspect(
     from o2diag.jobs import inspect_file
 
     _make_folders(plots, workdir)
+    if channels is None and not json_out and not _STATE["quiet"]:
+        typer.echo("o2diag: no --channels: channel names are kept as the file writes them; "
+                   f"`o2diag map {files[0]} -o map.toml` proposes a channel map", err=True)
     results = [inspect_file(f, channels, raster, channel, plots, delimiter, decimal)
                for f in _progress(files, "inspecting", json_out)]
     if workdir is not None:

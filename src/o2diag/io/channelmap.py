@@ -27,7 +27,11 @@
     air_mass = { name = "rl_raw", scale = 0.0234, offset = 0.0, unit = "mg/stroke" }
 
 A ``unit`` given in the map is the source's unit when the file has none, and must agree with
-the file's when it has one; a header that carries its unit (``MAF (g/s)``,
+the file's when it has one, unless ``override_unit = true`` says the file's is wrong;
+``to_unit`` sets the unit of a channel of one's own naming (a canonical channel always gets
+its canonical unit); ``gauge = true`` (or a unit such as ``psig``) marks a gauge pressure,
+made absolute with the logged ``ambient_pressure`` (its median) or else the standard
+atmosphere, with a note; a header that carries its unit (``MAF (g/s)``,
 ``Eng spd(nmot_w)(1/min)``) gives it where the file has no unit row. ``scale`` and ``offset``
 turn raw counts into the unit: physical = raw · scale + offset, before any unit conversion.
 ``on`` (a list of values) or ``bit`` (a bit number of an integer status word) make a flag of
@@ -65,7 +69,8 @@ TRIP_PAUSE = 60.0
 #: Default of ``[options] cut_off_lambda_target``: no combustion runs leaner; a λ target
 #: above it is the ECU's overrun target (MHD logs 235 AFR) [-].
 CUT_OFF_LAMBDA_TARGET = 1.5
-_KEYS = ("name", "unit", "to_unit", "convention", "kind", "scale", "offset", "on", "bit")
+_KEYS = ("name", "unit", "to_unit", "convention", "kind", "scale", "offset", "on", "bit",
+         "gauge", "override_unit")
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,9 @@ class ChannelSource:
     scale, offset : raw counts to the unit, physical = raw · scale + offset
     on : values of a status channel that make the flag true, optional
     bit : bit of an integer status word that makes the flag true, optional
+    gauge : a gauge pressure (against the ambient): made absolute on loading
+    override_unit : ``unit`` replaces the unit the file gives (a logger that writes a wrong
+        one), with a note
     """
 
     target: str
@@ -95,6 +103,8 @@ class ChannelSource:
     offset: float = 0.0
     on: tuple[float, ...] | None = None
     bit: int | None = None
+    gauge: bool = False
+    override_unit: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """The map entry (TOML table) this source was read from."""
@@ -115,6 +125,10 @@ class ChannelSource:
             out["on"] = list(self.on)
         if self.bit is not None:
             out["bit"] = self.bit
+        if self.gauge:
+            out["gauge"] = True
+        if self.override_unit:
+            out["override_unit"] = True
         return out
 
 
@@ -236,10 +250,16 @@ def _source(origin: str, target: str, spec: Any) -> ChannelSource:
                     else "continuous")
     if kind not in ("continuous", "flag"):
         raise ParameterError(f"{where}: kind {kind!r} must be 'continuous' or 'flag'")
+    for key in ("gauge", "override_unit"):
+        if key in spec and not isinstance(spec[key], bool):
+            raise ParameterError(f"{where}: {key} must be true or false")
+    if spec.get("override_unit") and not spec.get("unit"):
+        raise ParameterError(f"{where}: override_unit needs the unit that replaces the file's")
     target_unit = canonical[target].unit if target in canonical else spec.get("to_unit")
     return ChannelSource(target, spec["name"], spec.get("unit"), target_unit, convention, kind,
                          float(spec.get("scale", 1.0)), float(spec.get("offset", 0.0)),
-                         None if on is None else tuple(float(v) for v in on), bit)
+                         None if on is None else tuple(float(v) for v in on), bit,
+                         bool(spec.get("gauge", False)), bool(spec.get("override_unit", False)))
 
 
 def load_channel_map(path: str | os.PathLike[str]) -> ChannelMap:

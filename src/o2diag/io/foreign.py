@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from o2diag.exceptions import ChannelError, FileFormatError
 from o2diag.io.raw import (
@@ -126,6 +127,12 @@ class _Layout:
     aliases: int | None = None
     logger: str | None = None
     preamble: list[str] = field(default_factory=list)
+    body: int | None = None  # first data line, where it does not follow the header's rows
+    time: str | None = None  # the logger's time column, where it is not found by name
+
+
+#: EvoScan (Mitsubishi MUT): its first columns, and the one that holds the time [s].
+_EVOSCAN = ("logid", "logentrydate", "logentrytime", "logentryseconds")
 
 
 def _cells(line: str, delimiter: str) -> list[str]:
@@ -141,6 +148,9 @@ def _layout(lines: list[str], delimiter: str) -> _Layout:
       told by their far smaller number of cells;
     - ``#`` and ``;`` comment lines before the header.
     """
+    hpt = _hp_tuners(lines, delimiter)
+    if hpt is not None:
+        return hpt
     for i, ln in enumerate(lines[:200]):
         lead = _cells(ln, delimiter)[:1]
         if lead and lead[0].strip() == "TimeStamp":
@@ -167,7 +177,34 @@ def _layout(lines: list[str], delimiter: str) -> _Layout:
     logger = None
     if preamble and preamble[-1].upper().startswith(_PREAMBLES):
         logger = preamble[-1].split(",")[0].strip()
+    columns = [c.strip().lower() for c in _cells(lines[header], delimiter)]
+    if all(n in columns for n in _EVOSCAN):
+        return _Layout(header, None, None, "EvoScan", preamble, time="LogEntrySeconds")
     return _Layout(header, None, None, logger, preamble)
+
+
+def _hp_tuners(lines: list[str], delimiter: str) -> _Layout | None:
+    """HP Tuners VCM Scanner's CSV export: a ``[Channel Information]`` section (a row of
+    channel ids, a row of names, a row of units) and the samples under ``[Channel Data]``;
+    the ``Offset`` column is the time [s]."""
+    marks = {ln.strip().strip(delimiter).strip(): i for i, ln in enumerate(lines[:400])
+             if ln.strip().startswith("[")}
+    info, data = marks.get("[Channel Information]"), marks.get("[Channel Data]")
+    if info is None or data is None or data < info:
+        return None
+    rows = [i for i in range(info + 1, data) if lines[i].strip(delimiter + " \t")]
+    if not rows:
+        return None
+    named = [i for i in rows if sum(_number(c, ".") is None and bool(c.strip())
+                                    for c in _cells(lines[i], delimiter)) > 1]
+    if not named:
+        return None
+    header = named[0]
+    units = next((i for i in rows if i > header), None)
+    preamble = [lines[i].strip() for i in range(info) if lines[i].strip()]
+    version = next((p.strip(delimiter) for p in preamble if "hp tuners" in p.lower()), None)
+    return _Layout(header, units, None, version or "HP Tuners VCM Scanner", preamble,
+                   body=data + 1, time="Offset")
 
 
 def _is_unit_row(row: list[str], decimal: str) -> bool:
@@ -225,13 +262,17 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     delimiter, decimal = _sniff(first, probe[1:50], delimiter, decimal)
     layout = _layout(lines, delimiter)
     extra = [i for i in (layout.units, layout.aliases) if i is not None]
-    body_lines = [ln for ln in lines[layout.header + 1 + len(extra):]
-                  if ln.strip() and not ln.lstrip().startswith("#")]
+    body = layout.body if layout.body is not None else layout.header + 1 + len(extra)
+    body_lines = [ln for ln in lines[body:] if ln.strip() and not ln.lstrip().startswith("#")]
     rows = list(csv.reader(io.StringIO("\n".join(body_lines)), delimiter=delimiter))
     header = [h.strip() for h in _cells(lines[layout.header], delimiter)]
     log = RawLog(str(path), "csv", logger=layout.logger, header=layout.preamble)
     if header and re.match(r"^MHD\b", header[-1]):  # MHD writes its version as a column
         log.logger = header[-1]
+        header = header[:-1]
+        rows = [r[:len(header)] for r in rows]
+    elif header and header[-1].startswith("AP Info"):  # COBB Accessport: its version too
+        log.logger = "COBB Accessport " + header[-1][len("AP Info"):].strip(" :")
         header = header[:-1]
         rows = [r[:len(header)] for r in rows]
     while header and not header[-1] and all(len(r) < len(header) or not r[len(header) - 1]
@@ -273,6 +314,8 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
                     text_cells[j] += 1
             else:
                 matrix[i, j] = value
+    if time is None and layout.time is not None and layout.time in header:
+        time = layout.time
     if time is not None:
         try:
             ti = header.index(match_channel(time, dict(zip(header, aliases, strict=True)),
@@ -293,7 +336,8 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
         log.notes.append(f"{int((~good).sum())} row(s) without a time stamp dropped")
     from o2diag.io.units import convert
 
-    t = convert(t[good], units[ti] or time_unit or "s", "s", where=f"{path}: {header[ti]}")
+    unit_t = units[ti] or time_unit or _milliseconds(t[good], log.notes, header[ti]) or "s"
+    t = convert(t[good], unit_t, "s", where=f"{path}: {header[ti]}")
     for j, name in enumerate(header):
         if j == ti:
             continue
@@ -316,6 +360,25 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
                          "(blank cells between): each on its own time base, held between "
                          "refreshes")
     return log
+
+
+#: A time column without a unit whose stamps are whole numbers stepping by at least this
+#: much is in milliseconds (RomRaider, Tactrix and many loggers count ms): no logger samples
+#: a drive every 5 s or slower [-].
+MS_TIME_STEP = 5.0
+
+
+def _milliseconds(t: NDArray[np.float64], notes: list[str], name: str) -> str | None:
+    """``"ms"`` where a unitless time column counts milliseconds (whole numbers, a median
+    step of :data:`MS_TIME_STEP` or more), with a note; else None."""
+    if t.size < 3 or not np.all(t == np.round(t)):
+        return None
+    step = float(np.median(np.diff(t)))
+    if step < MS_TIME_STEP:
+        return None
+    notes.append(f"time column {name!r} has no unit and counts whole steps of {step:g}: read "
+                 "as milliseconds (give the unit in the map, time = { name, unit }, if not)")
+    return "ms"
 
 
 def read_raw_parquet(path: str | os.PathLike[str], time: str | None = None) -> RawLog:

@@ -21,6 +21,11 @@ __all__ = ["read_raw_mlg", "read_raw_msl"]
 
 _MLG_TYPES = {0: "u1", 1: "i1", 2: ">u2", 3: ">i2", 4: ">u4", 5: ">i4", 6: ">i8", 7: ">f4",
               10: "u1", 11: ">u2", 12: ">u4"}
+#: Field types the published format (scalars 0–7, bit fields 10–12) does not list, read by
+#: the bit fields' pattern (every third code 1, 2 and 4 bytes: 13/16 → 1, 14/17 → 2,
+#: 15/18 → 4 bytes, unsigned) where their sizes then add up to the header's record length;
+#: the reader says so in a note. Current TunerStudio / Speeduino firmware writes 16–18.
+_MLG_INFERRED = {13: "u1", 14: ">u2", 15: ">u4", 16: "u1", 17: ">u2", 18: ">u4"}
 
 
 def read_raw_msl(path: str | os.PathLike[str], allow_truncated: bool | None = None) -> RawLog:
@@ -102,6 +107,27 @@ def _is_float(cell: str) -> bool:
     return True
 
 
+def _field_types(path: str | os.PathLike[str], data: bytes, offset: int, desc_size: int,
+                 n_fields: int, record_length: int) -> dict[int, str]:
+    """The dtype of every field type the descriptors use: the published ones, and the
+    unlisted ones by :data:`_MLG_INFERRED` where the sizes then add up to the record length;
+    else FileFormatError naming the type and the field."""
+    kinds = [data[offset + i * desc_size] for i in range(n_fields)]
+    types = {k: _MLG_TYPES[k] for k in set(kinds) if k in _MLG_TYPES}
+    unknown = sorted(set(kinds) - set(types))
+    if not unknown:
+        return types
+    first = kinds.index(unknown[0])
+    guess = {k: _MLG_INFERRED[k] for k in unknown if k in _MLG_INFERRED}
+    size = sum(np.dtype({**types, **guess}.get(k, "u1")).itemsize for k in kinds)
+    if len(guess) == len(unknown) and size == record_length:
+        return {**types, **guess}
+    raise FileFormatError(f"{path}: field {first} has unknown type {unknown[0]} (byte "
+                          f"{offset + first * desc_size}); the types this reader knows "
+                          f"({sorted(_MLG_TYPES)}, and {sorted(_MLG_INFERRED)} by size) do not "
+                          f"add up to the record length of {record_length} bytes")
+
+
 def read_raw_mlg(path: str | os.PathLike[str]) -> RawLog:
     """A MegaLogViewer binary log (MLVLG, format version 1 or 2).
 
@@ -138,23 +164,24 @@ def read_raw_mlg(path: str | os.PathLike[str]) -> RawLog:
     scales = []
     names: list[str] = []
     units = []
+    types = _field_types(path, data, offset, desc_size, n_fields, record_length)
+    inferred: dict[int, int] = {}
     for i in range(n_fields):
         d = data[offset + i * desc_size: offset + (i + 1) * desc_size]
         kind = d[0]
         if kind not in _MLG_TYPES:
-            raise FileFormatError(f"{path}: field {i} has unknown type {kind} (byte "
-                                  f"{offset + i * desc_size})")
+            inferred[kind] = inferred.get(kind, 0) + 1
         name = d[1:35].split(b"\0", 1)[0].decode("latin-1").strip() or f"field_{i}"
         while name in names:
             name = f"{name} ({i})"
         names.append(name)
         units.append(d[35:45].split(b"\0", 1)[0].decode("latin-1").strip())
-        if kind < 10:
+        if kind < 8:
             scale, transform = struct.unpack(">ff", d[46:54])
         else:
             scale, transform = 1.0, 0.0
         scales.append((scale, transform))
-        dtype_fields.append((f"f{i}", _MLG_TYPES[kind]))
+        dtype_fields.append((f"f{i}", types[kind]))
     dtype = np.dtype(dtype_fields)
     if dtype.itemsize != record_length:
         raise FileFormatError(f"{path}: field sizes add up to {dtype.itemsize} bytes, the "
@@ -186,6 +213,10 @@ def read_raw_mlg(path: str | os.PathLike[str]) -> RawLog:
         raise FileFormatError(f"{path}: no data records")
     table = np.frombuffer(b"".join(records), dtype=dtype)
     log = RawLog(str(path), "mlg")
+    for kind, count in sorted(inferred.items()):
+        log.notes.append(f"field type {kind} ({count} field(s)) is not in the published "
+                         f"format: read as {np.dtype(types[kind]).itemsize}-byte unsigned bit "
+                         "fields, the size that makes the records add up")
     values = {}
     for i, name in enumerate(names):
         scale, transform = scales[i]

@@ -21,7 +21,7 @@ from o2diag.conventions import CANONICAL_CHANNELS, is_flag
 from o2diag.exceptions import ChannelError, FileFormatError
 from o2diag.io.channelmap import ChannelMap, ChannelSource
 from o2diag.io.resample import resample_continuous, resample_hold
-from o2diag.io.units import convert, normalize_unit
+from o2diag.io.units import convert, gauge_unit, normalize_unit
 from o2diag.recording import Recording, Segment
 
 __all__ = ["ALLOW_TRUNCATED_ENV", "RawChannel", "RawLog", "TimeReport", "build_recording",
@@ -339,6 +339,28 @@ def _is_step(values: FloatArray) -> bool:
     return bool(x.size) and bool(np.all(x == np.round(x))) and np.unique(x).size <= 16
 
 
+def _ambient(raw: RawLog, channel_map: ChannelMap | None, unit: str, key: str) -> float:
+    """The ambient pressure in ``unit`` that makes the gauge pressure ``key`` absolute: the
+    median of the mapped ``ambient_pressure``, else the standard atmosphere (with a note)."""
+    from o2diag.io.units import STANDARD_ATMOSPHERE
+
+    src = next((s for s in (channel_map.sources if channel_map else ())
+                if s.target == "ambient_pressure"), None)
+    if src is not None and not src.gauge:
+        ch = raw.channels[raw.find(src.name, src.target)]
+        x = ch.values[np.isfinite(ch.values)] * src.scale + src.offset
+        if x.size:
+            level = float(convert(np.array([np.median(x)]), ch.unit or src.unit or "hPa",
+                                  unit)[0])
+            raw.notes.append(f"{key}: gauge pressure made absolute with the logged ambient "
+                             f"pressure ({level:.4g} {unit})")
+            return level
+    level = float(convert(np.array([STANDARD_ATMOSPHERE]), "hPa", unit)[0])
+    raw.notes.append(f"{key}: gauge pressure made absolute with the standard atmosphere "
+                     f"({STANDARD_ATMOSPHERE:g} hPa; no ambient_pressure mapped)")
+    return level
+
+
 def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
                     raster: float | None = None) -> Recording:
     """Map, convert and resample a raw log into a Recording.
@@ -373,10 +395,17 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
                 raw.notes.append(f"{key}: {note}")
                 _log.warning("%s: %s: %s", raw.path, key, note)
         file_unit = ch.unit.strip()
-        if src.unit and file_unit and normalize_unit(src.unit) != normalize_unit(file_unit):
+        if src.override_unit and src.unit and file_unit != src.unit:
+            raw.notes.append(f"{key}: unit {src.unit!r} from the channel map instead of the "
+                             f"file's {file_unit or 'none'!r}")
+            file_unit = src.unit
+        if src.unit and file_unit and normalize_unit(src.unit) != normalize_unit(file_unit) \
+                and gauge_unit(src.unit) != normalize_unit(file_unit):
             raise ChannelError(f"{where}: the file gives unit {file_unit!r}, the channel map "
-                               f"{src.unit!r}")
+                               f"{src.unit!r} (override_unit = true replaces the file's)")
         unit = file_unit or (src.unit or "")
+        gauge = src.gauge or gauge_unit(unit) is not None or gauge_unit(src.unit) is not None
+        unit = gauge_unit(unit) or unit
         target_unit = src.target_unit or unit or "-"
         if not unit and normalize_unit(target_unit):
             unit = target_unit  # neither file nor map says: the target unit is assumed
@@ -396,6 +425,8 @@ def build_recording(raw: RawLog, channel_map: ChannelMap | None = None,
         else:
             values = convert(values, unit, target_unit, where=where,
                              stoichiometric_afr=stoich, convention=src.convention)
+            if gauge:
+                values = values + _ambient(raw, channel_map, target_unit, key)
         prepared[src.target] = (ch.time[keep], values, src, ch.held)
         units[src.target] = target_unit if normalize_unit(target_unit) else "-"
         reports[src.target] = {"source": key, "median_step": report.median_step,

@@ -20,7 +20,8 @@ from numpy.typing import NDArray
 from o2diag.conventions import STOICHIOMETRIC_AFR
 from o2diag.exceptions import UnitError
 
-__all__ = ["CONTROLLER_CONVENTIONS", "convert", "is_unit", "normalize_unit"]
+__all__ = ["CONTROLLER_CONVENTIONS", "GAUGE_UNITS", "STANDARD_ATMOSPHERE", "convert",
+           "gauge_unit", "is_unit", "normalize_unit"]
 
 #: λ controller conventions: how a logged value becomes a factor (1 = no correction).
 CONTROLLER_CONVENTIONS = ("factor", "percent_neutral_100", "fuel_trim_percent")
@@ -57,7 +58,30 @@ _SPELLINGS = {
     "% ped": "percent", "%ped": "percent", "%dk": "percent", "% dk": "percent",
     "raw": "", "dez": "", "bit": "", "sec.ms": "s", "secs": "s", "upm": "rpm",
     "/min": "rpm", "l/h": "l/hour", "g/min": "g/minute", "kg/min": "kg/minute",
+    # counts that loggers write in a header's parentheses (COBB "Fuel Cut (cylinders)")
+    "cylinders": "", "cyl": "", "count": "", "#": "", "bits": "", "on/off": "",
+    # HP Tuners, RomRaider, EvoScan and OBD scan tools
+    "msec": "ms", "millisec": "ms", "seconds": "s", "eq": "", "eq ratio": "",
+    "lb/hr": "lb/hour", "lbs/hr": "lb/hour", "lb/h": "lb/hour", "g/sec": "g/s", "kpa abs": "kPa",
+    "psia": "psi", "°k": "kelvin",
 }
+#: Gauge pressures (against the ambient) as loggers write them: made absolute on loading,
+#: with the logged ambient pressure or the standard atmosphere (:func:`gauge_unit`).
+GAUGE_UNITS = {"psig": "psi", "psi g": "psi", "psi (g)": "psi", "kpag": "kPa", "kpa g": "kPa",
+               "barg": "bar", "bar g": "bar", "kpa (g)": "kPa"}
+#: The standard atmosphere [hPa], for a gauge pressure where no ambient pressure is logged.
+STANDARD_ATMOSPHERE = 1013.25
+
+
+def gauge_unit(unit: str | None) -> str | None:
+    """The absolute unit of a gauge pressure unit (``psig`` → ``psi``), None for any other.
+
+    Parameters
+    ----------
+    unit : str or None
+        The unit as written.
+    """
+    return GAUGE_UNITS.get((unit or "").strip().lower())
 
 
 @lru_cache(maxsize=1)
@@ -94,7 +118,7 @@ def is_unit(text: str) -> bool:
         The text in a header's last parentheses.
     """
     unit = text.strip()
-    if unit.lower() in _SPELLINGS:
+    if unit.lower() in _SPELLINGS or unit.lower() in GAUGE_UNITS:
         return True
     if not unit or len(unit) > 16 or " " in unit.strip():
         return False

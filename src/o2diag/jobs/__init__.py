@@ -3,9 +3,9 @@ user's files, runs the stages, and writes its result into the workdir as JSON wi
 and a ``version``; the report reads those results (:mod:`o2diag.jobs.report`, the one job that
 imports :mod:`o2diag.report.html`).
 
-- :mod:`~o2diag.jobs.inspection` (``o2diag inspect``), :mod:`~o2diag.jobs.linear`
-  (``linear``), :mod:`~o2diag.jobs.training` (``train``), :mod:`~o2diag.jobs.search`
-  (``sweep``);
+- :mod:`~o2diag.jobs.mapping` (``o2diag map``), :mod:`~o2diag.jobs.inspection`
+  (``inspect``), :mod:`~o2diag.jobs.linear` (``linear``), :mod:`~o2diag.jobs.training`
+  (``train``), :mod:`~o2diag.jobs.search` (``sweep``);
 - :mod:`~o2diag.jobs.calibration` (``calibrate``), :mod:`~o2diag.jobs.diagnosis`
   (``diagnose``), :mod:`~o2diag.jobs.evaluation` (``evaluate --labels``),
   :mod:`~o2diag.jobs.fleet` (simulated fleets, ``evaluate --simulate``),
@@ -29,6 +29,7 @@ from o2diag.jobs.fleet import (
 from o2diag.jobs.injection import inject_files
 from o2diag.jobs.inspection import inspect_file
 from o2diag.jobs.linear import linear_tables
+from o2diag.jobs.mapping import propose_map
 from o2diag.jobs.report import write_report
 from o2diag.jobs.search import load_grid, sweep_models
 from o2diag.jobs.training import MODEL28_INPUTS, train_model, training_data
@@ -50,6 +51,7 @@ __all__ = [
     "linear_tables",
     "load_calibrated",
     "load_grid",
+    "propose_map",
     "read_labels",
     "resolve_channel_map",
     "run_demo",

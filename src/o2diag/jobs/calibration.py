@@ -4,6 +4,7 @@ model file, with what is weak about them."""
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -94,11 +95,19 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     good = _flatten(per_file[:len(healthy)])
     cut_note = None
     if len(good) < 2 and trips.length is None:
-        # one long drive: calibrate on pieces of it, and diagnose with the same pieces
-        trips = replace(trips, length=CALIBRATION_PIECE)
+        # one long drive: calibrate on pieces of it, and diagnose with the same pieces; a
+        # drive shorter than two pieces is halved (pieces of at least 2 × min_duration)
+        longest = max((a.duration for a in good), default=0.0)
+        piece = CALIBRATION_PIECE
+        if longest < 2 * CALIBRATION_PIECE and longest >= 4 * trips.min_duration:
+            piece = float(math.ceil(longest / 2))
+        trips = replace(trips, length=piece)
         cut_note = (f"{len(good)} healthy trip(s) in {len(healthy)} file(s): drives cut into "
-                    f"pieces of at most {CALIBRATION_PIECE:g} s to calibrate on "
-                    "(--trip-length to choose); diagnose cuts logs the same way")
+                    f"pieces of at most {piece:g} s to calibrate on "
+                    "(--trip-length to choose); diagnose cuts logs the same way"
+                    + (f"; pieces this short ({piece:g} s against the usual "
+                       f"{CALIBRATION_PIECE:g} s) hold few overruns each: the thresholds are "
+                       "weak" if piece < CALIBRATION_PIECE else ""))
         per_file = _analyse_files([*healthy, *faulty], model, meta, config, cmap, workers,
                                   scheduler, progress, trips)
         good = _flatten(per_file[:len(healthy)])
@@ -146,6 +155,13 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
             config = replace(config, rule=fallback)
             cal = replace(cal, config=config)
             notes.append(f"default rule {fallback}: {why}")
+        elif rule is None:
+            # no rule decides on these logs: the calibration is kept, and every verdict with
+            # it is not_evaluated, saying why (never ok without evidence)
+            notes.append(f"no rule can be calibrated on these {len(good)} healthy trips "
+                         f"({why}): every trip diagnosed with this calibration is "
+                         "not_evaluated; give more healthy logs (with fuel cut-offs) to "
+                         "calibrate")
         else:
             raise ParameterError(f"rule {config.rule} cannot be calibrated on these "
                                  f"{len(good)} healthy trips: {why}")
@@ -197,6 +213,9 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
     """
     out = []
     cfg = cal.config
+    if not cal.rule(cfg.rule).calibrated:
+        out.append(f"the rule {cfg.rule} is not calibrated: every trip diagnosed with this "
+                   "calibration is not_evaluated")
     for name in ("transitions", "model"):
         values = cal.thresholds[name]["values"]
         detect = cal.thresholds[name].get("must_detect_tau_factor") or {}

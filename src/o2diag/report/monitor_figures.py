@@ -188,7 +188,8 @@ def plot_transition_plane(windows: Mapping[str, Sequence[TransitionWindow]],
         what = "λ rising, cut-off entry" if d == DIRECTIONS[0] else "λ falling, cut-off exit"
         ax.set_title(f"{d.replace('_', '-')} ({what})", fontsize=9)
     axes[0].set_ylabel("extra dead time e = ΔT̂ [s]")
-    axes[1].legend(fontsize=7)
+    if axes[1].get_legend_handles_labels()[0]:  # no answers, no legend
+        axes[1].legend(fontsize=7)
     fig.suptitle("Fuel cut-off answers against the thresholds (fault: e ≥ J_delay or "
                  "f ≥ J_factor)", fontsize=10)
     return _save(fig, path)
