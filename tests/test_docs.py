@@ -93,3 +93,24 @@ def test_the_report_reads_results_and_imports_no_job():
     for path in (src / "jobs").glob("*.py"):
         if path.name != "report.py":
             assert "o2diag.report.html" not in imports(path), path
+
+
+def test_the_user_guide_tables_every_canonical_channel():
+    """The guide's channel table names every canonical channel with its unit."""
+    from pathlib import Path
+
+    from o2diag.conventions import CANONICAL_CHANNELS
+
+    guide = (Path(__file__).resolve().parents[1] / "docs" / "user_guide.md").read_text(
+        encoding="utf-8")
+    table = guide[guide.index("| channel | unit | what it enables |"):]
+    table = table[:table.index("\n\n")]
+    rows = {}
+    for line in table.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        for name in re.findall(r"`(\w+)`", cells[0]):
+            rows[name] = cells[1]
+    for spec in CANONICAL_CHANNELS:
+        assert spec.name in rows, spec.name
+        unit = {"-": "-", "degC": "degC"}.get(spec.unit, spec.unit)
+        assert unit in rows[spec.name] or spec.kind == "flag", (spec.name, rows[spec.name])

@@ -292,6 +292,30 @@ def test_cut_off_from_a_ramped_lambda_target_ends_where_its_ramp_begins():
     assert "plateau" in rec.metadata["fallbacks"]["fuel_cut"]
 
 
+def test_overrun_from_closed_throttle_and_engine_speed(wltc_warm):
+    """No flag, fuel quantity or λ target: the overrun from a closed throttle above idle
+    speed (never from λ), every true cut-off of ≥ 1 s found, its edges within the ECU's
+    unlogged delay, and that uncertainty carried into the answers' dead-time errors."""
+    from o2diag.io.fallbacks import CUT_DELAY_MAX, add_fallbacks
+    from o2diag.monitor.transitions import find_transitions
+
+    keep = ("engine_speed", "throttle", "lambda_sensor", "coolant_temperature")
+    plain = wltc_warm.select(list(keep))
+    rec = add_fallbacks(Recording(plain.segments, plain.units, {}, plain.raster))
+    assert rec.metadata["fuel_cut_source"] == "throttle"
+    assert "overrun position" in rec.metadata["fallbacks"]["fuel_cut"]
+    truth = [e for e in fuel_cut_events(wltc_warm) if e["duration"] >= 1.0]
+    found = fuel_cut_events(rec)
+    assert len(truth) >= 5
+    for e in truth:
+        match = [f for f in found if f["start"] <= e["start"] + 0.05 and f["end"] >= e["start"]]
+        assert match, e
+        assert e["start"] - match[0]["start"] <= CUT_DELAY_MAX + 0.05
+    sd = rec.metadata["fuel_cut_timing_std"]
+    answers = [a for a in find_transitions(rec) if np.isfinite(a.dead_time)]
+    assert answers and all(a.dead_time_std >= sd for a in answers)
+
+
 def test_no_cut_off_source_is_said(tmp_path):
     path = tmp_path / "plain.csv"
     path.write_text("time,rpm,lam\n" + "".join(f"{0.1 * i:.1f},1500,1.0\n" for i in range(40)))

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from o2diag.exceptions import UnitError
+from o2diag.exceptions import ParameterError, UnitError
 from o2diag.io.units import convert, normalize_unit
 
 CASES = [  # value, from, value, to — each checked both ways
@@ -80,3 +80,51 @@ def test_headers_with_fahrenheit_split_into_name_and_unit():
     assert header_parts("Lambda (bank 2)") == ((), None)
     # gauge pressures are units, made absolute on loading
     assert header_parts("Boost (psig)") == (("Boost",), "psig")
+
+
+def _raw_log(**columns):
+    from o2diag.io.raw import RawChannel, RawLog
+
+    t = np.arange(0.0, 10.0, 0.1)
+    log = RawLog("synthetic.csv", "csv")
+    for name, (values, unit) in columns.items():
+        log.channels[name] = RawChannel(name, t, np.broadcast_to(values, t.shape).copy(), unit)
+    return log
+
+
+def test_a_unit_the_file_states_can_be_overridden():
+    from o2diag.exceptions import ChannelError
+    from o2diag.io.channelmap import channel_map_from_dict
+    from o2diag.io.raw import build_recording
+
+    raw = _raw_log(rpm=(2000.0, "rpm"), thr=(25.0, "V"))
+    plain = {"channels": {"engine_speed": "rpm", "throttle": {"name": "thr", "unit": "%"}}}
+    with pytest.raises(ChannelError, match="override_unit = true"):
+        build_recording(raw, channel_map_from_dict(plain))
+    plain["channels"]["throttle"]["override_unit"] = True
+    rec = build_recording(raw, channel_map_from_dict(plain))
+    assert rec.units["throttle"] == "%" and np.allclose(rec["throttle"], 25.0)
+    assert any("instead of the file's 'V'" in n for n in rec.metadata["notes"])
+    with pytest.raises(ParameterError, match="override_unit needs the unit"):
+        channel_map_from_dict({"channels": {"throttle": {"name": "thr",
+                                                         "override_unit": True}}})
+
+
+def test_gauge_pressures_are_made_absolute():
+    from o2diag.io.channelmap import channel_map_from_dict
+    from o2diag.io.raw import build_recording
+
+    raw = _raw_log(rpm=(2000.0, "rpm"), boost=(-5.0, "psi"), baro=(95.0, "kPa"),
+                   mapg=(-30.0, "kPag"))
+    cmap = channel_map_from_dict({"channels": {
+        "engine_speed": "rpm", "manifold_pressure": {"name": "boost", "gauge": True},
+        "ambient_pressure": "baro"}})
+    rec = build_recording(raw, cmap)
+    # -5 psi against the logged 950 hPa
+    assert np.allclose(rec["manifold_pressure"], 950.0 - 5 * 68.947572932, atol=1e-6)
+    assert any("logged ambient pressure" in n for n in rec.metadata["notes"])
+    # a gauge unit (kPag) without an ambient channel: the standard atmosphere, said
+    rec = build_recording(raw, channel_map_from_dict({"channels": {
+        "engine_speed": "rpm", "manifold_pressure": "mapg"}}))
+    assert np.allclose(rec["manifold_pressure"], 1013.25 - 300.0)
+    assert any("standard atmosphere" in n for n in rec.metadata["notes"])

@@ -18,7 +18,17 @@
      (MHD logs 235 AFR). An ECU ramps that target back over a second or more at the
      cut-off's end, so the exit is moved to where the target leaves its overrun plateau
      (:func:`_ramp_edges`);
-  4. none: the recording gets no ``fuel_cut`` channel, its metadata says so, and every
+  4. the overrun read from the driver's and the engine's side, where none of those is
+     logged: the ``throttle`` closed (within :data:`THROTTLE_CLOSED_MARGIN` of its own
+     overrun position, learnt from the log: :func:`_overrun_levels`) with ``engine_speed`` above
+     :data:`OVERRUN_SPEED_RATIO` times the idle speed (the 10th percentile of engine speed
+     with the throttle closed), for at least :data:`OVERRUN_MIN` — never from the sensor's
+     own reading, which would time the sensor by itself. An ECU cuts some time after the
+     throttle closes and resumes as engine speed nears idle, and neither instant is logged:
+     the edges' timing is uncertain by up to :data:`CUT_DELAY_MAX`, carried into each
+     answer's ``dead_time_std`` (a uniform spread, ``CUT_DELAY_MAX / √12``, in quadrature)
+     and said in the metadata (``fuel_cut_timing_std``);
+  5. none: the recording gets no ``fuel_cut`` channel, its metadata says so, and every
      command that needs the cut-offs says so in one line.
 
 - ``lambda_setpoint``: 1 (stoichiometric operation) when the log lacks it;
@@ -36,8 +46,9 @@ from numpy.typing import NDArray
 
 from o2diag.recording import Recording, Segment
 
-__all__ = ["CUT_SHARE", "FLOOR_HOLD", "FLOOR_SHARE", "FUEL_QUANTITIES", "LEVEL_QUANTILE",
-           "LEVEL_WINDOW", "RUNNING_SPEED", "add_fallbacks", "fuel_cut_source"]
+__all__ = ["CUT_DELAY_MAX", "CUT_SHARE", "FLOOR_HOLD", "FLOOR_SHARE", "FUEL_QUANTITIES",
+           "LEVEL_QUANTILE", "LEVEL_WINDOW", "OVERRUN_MIN", "OVERRUN_SPEED_RATIO",
+           "RUNNING_SPEED", "THROTTLE_CLOSED_MARGIN", "add_fallbacks", "fuel_cut_source"]
 
 #: Fuel-quantity channels a cut-off is read from, in order of preference.
 FUEL_QUANTITIES = ("injector_pulse_width", "fuel_mass", "fuel_flow")
@@ -57,6 +68,25 @@ FLOOR_HOLD = 1.0
 #: ... and lies below this share of the quantity's median while the engine turns (an
 #: injector's offset time, e.g. 0.77 ms, against pulse widths of 2–3 ms at idle) [-].
 FLOOR_SHARE = 0.5
+
+
+#: A throttle (or pedal) held within this many %-points of its overrun position is closed:
+#: the ECU (or the pedal's rest) holds that position to the logged digit, where a driver's
+#: foot on a light load moves it [%].
+THROTTLE_CLOSED_MARGIN = 0.1
+#: With the throttle closed, engine speed above this multiple of the idle speed is an overrun
+#: (ECUs cut above about 1.3–1.6 × idle and resume just above idle) [-].
+OVERRUN_SPEED_RATIO = 1.3
+#: Engine speed falling faster than this marks the coasting in which the throttle's overrun
+#: position is read [rpm/s].
+FALLING_SPEED = 50.0
+#: ... which must hold at least this share of those samples (else no position is learnt) [-].
+CLOSED_SHARE = 0.2
+#: A closed throttle above that speed for less than this is a gear change, not an overrun [s].
+OVERRUN_MIN = 1.0
+#: An ECU cuts up to this long after the throttle closes (its torque ramp) and resumes when
+#: engine speed nears idle; neither instant is logged [s].
+CUT_DELAY_MAX = 1.5
 
 
 def fuel_cut_source(recording: Recording) -> str | None:
@@ -177,9 +207,20 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
             source = "lambda_setpoint"
             rules["fuel_cut"] = (f"lambda_setpoint above {cut_off_lambda_target:g}, the end "
                                  "moved to where it leaves its overrun plateau")
+        elif {"throttle", "engine_speed"} <= have and _overrun_levels(recording) is not None:
+            source = "throttle"
+            closed, idle = _overrun_levels(recording) or (0.0, 0.0)
+            timing = CUT_DELAY_MAX / np.sqrt(12.0)
+            rules["fuel_cut"] = (f"throttle held at its overrun position ({closed:.3g} ± "
+                                 f"{THROTTLE_CLOSED_MARGIN:g} %) with engine_speed above "
+                                 f"{OVERRUN_SPEED_RATIO:g} × idle "
+                                 f"({OVERRUN_SPEED_RATIO * idle:.0f} rpm) for ≥ {OVERRUN_MIN:g} s: "
+                                 "the overrun, not the cut "
+                                 f"itself; the ECU cuts up to {CUT_DELAY_MAX:g} s later, so each "
+                                 f"answer's dead time carries ± {timing:.2f} s")
         else:
             none = ("none: the log has no fuel cut-off flag, injection time, fuel mass or "
-                    "flow, or λ target")
+                    "flow, λ target, or throttle with engine speed")
     if "lambda_sensor" in have and "lambda_setpoint" not in have:
         rules["lambda_setpoint"] = "constant 1"
     if "sensor_ready" not in have and "lambda_sensor" in have:
@@ -201,6 +242,14 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
             if floor is not None:
                 cut |= turning & _at(x, floor)
             data["fuel_cut"] = cut.astype(np.float64)
+        elif source == "throttle" and "fuel_cut" in rules:
+            closed, idle = _overrun_levels(recording) or (0.0, 0.0)
+            held = np.abs(np.nan_to_num(data["throttle"], nan=np.inf) - closed) \
+                <= THROTTLE_CLOSED_MARGIN
+            over = turning & held \
+                & (np.nan_to_num(data["engine_speed"]) > OVERRUN_SPEED_RATIO * idle)
+            data["fuel_cut"] = _at_least(over, round(OVERRUN_MIN / recording.raster)
+                                         ).astype(np.float64)
         elif source == "lambda_setpoint" and "fuel_cut" in rules:
             target = data["lambda_setpoint"]
             cut = turning & (target > cut_off_lambda_target)
@@ -218,4 +267,44 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     metadata["fallbacks"] = {**metadata.get("fallbacks", {}), **rules,
                              **({"fuel_cut": none} if none else {})}
     metadata["fuel_cut_source"] = source
+    if source == "throttle" and "fuel_cut" in rules:
+        metadata["fuel_cut_timing_std"] = CUT_DELAY_MAX / float(np.sqrt(12.0))
     return Recording(segments, units, metadata, recording.raster, recording.origin)
+
+
+def _overrun_levels(recording: Recording) -> tuple[float, float] | None:
+    """(closed throttle [%], idle speed [rpm]) learnt from the recording, None where no
+    overrun position can be read.
+
+    The closed throttle is the position the throttle holds most while engine speed falls
+    faster than :data:`FALLING_SPEED` (to 0.1 % of travel): a pedal's 0, or the plate's
+    overrun position under drive-by-wire, which need not be its smallest value; it must hold
+    at least :data:`CLOSED_SHARE` of those samples. The idle speed is the 10th percentile of
+    engine speed with the throttle there."""
+    thr = np.concatenate([s.data["throttle"] for s in recording.segments])
+    speed = np.concatenate([s.data["engine_speed"] for s in recording.segments])
+    rate = np.concatenate([np.gradient(s.data["engine_speed"], s.time) if s.n_samples > 1
+                           else np.zeros(s.n_samples) for s in recording.segments])
+    ok = np.isfinite(thr) & np.isfinite(speed) & (speed > RUNNING_SPEED)
+    falling = ok & (np.nan_to_num(rate) < -FALLING_SPEED)
+    if falling.sum() < 10:
+        return None
+    values, counts = np.unique(np.round(thr[falling], 1), return_counts=True)
+    if counts.max() < CLOSED_SHARE * falling.sum():
+        return None
+    closed = float(values[np.argmax(counts)])
+    shut = ok & (np.abs(thr - closed) <= THROTTLE_CLOSED_MARGIN)
+    if shut.sum() < 10:
+        return None
+    return closed, float(np.percentile(speed[ok & (thr <= closed + THROTTLE_CLOSED_MARGIN)],
+                                       10))
+
+
+def _at_least(mask: NDArray[np.bool_], samples: int) -> NDArray[np.bool_]:
+    """``mask`` without its runs shorter than ``samples``."""
+    out = mask.copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a < samples:
+            out[a:b] = False
+    return out

@@ -32,7 +32,7 @@ at the log's quantization, q²/12, and counted once per refresh).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -363,6 +363,10 @@ def find_transitions(recording: Recording, window: float = 5.0, min_cut: float =
             out.append(_exit(t, lam, cut, speed, int(begin[-1]) if begin.size else 0, b,
                              window, min_cut, settle, levels, min_span, fit, early))
     out.sort(key=lambda e: e.time)
+    edge = float(recording.metadata.get("fuel_cut_timing_std") or 0.0)
+    if edge > 0:  # edges read from the throttle: their timing's spread enters T_d's error
+        out = [replace(e, dead_time_std=float(np.hypot(e.dead_time_std, edge)))
+               for e in out]
     return out
 
 
