@@ -208,3 +208,28 @@ def test_report_of_a_workdir_that_only_inspect_wrote(tmp_path, capsys):
     page = (work / "r.html").read_text(encoding="utf-8")
     assert "diagnosis.ndjson not in this workdir: o2diag diagnose" in page
     assert "model.o2m not in this workdir" in page
+
+
+def test_option_names_mean_one_thing_across_commands():
+    """-o/--output is always a file or folder to write, --workdir is on every command that
+    writes a result, --inject is calibrate's flag only, --onset the fault's start."""
+    import typer
+
+    from o2diag.cli import app
+
+    group = typer.main.get_command(app)
+    writes = {"simulate", "demo", "inspect", "linear", "calibrate", "diagnose", "evaluate",
+              "inject"}
+    for name, command in group.commands.items():  # type: ignore[attr-defined]
+        visible = {o: p for p in command.params if not getattr(p, "hidden", False)
+                   for o in p.opts}
+        if "--output" in visible:
+            assert "-o" in visible and visible["--output"] is visible["-o"], name
+            out = visible["--output"]
+            desc = getattr(out, "type_descriptor", None)  # typer ≥ 0.2x; else click's type
+            assert desc.is_path if desc is not None else out.type.name == "path", name
+        if name in writes:
+            assert "--workdir" in visible, name
+        if "--inject" in visible:
+            assert name == "calibrate" and visible["--inject"].is_flag, name
+        assert "--fault-onset" not in visible or "--onset" in visible, name

@@ -54,6 +54,10 @@ def test_the_choices_differ_from_the_examples_only_where_the_log_says_so(shared_
     mx5 = propose_channel_map([read_raw(shared_dir / "data/logs" / LOGS["speeduino_mx5"])])
     assert dict(mx5.refused["fuel_cut"])["DFCO"] == "never set in this log"
     assert "vehicle_speed" in mx5.missing  # logged, but 0 throughout
+    # Lambda and AFR both fit: the first is chosen, the other listed as ambiguous
+    assert mx5.choices["lambda_sensor"].column == "Lambda"
+    assert mx5.alternatives["lambda_sensor"] == ["AFR"]
+    assert "# Also fit" in mx5.to_toml()
     scud = propose_channel_map([read_raw(shared_dir / "data/logs"
                                          / LOGS["speeduino_scudderfish"])])
     assert "constant" in dict(scud.refused["lambda_controller"])["Gego"]

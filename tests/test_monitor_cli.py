@@ -205,7 +205,7 @@ def test_monitor_commands_refuse_bad_input(trips, tmp_path, capsys):
     assert main(["calibrate", str(uncalibrated), str(bad), str(bad), "--channels", cmap]) == 2
     assert "broken.csv" in capsys.readouterr().err
     assert main(["evaluate", str(uncalibrated)]) == 2
-    assert "--labels FILE, --simulate N or --inject LOG" in capsys.readouterr().err
+    assert "--labels FILE, --simulate N or --healthy LOG" in capsys.readouterr().err
     labels = tmp_path / "labels.csv"
     labels.write_text("file,fault\nx.csv,slow_sensor\n")
     with pytest.raises(FileFormatError, match="line 2: fault 'slow_sensor'"):
@@ -313,11 +313,11 @@ def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_pa
 
 
 def test_evaluate_with_injected_faults_gives_the_severity_curve(chain, capsys):
-    """`evaluate --inject`: a healthy log as logged and with the six patterns at four
+    """`evaluate --healthy`: a healthy log as logged and with the six patterns at four
     severities injected, judged by the calibrated model: no false alarm, the must-detect
     copies found, and detection growing with severity."""
     trips, cmap, calibrated, _ = chain
-    assert main(["evaluate", calibrated, "--inject", str(trips / "healthy0.csv"),
+    assert main(["evaluate", calibrated, "--healthy", str(trips / "healthy0.csv"),
                  "--channels", cmap, "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["injected"]["copies"] == 6 * 4 and res["injected"]["trips"] == 1

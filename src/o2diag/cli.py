@@ -172,7 +172,8 @@ def simulate(
     fault: Annotated[str | None, typer.Option(
         help="PATTERN:SEVERITY, e.g. lean_to_rich_delay:0.3 (ΔT in s) or symmetric_slow:3 "
              "(factor k on τ_nom).")] = None,
-    fault_onset: Annotated[float, typer.Option(help="Fault active from this time [s].")] = 0.0,
+    fault_onset: Annotated[float, typer.Option("--onset", "--fault-onset",
+                                               help="Fault active from this time [s].")] = 0.0,
     seed: Annotated[int, typer.Option(help="Seed of every random choice.")] = 0,
     raster: Annotated[float, typer.Option(help="Logging raster [s].")] = 0.01,
     dt: Annotated[float, typer.Option(help="Internal step, ≤ 0.01 s [s].")] = 0.005,
@@ -338,9 +339,6 @@ def inspect(
     from o2diag.jobs import inspect_file
 
     _make_folders(plots, workdir)
-    if channels is None and not json_out and not _STATE["quiet"]:
-        typer.echo("o2diag: no --channels: channel names are kept as the file writes them; "
-                   f"`o2diag map {files[0]} -o map.toml` proposes a channel map", err=True)
     results = [inspect_file(f, channels, raster, channel, plots, delimiter, decimal)
                for f in _progress(files, "inspecting", json_out)]
     if workdir is not None:
@@ -353,6 +351,9 @@ def inspect(
         return
     for r in results:
         _print_inspection(r)
+    if channels is None and not _STATE["quiet"]:
+        typer.echo("o2diag: no --channels: channel names are kept as the file writes them; "
+                   f"`o2diag map {files[0]} -o map.toml` proposes a channel map", err=True)
 
 
 @app.command()
@@ -365,7 +366,9 @@ def linear(
         help='Input sets, e.g. "air_mass,fuel_mass;air_mass,fuel_mass,maf".')] = None,
     by: Annotated[str, typer.Option(help="Operating-point channel of the ranges ('none' for "
                                          "the whole range only).")] = "engine_speed",
-    output: Annotated[str, typer.Option(help="Modelled channel.")] = "lambda_sensor",
+    channel: Annotated[str, typer.Option("--channel", help="Modelled channel.")]
+    = "lambda_sensor",
+    output_old: Annotated[str | None, typer.Option("--output", hidden=True)] = None,
     raster: Annotated[float, typer.Option(help="Model raster T_s [s].")] = 0.1,
     plots: Annotated[Path | None, typer.Option(help="Folder for Figs 4.8–4.14.")] = None,
     workdir: Annotated[Path | None, typer.Option(help="Also write linear.json and linear.csv "
@@ -381,7 +384,7 @@ def linear(
                 for part in inputs.split(";") if part.strip()]
     _make_folders(plots, workdir)
     result = linear_tables(files, channels, raster, sets, None if by == "none" else by,
-                           output, plots, workdir)
+                           output_old or channel, plots, workdir)
     if json_out:
         _emit_json(result)
         return
@@ -813,10 +816,11 @@ def evaluate(
     fuel_cut: Annotated[bool, typer.Option(
         "--fuel-cut/--no-fuel-cut", help="With --simulate: the fleet's cars cut the fuel in "
                                           "overrun (--no-fuel-cut: DFCO off).")] = True,
-    inject: Annotated[list[Path] | None, typer.Option(
-        "--inject", help="A log of a healthy sensor (repeatable): its trips as logged and "
-                         "with each of the six patterns injected at four severities give the "
-                         "severity curve on your own car.")] = None,
+    healthy: Annotated[list[Path] | None, typer.Option(
+        "--healthy", help="A log of a healthy sensor (repeatable): its trips as logged and "
+                          "with each of the six patterns injected at four severities give "
+                          "the severity curve on your own car.")] = None,
+    inject_old: Annotated[list[Path] | None, typer.Option("--inject", hidden=True)] = None,
     channels: ChannelsOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
@@ -829,13 +833,13 @@ def evaluate(
     from o2diag.jobs.evaluation import evaluate_injected
 
     workers = _parallel(workers, scheduler)
+    inject = [*(healthy or []), *(inject_old or [])]  # --inject LOG: the former name
     if sum(x is not None for x in (labels, simulate_n, inject or None)) != 1:
-        raise ParameterError("give one of --labels FILE, --simulate N or --inject LOG")
+        raise ParameterError("give one of --labels FILE, --simulate N or --healthy LOG")
     _make_folders(workdir)
     bar = _bar("evaluating", json_out)
     if inject:
-        result = evaluate_injected(model, list(inject), None, channels, workers, scheduler,
-                                   bar)
+        result = evaluate_injected(model, inject, None, channels, workers, scheduler, bar)
     elif labels is not None:
         result = evaluate_labels(model, labels, channels, workers, scheduler, bar)
     else:
@@ -869,6 +873,7 @@ def inject(
     channels: ChannelsOpt = None,
     trip_pause: TripPauseOpt = None,
     trip_length: TripLengthOpt = None,
+    workdir: WorkdirOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Copies of recorded trips with a sensor fault added to λ as a fault-simulation box
@@ -884,9 +889,14 @@ def inject(
     from o2diag.io.channelmap import as_channel_map
 
     cmap = as_channel_map(channels)
+    _make_folders(workdir)
     result = inject_files(trips, faults, output, cmap, tau_nominal,
                           "." + file_format.lower().lstrip("."),
                           TripRule.from_map(cmap, trip_pause, trip_length))
+    if workdir is not None:
+        from o2diag._files import write_json
+
+        write_json(workdir / "injection.json", {"kind": "injection", "version": 1, **result})
     if json_out:
         _emit_json(result)
         return

@@ -137,6 +137,8 @@ class MapProposal:
     notes : what else the proposal noticed (logger, rate, engine data to fill in)
     time : the time column, where it is not found by name
     raster : the model raster [s]
+    engine_hint : the map should say the engine's displacement (MAP but no air mass)
+    alternatives : target → other columns that fit as well (the ambiguous channels)
     """
 
     files: list[str]
@@ -147,6 +149,7 @@ class MapProposal:
     time: str | None = None
     raster: float = 0.1
     engine_hint: bool = False
+    alternatives: dict[str, list[str]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """The map's TOML tables (as :func:`~o2diag.io.channelmap.channel_map_from_dict`
@@ -165,7 +168,8 @@ class MapProposal:
                                  "evidence": c.evidence} for t, c in self.choices.items()},
                 "refused": {t: [{"column": c, "reason": r} for c, r in v]
                             for t, v in self.refused.items() if v},
-                "missing": self.missing, "notes": self.notes, "raster": self.raster}
+                "missing": self.missing, "alternatives": self.alternatives,
+                "notes": self.notes, "raster": self.raster}
 
     def to_toml(self) -> str:
         """The map as TOML, each choice's evidence as a comment."""
@@ -196,6 +200,11 @@ class MapProposal:
             out += ["", "# Not found in the log (what the monitor loses without each):"]
             for target, loses in self.missing.items():
                 out.append(f"#   {target}: {loses}")
+        if self.alternatives:
+            out += ["", "# Also fit (ambiguous: the line above chose the first; name another "
+                    "to use it):"]
+            for target, columns in self.alternatives.items():
+                out.append(f"#   {target}: {', '.join(repr(c) for c in columns)}")
         tried = {t: v for t, v in self.refused.items() if v}
         if tried:
             out += ["", "# Columns tried and refused:"]
@@ -461,6 +470,7 @@ def propose_channel_map(raws: list[RawLog]) -> MapProposal:
         spec = table[target]
         refused: list[tuple[str, str]] = []
         chosen = None
+        others: list[str] = []
         for _, key, entry, matched in _candidates(raw, target):
             if any(c.column == key for c in proposal.choices.values()):
                 continue
@@ -468,12 +478,16 @@ def propose_channel_map(raws: list[RawLog]) -> MapProposal:
             if reason is not None:
                 refused.append((key, reason))
                 continue
+            if chosen is not None:  # fits too: said, so that the user can choose it
+                others.append(key)
+                continue
             unit = found["unit"] if found["unit"] and not found["file_unit"] else None
             chosen = Choice(target, key, _unique_name(raw, key, matched), unit,
                             entry.get("convention"), found.get("on"),
                             _evidence(target, key, matched, entry, found),
                             bool(entry.get("gauge")))
-            break
+        if chosen is not None and others:
+            proposal.alternatives[target] = others
         proposal.refused[target] = refused
         if chosen is None:
             if spec.get("loses") and target not in _OWN:

@@ -1,4 +1,4 @@
-"""``o2diag evaluate --labels`` and ``--inject``: detection, false alarms, isolation and IUMPR
+"""``o2diag evaluate --labels`` and ``--healthy``: detection, false alarms, isolation and IUMPR
 of a calibrated model on labelled logs, or on the user's healthy logs with faults injected,
 under every rule."""
 
@@ -62,7 +62,7 @@ def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map
     return result
 
 
-#: Severities ``evaluate --inject`` adds to the user's healthy trips: two in the grey zone, the
+#: Severities ``evaluate --healthy`` adds to the user's healthy trips: two in the grey zone, the
 #: must-detect one and one above (as the simulated fleets).
 INJECTED_SEVERITIES = {"delay": (0.1, 0.2, 0.3, 0.5), "slow": (2.0, 2.5, 3.0, 5.0)}
 

@@ -163,7 +163,7 @@ def injected_analyses(files: Sequence[str | Path], model: Any, meta: dict[str, A
                       scheduler: str | None = None, progress: Any = None
                       ) -> list[tuple[TripAnalysis, Any]]:
     """Analyses of injected copies of every trip of the healthy logs, held in memory (the
-    injected parts of ``calibrate --inject`` and ``evaluate --inject``), each with the fault
+    injected parts of ``calibrate --inject`` and ``evaluate --healthy``), each with the fault
     injected into it.
 
     Parameters
