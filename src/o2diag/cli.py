@@ -833,7 +833,7 @@ def evaluate(
     from o2diag.jobs.evaluation import evaluate_injected
 
     workers = _parallel(workers, scheduler)
-    inject = [*(healthy or []), *(inject_old or [])]  # --inject LOG: the former name
+    inject: list[str | Path] = [*(healthy or []), *(inject_old or [])]  # --inject: former name
     if sum(x is not None for x in (labels, simulate_n, inject or None)) != 1:
         raise ParameterError("give one of --labels FILE, --simulate N or --healthy LOG")
     _make_folders(workdir)
