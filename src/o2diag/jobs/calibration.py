@@ -21,7 +21,7 @@ from o2diag.jobs._shared import (
     _flatten,
     resolve_channel_map,
 )
-from o2diag.monitor.calibration import Calibration, calibrate
+from o2diag.monitor.calibration import Calibration, calibrate, not_capable
 from o2diag.monitor.config import MonitorConfig, window_samples
 from o2diag.monitor.stats import clopper_pearson
 from o2diag.prep.trips import CALIBRATION_PIECE, TripRule
@@ -216,6 +216,9 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
     if not cal.rule(cfg.rule).calibrated:
         out.append(f"the rule {cfg.rule} is not calibrated: every trip diagnosed with this "
                    "calibration is not_evaluated")
+    for d, why in not_capable(cal, cfg.rule).items():
+        out.append(f"not capable in the {d.replace('_', '-')} direction: {why}; diagnose "
+                   "says not_evaluated there unless it finds a fault")
     for name in ("transitions", "model"):
         values = cal.thresholds[name]["values"]
         detect = cal.thresholds[name].get("must_detect_tau_factor") or {}

@@ -57,7 +57,7 @@ from o2diag.monitor.stats import rate
 from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["DIRECTIONS", "AnswerWindow", "Calibration", "TransitionReference",
-           "TransitionWindow", "calibrate", "fit_rules"]
+           "TransitionWindow", "calibrate", "fit_rules", "not_capable"]
 
 
 #: Significance at which held-out false alarms show the model-based estimates unfit to
@@ -345,4 +345,45 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
         for name, rule in rules.items():
             cal.held_out.setdefault(name, {})["must_detect_copies_found"] = rate(
                 _faulted(rule, detect), len(detect))
+            if rule.directional:
+                cal.held_out[name]["capability"] = _capability(rule, detect)
     return cal
+
+
+def _capability(rule: Rule, detect: Sequence[TripAnalysis]) -> dict[str, Any]:
+    """Per direction, the must-detect copies whose pattern acts in it and how many of them
+    the rule fails in that direction (its power, measured in sample)."""
+    out: dict[str, Any] = {}
+    decisions = [(a.injected or "", rule.decide(a)) for a in detect]
+    for d in DIRECTIONS:
+        mine = [dec for pattern, dec in decisions
+                if pattern.startswith(d) or pattern.startswith("symmetric")]
+        found = sum(dec.directions.get(d) is not None
+                    and dec.directions[d].maturity.state == "fault" for dec in mine)
+        out[d] = {**rate(found, len(mine)), "found": found}
+    return out
+
+
+def not_capable(calibration: Calibration, rule: str) -> dict[str, str]:
+    """The directions in which ``rule`` found fewer than ``capable_share`` of the
+    calibration's must-detect copies, each with the reason (empty where the calibration made
+    no copies, or the rule found enough).
+
+    Parameters
+    ----------
+    calibration : Calibration
+        The calibration (its ``held_out`` record).
+    rule : str
+        The rule.
+    """
+    share = calibration.config.capable_share
+    out = {}
+    for d, r in (calibration.held_out.get(rule, {}).get("capability") or {}).items():
+        n, found = int(r.get("n", 0)), int(r.get("found", r.get("count", 0)))
+        if n and found < share * n:
+            out[d] = (f"the calibration's {rule} rule found {found} of {n} must-detect copies "
+                      f"in the {d.replace('_', '-')} direction, below "
+                      f"{100 * share:g} %: a pass there is no evidence (more healthy trips "
+                      "with fuel cut-offs, a model that follows λ, or an active test would "
+                      "make it capable)")
+    return out

@@ -91,6 +91,10 @@ class MonitorConfig:
     asymmetry_block : closed-loop time per block of the rise-share test [s]
     asymmetry_share : the rise-share test's share of the per-trip false-alarm target; the
         directional rules' tests take the rest (0: the test is off) [-]
+    capable_share : a direction whose must-detect copies (``calibrate --inject``) the
+        calibrated rule finds in less than this share is not capable: a pass there is no
+        evidence, and ``diagnose`` says ``not_evaluated`` for it (OBD monitors are shown to
+        detect their must-detect parts before they may report a pass) [-]
     bootstrap : resamples behind the isolation confidence [-]
     random_state : seed of the bootstrap
     """
@@ -131,6 +135,7 @@ class MonitorConfig:
     asymmetry_band: float = 0.1
     asymmetry_block: float = 20.0
     asymmetry_share: float = 0.1
+    capable_share: float = 0.9
     bootstrap: int = 200
     random_state: int = 0
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.asymmetry import RiseShareTest
-from o2diag.monitor.calibration import DIRECTIONS, Calibration
+from o2diag.monitor.calibration import DIRECTIONS, Calibration, not_capable
 from o2diag.monitor.decision import SequentialTest
 from o2diag.monitor.isolation import (
     estimates,
@@ -65,6 +65,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
     failed = sum(sum(v.failed) for v in decided.values())
     faults = decision.faults
     passes = {d: v.maturity for d, v in decided.items() if v.maturity.state == "pass"}
+    incapable = not_capable(calibration, rule)
     deciding: list[dict[str, Any]] = []
     pattern: str | None = None
     confidence: float | None = None
@@ -136,12 +137,16 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         elif joint is not None:
             reason += ("; the pattern's directions from the stretches with both directions "
                        "fitted together")
-    elif len(passes) == len(decided) and decided:
+    elif len(passes) == len(decided) and decided and not set(passes) & set(incapable):
         verdict = "ok"
-        reason = ", ".join(
-            f"{mat.evaluated} {'' if d == 'all' else _label(d) + ' '}windows"
-            f"{'' if decided[d].source == rule else ' (' + _SOURCE[decided[d].source] + ')'} "
-            f"evaluated, {mat.failed} failed" for d, mat in passes.items())
+        reason = _passed(passes, decided, rule)
+    elif len(passes) == len(decided) and decided:
+        # every direction passed, but where the calibration cannot find its must-detect
+        # copies a pass is no evidence: not evaluated there (never ok without evidence)
+        verdict = "not_evaluated"
+        reason = "; ".join([incapable[d] for d in passes if d in incapable]
+                           + [f"passed: {_passed({d: m}, decided, rule)}"
+                              for d, m in passes.items() if d not in incapable])
     else:
         verdict = "not_evaluated"
         need = config.maturation_last
@@ -201,8 +206,10 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                 else:
                     parts.append(f"{v.maturity.evaluated} {what}of {need}")
             reason = "too few windows to mature: " + ", ".join(parts)
+            reason += "".join(f"; {incapable[d]}" for d in passes if d in incapable)
     directions = {d: {**est[d], "state": decided[d].maturity.state if d in decided else None,
-                      "source": decided[d].source if d in decided else None}
+                      "source": decided[d].source if d in decided else None,
+                      "capable": d not in incapable}
                   for d in DIRECTIONS}
     notes = []
     if analysis.mixture_bias is not None and abs(analysis.mixture_bias) > \
@@ -238,6 +245,14 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                                           model_answers, joint_answers),
         "rise_share": _share_summary(calibration, rule, analysis),
     }
+
+
+def _passed(passes: dict[str, Any], decided: dict[str, Any], rule: str) -> str:
+    """What passed: windows evaluated and failed per direction."""
+    return ", ".join(
+        f"{mat.evaluated} {'' if d == 'all' else _label(d) + ' '}windows"
+        f"{'' if decided[d].source == rule else ' (' + _SOURCE[decided[d].source] + ')'} "
+        f"evaluated, {mat.failed} failed" for d, mat in passes.items())
 
 
 def _share_test(calibration: Calibration, rule: str) -> RiseShareTest | None:
