@@ -919,3 +919,39 @@ def test_a_trip_whose_lambda_is_all_missing_says_so(small_model, calibrated):
     d = diagnose(analyse_recording("empty", empty, model, meta, MonitorConfig()), calibrated)
     assert d["verdict"] == "not_evaluated"
     assert d["reason"].startswith("the λ reading holds no number in this trip")
+
+
+def test_held_out_folds_cannot_leak_and_say_what_they_could_not_test(small_model,
+                                                                       monkeypatch):
+    """Each fold refits without the injected copies of its held-out trips, and a fold that
+    cannot calibrate a rule is not counted as a fold without false alarms."""
+    from dataclasses import replace as dc_replace
+
+    import o2diag.monitor.calibration as calmod
+
+    healthy = [_trip(small_model, s)[1] for s in (11, 12, 13, 14)]
+    copies = [dc_replace(a, name=f"{a.name} + lean_to_rich_delay:0.3",
+                         injected="lean_to_rich_delay") for a in healthy]
+    seen: list[set[str]] = []
+    real = calmod.fit_rules
+
+    def spy(train, config, faulty, model_fit=None):
+        seen.append({a.name for a in faulty})
+        return real(train, config, faulty, model_fit)
+
+    monkeypatch.setattr(calmod, "fit_rules", spy)
+    cal = calmod.calibrate(healthy, MonitorConfig(), copies, folds=2)
+    assert len(seen) == 3  # the shipped rules, then one refit per fold
+    assert seen[0] == {c.name for c in copies}
+    for fold, names in enumerate(seen[1:]):
+        held = {a.name for i, a in enumerate(healthy) if i % 2 == fold}
+        assert names == {f"{h} + lean_to_rich_delay:0.3" for h in set(
+            a.name for a in healthy) - held}
+    ho = cal.held_out["transitions"]
+    assert ho["folds_not_validated"] == 0 and ho["false_alarm_trips"]["n"] == 4
+    # on one training trip per fold the model rule cannot calibrate (too few model-based
+    # estimates): it is not validated, where it used to count "0 false alarms in 2"
+    few = calmod.calibrate(healthy[:2], MonitorConfig())
+    assert few.held_out["model"]["folds_not_validated"] == 2
+    assert few.held_out["model"]["false_alarm_trips"]["n"] == 0
+    assert few.held_out["transitions"]["false_alarm_trips"]["n"] == 2

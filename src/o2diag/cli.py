@@ -693,9 +693,18 @@ def calibrate(
     for warning in result["warnings"]:
         typer.echo(f"warning: {warning}")
     for rule_name, ho in result["held_out"].items():
-        r = ho["false_alarm_trips"]
+        r = ho.get("false_alarm_trips")
+        if r is None:
+            continue
+        skipped = ho.get("folds_not_validated", 0)
+        if not r["n"]:
+            typer.echo(f"  held-out healthy trips, rule {rule_name}: not validated (no fold "
+                       "of the healthy trips could calibrate it)")
+            continue
         typer.echo(f"  held-out healthy trips, rule {rule_name}: {r['count']} false alarms in "
-                   f"{r['n']} (95 % CI {r['interval'][0]:.3f}–{r['interval'][1]:.3f})")
+                   f"{r['n']} (95 % CI {r['interval'][0]:.3f}–{r['interval'][1]:.3f})"
+                   + (f"; {skipped} of {ho['folds']} folds could not calibrate it and are "
+                      "not counted" if skipped else ""))
 
 
 @app.command()

@@ -249,6 +249,11 @@ class Calibration:
                                  f"({type(exc).__name__}: {exc})") from None
 
 
+def _source(analysis: TripAnalysis) -> str:
+    """The name of the trip an injected copy was made from (its own name otherwise)."""
+    return analysis.name.split(" + ", 1)[0] if analysis.injected else analysis.name
+
+
 def _faulted(rule: Rule, analyses: Sequence[TripAnalysis]) -> int:
     """How many of ``analyses`` the rule decides faulty."""
     return sum(bool(rule.decide(a).faults) for a in analyses)
@@ -308,20 +313,28 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
                             else model.reference.n_estimates})
     k = min(folds, len(healthy))
     if k >= 2:
-        alarms = dict.fromkeys(rules, 0)
+        alarms, judged, unvalidated = (dict.fromkeys(rules, 0) for _ in range(3))
         for fold in range(k):
             train = [a for i, a in enumerate(healthy) if i % k != fold]
             test = [a for i, a in enumerate(healthy) if i % k == fold]
-            part = fit_rules(train, config, faulty, model_fit)
+            # injected copies fold out with their source trip: a held-out trip's own copies
+            # never place the thresholds it is judged by
+            held = {a.name for a in test}
+            part = fit_rules(train, config, [a for a in faulty if _source(a) not in held],
+                             model_fit)
             for name, rule in part.items():
+                if not rule.calibrated:  # the fold cannot test the shipped rule: not counted
+                    unvalidated[name] += 1
+                    continue
                 alarms[name] += _faulted(rule, test)
-        cal.held_out = {name: {"folds": k, "false_alarm_trips": rate(alarms[name],
-                                                                    len(healthy))}
+                judged[name] += len(test)
+        cal.held_out = {name: {"folds": k, "folds_not_validated": unvalidated[name],
+                               "false_alarm_trips": rate(alarms[name], judged[name])}
                         for name in rules}
         # more false alarms than the target makes plausible: the model-based estimates do
         # not supplement the cut-off answers (a car without them keeps them)
-        _model_left_out(rules, config, alarms["model"], len(healthy),
-                        f"false-alarmed on {alarms['model']} of {len(healthy)} held-out "
+        _model_left_out(rules, config, alarms["model"], judged["model"],
+                        f"false-alarmed on {alarms['model']} of {judged['model']} held-out "
                         "healthy trips")
     worst = [a for a in faulty if a.injected == MUST_PASS]
     if worst:

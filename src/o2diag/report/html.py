@@ -224,7 +224,9 @@ def _calibration(cal: Any) -> str:
     if ho:
         out += _table(["rule", "held-out healthy trips: false alarms",
                        "worst-acceptable copies failed", "must-detect copies found (in sample)"],
-                      [(r, _rate(v.get("false_alarm_trips")),
+                      [(r, _rate(v.get("false_alarm_trips"))
+                        if (v.get("false_alarm_trips") or {}).get("n") or "folds" not in v
+                        else "not validated (no fold could calibrate it)",
                         _rate(v.get("must_pass_copies_failed")),
                         _rate(v.get("must_detect_copies_found"))) for r, v in ho.items()])
     out += (f"<p class='note'>Calibrated on {len(cal.data.get('healthy', []))} healthy trips"
