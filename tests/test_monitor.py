@@ -955,3 +955,21 @@ def test_held_out_folds_cannot_leak_and_say_what_they_could_not_test(small_model
     assert few.held_out["model"]["folds_not_validated"] == 2
     assert few.held_out["model"]["false_alarm_trips"]["n"] == 0
     assert few.held_out["transitions"]["false_alarm_trips"]["n"] == 2
+
+
+def test_time_to_detection_counts_from_the_trip_start_on_a_logs_clock():
+    """A log whose clock starts at 34,953 s: a fault found 343 s into the trip is found
+    after 343 s, not after 35,296 s."""
+    from o2diag.monitor.evaluate import TripLabel, evaluate_diagnoses
+
+    def diagnosis(start: float, found: float) -> dict:
+        return {"verdict": "fault", "pattern": "lean_to_rich_delay", "confidence": None,
+                "detected_at_s": found, "trip_start_s": start,
+                "iumpr": {"numerator": True, "denominator": True}}
+
+    diags = [diagnosis(34953.0, 35296.0), diagnosis(0.0, 100.0), diagnosis(10.0, 80.0)]
+    labels = [TripLabel("lean_to_rich_delay", 0.3, False, 0.0),
+              TripLabel("lean_to_rich_delay", 0.3, False, 0.0),
+              TripLabel("lean_to_rich_delay", 0.3, False, 50.0)]  # onset after the start
+    ttd = evaluate_diagnoses(diags, labels, MonitorConfig())["time_to_detection_s"]
+    assert ttd == {"n": 3, "median": 100.0, "max": 343.0}

@@ -233,6 +233,8 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         "windows_evaluated": int(evaluated), "windows_failed": int(failed),
         "directions": directions,
         "thresholds": th["values"], "detected_at_s": detected_at,
+        "detected_after_s": (None if detected_at is None
+                             else detected_at - float(analysis.trip_start or 0.0)),
         "deciding_windows": deciding,
         "mixture_bias": analysis.mixture_bias, "notes": notes,
         "outside_training_range": outside,

@@ -144,8 +144,10 @@ def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[Tri
                         "accuracy_must_detect": rate(sum(must), len(must)),
                         "confusion": {k: v for k, v in confusion.items() if v},
                         "reliability": _reliability(detected)}
-    delays = [d["detected_at_s"] - lab.onset for d, lab in detected
-              if d.get("detected_at_s") is not None]
+    # from the fault's onset or the trip's start, whichever is later (a log's clock may
+    # start at 35,000 s; an onset of 0 then means from the trip's start)
+    delays = [d["detected_at_s"] - max(lab.onset, d.get("trip_start_s") or 0.0)
+              for d, lab in detected if d.get("detected_at_s") is not None]
     out["time_to_detection_s"] = ({"n": len(delays), "median": float(np.median(delays)),
                                    "max": float(np.max(delays))} if delays else {"n": 0})
     num = sum(bool(d["iumpr"]["numerator"]) for d in diagnoses)
