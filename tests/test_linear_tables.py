@@ -47,6 +47,21 @@ def test_table_on_a_known_arx_system():
     json.dumps(table.to_dict(), allow_nan=False)
 
 
+def test_the_table_on_two_workers_is_the_table_in_one_process():
+    kwargs = {"arx_orders": range(1, 3), "arx_delays": range(0, 3), "n4sid_max_order": 3,
+              "impulse_length": 15}
+    rec = _arx_system()
+    one = linear_fit_table(rec, [("air_mass", "fuel_mass"), ("air_mass",)], **kwargs)
+    two = linear_fit_table(rec, [("air_mass", "fuel_mass"), ("air_mass",)], workers=2,
+                           **kwargs)
+    assert one.to_csv() == two.to_csv()
+    assert one.to_dict() == two.to_dict()
+    for inputs, (time, y, sims) in one.validation.items():
+        other = two.validation[inputs]
+        assert np.array_equal(time, other[0]) and np.array_equal(y, other[1])
+        assert all(np.array_equal(v, other[2][k]) for k, v in sims.items())
+
+
 def test_table_on_simulated_mapping_data_and_the_thesis_verdict(mapping):
     """Linear models are not enough for λ: far from a perfect simulation fit (thesis ≤ 40 %
     on the whole range, ≤ 52 % per range)."""

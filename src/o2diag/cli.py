@@ -373,6 +373,7 @@ def linear(
     plots: Annotated[Path | None, typer.Option(help="Folder for Figs 4.8–4.14.")] = None,
     workdir: Annotated[Path | None, typer.Option(help="Also write linear.json and linear.csv "
                                                       "here.")] = None,
+    workers: WorkersOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Impulse response, N4SID and ARX per input set and engine-speed range (Tables 4.2–4.7)."""
@@ -384,7 +385,7 @@ def linear(
                 for part in inputs.split(";") if part.strip()]
     _make_folders(plots, workdir)
     result = linear_tables(files, channels, raster, sets, None if by == "none" else by,
-                           output_old or channel, plots, workdir)
+                           output_old or channel, plots, workdir, _parallel(workers, None))
     if json_out:
         _emit_json(result)
         return

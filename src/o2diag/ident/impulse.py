@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import lu_factor, lu_solve
 from scipy.optimize import minimize
 
 from o2diag.exceptions import ParameterError
@@ -18,11 +19,6 @@ from o2diag.ident._base import LinearModel
 from o2diag.ident._data import FloatArray, as_segments, lagged_regressors, per_input
 
 __all__ = ["ImpulseResponse"]
-
-
-def _tc_kernel(n: int, c: float, lam: float) -> FloatArray:
-    idx = np.arange(1, n + 1)
-    return c * lam ** np.maximum.outer(idx, idx).astype(np.float64)
 
 
 class ImpulseResponse(LinearModel):
@@ -104,22 +100,31 @@ class ImpulseResponse(LinearModel):
         else:
             scale = float(np.max(np.abs(g_ls))) ** 2 + 1e-12
 
+            power = np.maximum.outer(np.arange(1, n + 1), np.arange(1, n + 1)
+                                     ).astype(np.float64)  # TC: P_ij = c·λ^max(i,j)
+
             def kernel(x: FloatArray) -> FloatArray:
-                blocks = [_tc_kernel(n, np.exp(x[2 * j]), 1 / (1 + np.exp(-x[2 * j + 1])))
-                          for j in range(m)]
                 out = np.zeros((n * m, n * m))
-                for j, blk in enumerate(blocks):
-                    out[j * n:(j + 1) * n, j * n:(j + 1) * n] = blk
+                for j in range(m):
+                    c, lam = np.exp(x[2 * j]), 1 / (1 + np.exp(-x[2 * j + 1]))
+                    out[j * n:(j + 1) * n, j * n:(j + 1) * n] = c * lam ** power
                 return out
 
+            eye = np.eye(n * m)
+            log_sigma2 = np.log(sigma2)
+
             def neg_log_likelihood(x: FloatArray) -> float:
+                # one LU of M = σ²I + G P gives both terms: det(I + P G/σ²) = det(M)/σ^(2nm)
+                # (Sylvester's identity) and the quadratic form's solve
                 p = kernel(x)
-                mat = sigma2 * np.eye(n * m) + gram @ p
-                sign, logdet = np.linalg.slogdet(np.eye(n * m) + p @ gram / sigma2)
-                if sign <= 0:
-                    return 1e30
-                quad = (yy - rhs @ (p @ np.linalg.solve(mat, rhs))) / sigma2
-                return float(big_n * np.log(sigma2) + logdet + quad)
+                lu, piv = lu_factor(sigma2 * eye + gram @ p, check_finite=False)
+                diag = np.diag(lu)
+                if np.any(diag == 0) or (np.sum(diag < 0) + np.sum(piv != np.arange(piv.size))
+                                         ) % 2:
+                    return 1e30  # det(M) ≤ 0: outside the kernel's admissible set
+                logdet = float(np.sum(np.log(np.abs(diag)))) - n * m * log_sigma2
+                quad = (yy - rhs @ (p @ lu_solve((lu, piv), rhs, check_finite=False))) / sigma2
+                return float(big_n * log_sigma2 + logdet + quad)
 
             x0 = np.ravel([[np.log(scale), 2.0] for _ in range(m)])
             best = minimize(neg_log_likelihood, x0, method="Nelder-Mead",

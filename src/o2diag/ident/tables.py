@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from o2diag._files import write_text
+from o2diag._parallel import map_tasks
 from o2diag.exceptions import O2DiagError, ParameterError
 from o2diag.ident._data import FloatArray, fit_percent
 from o2diag.ident.arx import ARX
@@ -210,6 +211,7 @@ def linear_fit_table(
     arx_delays: Sequence[int] = range(0, 6),
     n4sid_max_order: int = 8,
     impulse_length: int = 20,
+    workers: int | None = None,
 ) -> FitTable:
     """Fit % of the linear model classes per input set and engine-speed range.
 
@@ -236,6 +238,9 @@ def linear_fit_table(
         are closed-loop).
     impulse_length : int
         Coefficients of the impulse response. [samples]
+    workers : int, optional
+        Local worker processes, one input set and range per task (None or 1: in this
+        process); the table does not depend on it.
     """
     recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
     if not recs:
@@ -262,32 +267,48 @@ def linear_fit_table(
     settings = {"arx_orders": list(arx_orders), "arx_delays": list(arx_delays),
                 "n4sid_max_order": n4sid_max_order, "impulse_length": impulse_length}
     table = FitTable(output, rec.raster)
-    for inputs in sets:
-        for label, part in ranges.items():
-            est, val, _ = block_split(part, (0.7, 0.3, 0.0)) if part is not None else (None,
-                                                                                       None, None)
-            u_e, y_e = _arrays(est, inputs, output)
-            u_v, y_v = _arrays(val, inputs, output)
-            if not u_e or not u_v:
-                for cls in models:
-                    table.rows.append(FitRow(inputs, cls, cls, label, float("nan"),
-                                             float("nan"), 0, 0, "no usable data"))
-                continue
-            sx = ZScoreScaler().fit(np.vstack(u_e))
-            sy = ZScoreScaler().fit(np.concatenate(y_e)[:, None])
-            ue = [sx.transform(u) for u in u_e]
-            uv = [sx.transform(u) for u in u_v]
-            ye = [sy.transform(y[:, None])[:, 0] for y in y_e]
-            yv = [sy.transform(y[:, None])[:, 0] for y in y_v]
-            n_e, n_v = sum(y.size for y in ye), sum(y.size for y in yv)
-            sims: dict[str, FloatArray] = {}
-            for cls, name, fs, fp, note, extra in _fit_models(models, ue, ye, uv, yv, settings):
-                table.rows.append(FitRow(inputs, cls, name, label, fs, fp, n_e, n_v, note))
-                if label == "all" and extra.get("search") is not None:
-                    table.searches[inputs] = extra["search"]
-                if label == "all" and "sims" in extra:
-                    sims[name] = np.concatenate(extra["sims"])
-            if label == "all" and val is not None:
-                time = np.concatenate([s.time for s in val.segments])
-                table.validation[inputs] = (time, np.concatenate(yv), sims)
+    blocks = [(inputs, label, part) for inputs in sets for label, part in ranges.items()]
+    done = map_tasks(_fit_block, blocks, (tuple(models), settings, output), workers)
+    for (inputs, _, _), (rows, search, validation) in zip(blocks, done, strict=True):
+        table.rows.extend(rows)
+        if search is not None:
+            table.searches[inputs] = search
+        if validation is not None:
+            table.validation[inputs] = validation
     return table
+
+
+def _fit_block(block: tuple[tuple[str, ...], str, Recording | None], models: tuple[str, ...],
+               settings: dict[str, Any], output: str
+               ) -> tuple[list[FitRow], Any, tuple[FloatArray, FloatArray,
+                                                   dict[str, FloatArray]] | None]:
+    """The rows of one input set and range, and on the whole range the ARX search and the
+    validation block's simulations (for the figures)."""
+    inputs, label, part = block
+    est, val, _ = block_split(part, (0.7, 0.3, 0.0)) if part is not None else (None, None,
+                                                                               None)
+    u_e, y_e = _arrays(est, inputs, output)
+    u_v, y_v = _arrays(val, inputs, output)
+    if not u_e or not u_v:
+        return [FitRow(inputs, cls, cls, label, float("nan"), float("nan"), 0, 0,
+                       "no usable data") for cls in models], None, None
+    sx = ZScoreScaler().fit(np.vstack(u_e))
+    sy = ZScoreScaler().fit(np.concatenate(y_e)[:, None])
+    ue = [sx.transform(u) for u in u_e]
+    uv = [sx.transform(u) for u in u_v]
+    ye = [sy.transform(y[:, None])[:, 0] for y in y_e]
+    yv = [sy.transform(y[:, None])[:, 0] for y in y_v]
+    n_e, n_v = sum(y.size for y in ye), sum(y.size for y in yv)
+    rows, search = [], None
+    sims: dict[str, FloatArray] = {}
+    for cls, name, fs, fp, note, extra in _fit_models(models, ue, ye, uv, yv, settings):
+        rows.append(FitRow(inputs, cls, name, label, fs, fp, n_e, n_v, note))
+        if label == "all" and extra.get("search") is not None:
+            search = extra["search"]
+        if label == "all" and "sims" in extra:
+            sims[name] = np.concatenate(extra["sims"])
+    validation = None
+    if label == "all" and val is not None:
+        time = np.concatenate([s.time for s in val.segments])
+        validation = (time, np.concatenate(yv), sims)
+    return rows, search, validation

@@ -162,7 +162,7 @@ def _later_stage(step: str, workdir: Path, plan: list[_Trip], seed: int, workers
     elif step == "linear":
         tables = linear_tables(train_files, input_sets=[("air_mass", "fuel_mass"),
                                                         MODEL28_INPUTS], workdir=workdir,
-                               plots=figures)
+                               plots=figures, workers=workers)
         best: dict[str, float] = {}
         for row in tables["rows"]:
             if row["range"] == "all" and row["fit_simulation"] is not None:

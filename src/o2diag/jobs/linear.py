@@ -13,7 +13,8 @@ __all__ = ["linear_tables"]
 def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
                   raster: float | None = 0.1, input_sets: Sequence[Sequence[str]] | None = None,
                   by: str | None = "engine_speed", output: str = "lambda_sensor",
-                  plots: Path | None = None, workdir: Path | None = None) -> dict[str, Any]:
+                  plots: Path | None = None, workdir: Path | None = None,
+                  workers: int | None = None) -> dict[str, Any]:
     """The thesis's linear tables (4.2–4.7) for measurements, with Figs 4.8–4.14.
 
     Parameters
@@ -34,13 +35,16 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
         Folder for the figures.
     workdir : Path, optional
         Folder for ``linear.json`` and ``linear.csv``.
+    workers : int, optional
+        Local worker processes, one input set and range per task (None: in this process);
+        the tables do not depend on it.
     """
     from o2diag.ident.tables import linear_fit_table
     from o2diag.prep.trips import load_trips
 
     # the trips of every file, with the map's derived channels (the [engine] air charge)
     recs = [r[0] for f in files for _, r in load_trips(f, channel_map, (raster,))]
-    table = linear_fit_table(recs, input_sets, output=output, by=by)
+    table = linear_fit_table(recs, input_sets, output=output, by=by, workers=workers)
     if plots is not None:
         from o2diag.report.figures import plot_best_fit, plot_structure_search
 
