@@ -402,3 +402,35 @@ def test_one_bad_log_is_named_and_skipped_the_others_diagnosed(chain, tmp_path, 
     # one log alone that cannot be read is the command's error, as before
     assert main(["diagnose", calibrated, str(bad), "--channels", cmap, "--json"]) == 2
     assert capsys.readouterr().out == ""
+
+
+def test_a_cache_carries_analyses_from_diagnosis_to_evaluation(chain, tmp_path, monkeypatch):
+    """diagnose_files then evaluate_labels on the same files with one cache: each file is
+    analysed once, and both results equal those made without it."""
+    import o2diag.jobs._shared as shared
+    from o2diag.jobs import diagnose_files, evaluate_labels
+
+    trips, cmap, calibrated, _ = chain
+    files = [trips / "healthy0.csv", trips / "faulty_delay.csv"]
+    labels = tmp_path / "labels.csv"
+    labels.write_text("file,fault,severity,aged,onset_s\n"
+                      f"{files[0]},,,false,\n{files[1]},lean_to_rich_delay,0.3,false,\n",
+                      encoding="utf-8")
+    plain_d = diagnose_files(calibrated, files, cmap)
+    plain_e = evaluate_labels(calibrated, labels, cmap)
+    analysed: list[str] = []
+    real = shared.map_tasks
+
+    def counting(fn, items, *args, **kwargs):
+        analysed.extend(items)
+        return real(fn, items, *args, **kwargs)
+
+    monkeypatch.setattr(shared, "map_tasks", counting)
+    cache: dict = {}
+    cached_d = diagnose_files(calibrated, files, cmap, cache=cache)
+    cached_e = evaluate_labels(calibrated, labels, cmap, cache=cache)
+    assert sorted(analysed) == sorted(str(f.resolve()) for f in files)  # once each
+    strip = ("timings",)
+    assert [{k: v for k, v in d.items() if k not in strip} for d in cached_d] == \
+        [{k: v for k, v in d.items() if k not in strip} for d in plain_d]
+    assert cached_e == plain_e

@@ -47,11 +47,40 @@ def _analyse_file_task(path: str, model: Any, meta: dict[str, Any], config: Moni
 def _analyse_files(files: Sequence[str | Path], model: Any, meta: dict[str, Any],
                    config: MonitorConfig, channel_map: Any, workers: int | None,
                    scheduler: str | None, progress: Progress | None,
-                   trips: TripRule | None = None) -> list[list[TripAnalysis]]:
+                   trips: TripRule | None = None,
+                   cache: dict[Any, list[TripAnalysis]] | None = None
+                   ) -> list[list[TripAnalysis]]:
     """The trips of each file, in the files' order (absolute paths: dask workers may run in
-    another folder)."""
-    return map_tasks(_analyse_file_task, [str(Path(f).resolve()) for f in files],
-                     (model, meta, config, channel_map, trips), workers, scheduler, progress)
+    another folder). ``cache``, where given, belongs to this model: it holds analyses by file
+    (and its state), configuration, map and trip rule; those are reused, the others made and
+    added (a caller that diagnoses and then evaluates the same files analyses them once)."""
+    paths = [str(Path(f).resolve()) for f in files]
+    if cache is None:
+        return map_tasks(_analyse_file_task, paths, (model, meta, config, channel_map, trips),
+                         workers, scheduler, progress)
+    keys = [_cache_key(p, meta, config, channel_map, trips) for p in paths]
+    todo = [p for p, k in zip(paths, keys, strict=True) if k not in cache]
+    done = map_tasks(_analyse_file_task, todo, (model, meta, config, channel_map, trips),
+                     workers, scheduler, progress) if todo else []
+    fresh = dict(zip(todo, done, strict=True))
+    for p, k in zip(paths, keys, strict=True):
+        if p in fresh:
+            cache[k] = fresh[p]
+    return [cache[k] for k in keys]
+
+
+def _cache_key(path: str, meta: dict[str, Any], config: MonitorConfig, channel_map: Any,
+               trips: TripRule | None) -> tuple[Any, ...]:
+    """What an analysis depends on besides the model: the file (and its state), the model's
+    inputs, output, raster and ranges, the configuration, the map and the trip rule."""
+    import json
+
+    stat = Path(path).stat()
+    model_key = json.dumps({k: meta.get(k) for k in ("inputs", "output", "raster",
+                                                     "training_ranges")},
+                           sort_keys=True, default=str)
+    return (path, stat.st_mtime_ns, stat.st_size, model_key, repr(config),
+            repr(channel_map), repr(trips))
 
 
 def _analyse_files_skipping(files: Sequence[str | Path], model: Any, meta: dict[str, Any],

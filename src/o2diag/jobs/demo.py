@@ -140,16 +140,19 @@ def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: in
     figures.mkdir(exist_ok=True)
     out: dict[str, Any] = {}
     timings = {} if timings is None else timings
+    cache: dict[Any, Any] = {}  # the test trips' analyses: diagnosed, then evaluated
     for step in progress(steps, "later stages"):
         with timed(timings, step):
-            _later_stage(step, workdir, plan, seed, workers, train_files, figures, out)
+            _later_stage(step, workdir, plan, seed, workers, train_files, figures, out, cache)
     write_json(workdir / "demo.json", out)
     return out
 
 
 def _later_stage(step: str, workdir: Path, plan: list[_Trip], seed: int, workers: int | None,
-                 train_files: list[Path], figures: Path, out: dict[str, Any]) -> None:
-    """One step of :func:`_later_stages`, its result put into ``out``."""
+                 train_files: list[Path], figures: Path, out: dict[str, Any],
+                 cache: dict[Any, Any]) -> None:
+    """One step of :func:`_later_stages`, its result put into ``out``; ``cache`` carries
+    the test trips' analyses from the diagnosis to the evaluation."""
     from o2diag.io import load_measurement
     from o2diag.narx import load
 
@@ -199,15 +202,13 @@ def _later_stage(step: str, workdir: Path, plan: list[_Trip], seed: int, workers
 
         tests = [workdir / t.file for t in plan if not t.file.startswith("train_")]
         write_diagnoses(diagnose_files(workdir / "model.o2m", tests, workers=workers,
-                                       records=workdir / "trips"), workdir)
+                                       records=workdir / "trips", cache=cache), workdir)
     elif step == "evaluate":
-        out["evaluation"] = _demo_evaluation(workdir, seed, workers)
+        out["evaluation"] = _demo_evaluation(workdir, seed, workers, cache)
     else:
         from o2diag.jobs.report import write_report
 
         out["report"] = str(write_report(workdir, workdir / "report.html"))
-
-
 
 
 #: Rows of thesis Table 4.8 the demo trains (delay 3 and 5, one and two layers, LM and SCG).
@@ -242,11 +243,14 @@ def _demo_calibration(workdir: Path, seed: int, workers: int | None = None) -> d
     return result
 
 
-def _demo_evaluation(workdir: Path, seed: int, workers: int | None = None) -> dict[str, Any]:
-    """Evaluate the calibrated model on the demo's WLTC files and on a fresh fleet."""
+def _demo_evaluation(workdir: Path, seed: int, workers: int | None = None,
+                     cache: dict[Any, Any] | None = None) -> dict[str, Any]:
+    """Evaluate the calibrated model on the demo's WLTC files (their analyses from the
+    diagnosis, in ``cache``) and on a fresh fleet."""
     from o2diag.jobs import evaluate_fleet, evaluate_labels, load_calibrated, simulated_specs
 
-    files = evaluate_labels(workdir / "model.o2m", workdir / "labels.csv", workers=workers)
+    files = evaluate_labels(workdir / "model.o2m", workdir / "labels.csv", workers=workers,
+                            cache=cache)
     model, meta, cal = load_calibrated(workdir / "model.o2m")
     fleet = evaluate_fleet(model, meta, cal, simulated_specs(DEMO_EVALUATION_TRIPS, seed + 2000,
                                                              n_aged=5, per_pattern=1,

@@ -58,7 +58,8 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
                    progress: Progress | None = None, plots: Path | None = None,
                    trip_pause: float | None = None, trip_length: float | None = None,
                    records: Path | None = None, carry_over: bool = False,
-                   skipped: list[tuple[str, str]] | None = None) -> list[dict[str, Any]]:
+                   skipped: list[tuple[str, str]] | None = None,
+                   cache: dict[Any, Any] | None = None) -> list[dict[str, Any]]:
     """One diagnosis per trip (DESIGN.md §4), with trouble codes over the trips in the
     order given (taken as consecutive driving cycles of one car).
 
@@ -91,6 +92,10 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         Where given, a log that cannot be read or analysed is left out and ``(path,
         message)`` appended here, and the other logs are diagnosed (their trouble codes then
         count the trips that were read as consecutive); None: the first such log raises.
+    cache : dict, optional
+        Analyses made with this model, by file: reused where they fit, filled with the
+        others (:func:`~o2diag.jobs.evaluation.evaluate_labels` takes the same; the demo
+        diagnoses and evaluates its trips on one analysis each). Not with ``skipped``.
 
     Returns
     -------
@@ -106,7 +111,7 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
     trips = TripRule.from_model(meta, cmap, trip_pause, trip_length)
     if skipped is None:
         per_file = _analyse_files(files, model, meta, cal.config, cmap, workers, scheduler,
-                                  progress, trips)
+                                  progress, trips, cache)
         read = list(files)
     else:
         done = _analyse_files_skipping(files, model, meta, cal.config, cmap, workers,

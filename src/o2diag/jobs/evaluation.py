@@ -31,7 +31,8 @@ def _evaluate(diagnoses_by_rule: dict[str, list[dict[str, Any]]], labels: list[T
 
 def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map: Any = None,
                     workers: int | None = None, scheduler: str | None = None,
-                    progress: Progress | None = None) -> dict[str, Any]:
+                    progress: Progress | None = None,
+                    cache: dict[Any, Any] | None = None) -> dict[str, Any]:
     """Evaluate a calibrated model on the trips a labels file names, under every rule.
 
     Parameters
@@ -46,13 +47,16 @@ def evaluate_labels(model_path: str | Path, labels_path: str | Path, channel_map
         Parallel analysis.
     progress : callable, optional
         Wraps the iteration over analysed trips.
+    cache : dict, optional
+        Analyses made with this model, by file (see
+        :func:`~o2diag.jobs.diagnosis.diagnose_files`).
     """
     model, meta, cal = load_calibrated(model_path)
     pairs = read_labels(labels_path)
     cmap, _ = resolve_channel_map(meta, channel_map, model_path)
     trips = TripRule.from_model(meta, cmap)
     per_file = _analyse_files([p for p, _ in pairs], model, meta, cal.config, cmap,
-                              workers, scheduler, progress, trips)
+                              workers, scheduler, progress, trips, cache)
     analyses = _flatten(per_file)  # every trip of a file carries the file's label
     labels = [lab for (_, lab), trips_ in zip(pairs, per_file, strict=True)
               for _ in trips_]
