@@ -82,41 +82,22 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
         linear tables on the training data, a NARX (Model 28) trained on it, and each test
         trip's closed-loop residual.
     workers : int, optional
-        Local worker processes for the trips' analyses (the calibration and evaluation
-        fleets, the diagnoses); None: in this process. The results do not depend on it.
+        Local worker processes for the simulations, the linear tables, the residuals and the
+        trips' analyses (the calibration and evaluation fleets, the diagnoses); None: in this
+        process. The results do not depend on it.
     """
-    from o2diag.io import write_recording
-    from o2diag.sim import Fault, SensorParams, simulate
-    from o2diag.sim.steptest import fuel_step_programme, step_responses
-    from o2diag.sim.summary import summarize_trip
+    from o2diag._parallel import map_tasks
+    from o2diag.sim import Fault
 
-    sensor = SensorParams()
-    trips_out = []
     plan = _plan()
     timings: dict[str, float] = {}
     start = perf_counter()
-    for i, trip in enumerate(progress(plan, "simulating trips")):
-        fault = Fault(trip.fault, trip.severity) if trip.fault and trip.severity else None
-        part = replace(sensor, aged_tau_factor=1.4, aged_extra_delay=0.04) if trip.aged else sensor
-        rec = simulate(trip.cycle, fault=fault, sensor=part, raster=raster, random_state=seed + i)
-        write_recording(rec, workdir / trip.file)
-        trips_out.append({"file": trip.file, "cycle": trip.cycle, "label": trip.label,
-                          "fault": trip.fault, "severity": trip.severity, "aged": trip.aged,
-                          "seed": seed + i,
-                          "summary": summarize_trip(rec, sensor.lean_limit).to_dict()})
-    step_rows = []
-    cases: list[tuple[str, Fault | None]] = [("healthy", None)]
+    # every trip and every forced-step case on its own seed: the pool changes no number
+    trips_out = map_tasks(_simulate_trip, list(enumerate(plan)),
+                          (str(workdir), seed, raster), workers)
+    cases: list[tuple[str, Any]] = [("healthy", None)]
     cases += [(f"{p}:{DEMO_SEVERITY[p]:g}", Fault(p, DEMO_SEVERITY[p])) for p in FAULT_PATTERNS]
-    programme = fuel_step_programme(1500.0, 60.0)
-    for label, fault in progress(cases, "forced fuel steps"):
-        rec = simulate(programme, fault=fault, raster=0.01, random_state=seed)
-        fits = [s for s in step_responses(rec) if s.time > 12.5]
-        row: dict[str, Any] = {"label": label}
-        for d in ("lean_to_rich", "rich_to_lean"):
-            mine = [s for s in fits if s.direction == d]
-            row[f"delay_{d}"] = float(np.mean([s.delay for s in mine]))
-            row[f"tau_{d}"] = float(np.mean([s.time_constant for s in mine]))
-        step_rows.append(row)
+    step_rows = map_tasks(_step_case, cases, (seed,), workers)
     _write_labels(workdir / "labels.csv", trips_out)
     timings["simulate"] = perf_counter() - start
     result = {"workdir": Path(workdir).name, "seed": seed, "raster": raster, "trips": trips_out,
@@ -126,6 +107,55 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
     write_json(workdir / "simulation.json", result)
     # wall times go to the caller, not into the result files (a rerun writes the same bytes)
     return {**result, "timings": timings}
+
+
+def _residual_row(item: tuple[str, str], model: Any, meta: dict[str, Any]) -> dict[str, Any]:
+    """The closed-loop residual's RMS and standard deviation on one test trip."""
+    from o2diag.io import load_measurement
+    from o2diag.monitor.residuals import generate_residuals
+
+    path, label = item
+    rec = load_measurement(path, raster=0.1)
+    trace = generate_residuals(model, rec, meta["inputs"], meta["output"])
+    r = trace.residual[trace.evaluable]
+    return {"file": Path(path).name, "label": label,
+            "residual_rms": float(np.sqrt(np.mean(r ** 2))), "residual_std": float(np.std(r))}
+
+
+def _simulate_trip(item: tuple[int, _Trip], workdir: str, seed: int,
+                   raster: float) -> dict[str, Any]:
+    """Simulate trip ``i`` of the plan on seed ``seed + i``, write it, and summarize it."""
+    from o2diag.io import write_recording
+    from o2diag.sim import Fault, SensorParams, simulate
+    from o2diag.sim.summary import summarize_trip
+
+    i, trip = item
+    sensor = SensorParams()
+    fault = Fault(trip.fault, trip.severity) if trip.fault and trip.severity else None
+    part = replace(sensor, aged_tau_factor=1.4, aged_extra_delay=0.04) if trip.aged else sensor
+    rec = simulate(trip.cycle, fault=fault, sensor=part, raster=raster, random_state=seed + i)
+    write_recording(rec, Path(workdir) / trip.file)
+    return {"file": trip.file, "cycle": trip.cycle, "label": trip.label, "fault": trip.fault,
+            "severity": trip.severity, "aged": trip.aged, "seed": seed + i,
+            "summary": summarize_trip(rec, sensor.lean_limit).to_dict()}
+
+
+def _step_case(case: tuple[str, Any], seed: int) -> dict[str, Any]:
+    """The forced fuel steps of one sensor (healthy, or with one fault): mean dead time and
+    time constant per direction."""
+    from o2diag.sim import simulate
+    from o2diag.sim.steptest import fuel_step_programme, step_responses
+
+    label, fault = case
+    rec = simulate(fuel_step_programme(1500.0, 60.0), fault=fault, raster=0.01,
+                   random_state=seed)
+    fits = [s for s in step_responses(rec) if s.time > 12.5]
+    row: dict[str, Any] = {"label": label}
+    for d in ("lean_to_rich", "rich_to_lean"):
+        mine = [s for s in fits if s.direction == d]
+        row[f"delay_{d}"] = float(np.mean([s.delay for s in mine]))
+        row[f"tau_{d}"] = float(np.mean([s.time_constant for s in mine]))
+    return row
 
 
 def _later_stages(workdir: Path, plan: list[_Trip], progress: Progress, seed: int,
@@ -153,7 +183,6 @@ def _later_stage(step: str, workdir: Path, plan: list[_Trip], seed: int, workers
                  cache: dict[Any, Any]) -> None:
     """One step of :func:`_later_stages`, its result put into ``out``; ``cache`` carries
     the test trips' analyses from the diagnosis to the evaluation."""
-    from o2diag.io import load_measurement
     from o2diag.narx import load
 
     if step == "inspect":
@@ -176,25 +205,18 @@ def _later_stage(step: str, workdir: Path, plan: list[_Trip], seed: int, workers
         out["train"] = train_model(train_files, workdir / "model.o2m", epochs=200,
                                    training="closed", plots=figures)
     elif step == "sweep":  # a few rows of Table 4.8 (the whole search: o2diag sweep)
-        sweep = sweep_models(train_files, DEMO_SWEEP, epochs=40, workdir=workdir)
+        sweep = sweep_models(train_files, DEMO_SWEEP, epochs=40, workdir=workdir,
+                             workers=workers)
         out["sweep"] = [{k: r[k] for k in ("number", "r_train", "r_validation", "r_test",
                                            "closed_loop_fit_test")}
                         for r in sweep["rows"]]
     elif step == "residuals":
-        from o2diag.monitor.residuals import generate_residuals
+        from o2diag._parallel import map_tasks
 
         model, meta = load(workdir / "model.o2m")
-        rows = []
-        for trip in plan:
-            if trip.file.startswith("train_"):
-                continue
-            rec = load_measurement(workdir / trip.file, raster=0.1)
-            trace = generate_residuals(model, rec, meta["inputs"], meta["output"])
-            r = trace.residual[trace.evaluable]
-            rows.append({"file": trip.file, "label": trip.label,
-                         "residual_rms": float(np.sqrt(np.mean(r ** 2))),
-                         "residual_std": float(np.std(r))})
-        out["residuals"] = rows
+        labelled = [(str(workdir / t.file), t.label) for t in plan
+                    if not t.file.startswith("train_")]
+        out["residuals"] = map_tasks(_residual_row, labelled, (model, meta), workers)
     elif step == "calibrate":
         out["calibration"] = _demo_calibration(workdir, seed, workers)
     elif step == "diagnose":  # what the report shows: the verdicts and the trip records
