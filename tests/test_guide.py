@@ -24,6 +24,17 @@ def _walkthrough_blocks() -> list[str]:
     return re.findall(r"```bash\n(.*?)```", section, flags=re.S)
 
 
+def _run_verbatim(script: str, repo: Path) -> None:
+    """Run a shell block of the guide in ``repo`` with this interpreter's o2diag: exit 0,
+    no traceback."""
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
+                                 f"{os.environ.get('PATH', '')}", "COLUMNS": "80"}
+    run = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=repo, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "Traceback" not in run.stdout + run.stderr
+
+
 def _start_block() -> str:
     text = GUIDE.read_text(encoding="utf-8")
     section = text[text.index("## Start here"):]
@@ -49,12 +60,7 @@ def test_start_page_runs_on_each_shared_log(shared_dir, tmp_path, log):
     repo = tmp_path / "repo"
     repo.mkdir()
     (tmp_path / "shared").symlink_to(shared_dir)
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
-                                 f"{os.environ.get('PATH', '')}", "COLUMNS": "80"}
-    run = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=repo, env=env,
-                         capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-2000:]
-    assert "Traceback" not in run.stdout + run.stderr
+    _run_verbatim(script, repo)
     work = repo / "work"
     assert "# " in (work / "map.toml").read_text(encoding="utf-8")
     verdicts = [json.loads(line) for line in
@@ -81,12 +87,7 @@ def test_walkthrough_runs_verbatim(shared_dir, tmp_path, block):
     (repo / "examples").symlink_to(ROOT / "examples")
     (tmp_path / "shared").symlink_to(shared_dir)
     script = _walkthrough_blocks()[block]
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}"
-                                 f"{os.environ.get('PATH', '')}", "COLUMNS": "80"}
-    run = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=repo, env=env,
-                         capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-2000:]
-    assert "Traceback" not in run.stdout + run.stderr
+    _run_verbatim(script, repo)
     workdir = repo / ("work" if block == 0 else "mx5")
     verdicts = [json.loads(line) for line in
                 (workdir / "diagnosis.ndjson").read_text(encoding="utf-8").splitlines()]
