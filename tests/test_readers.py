@@ -286,3 +286,44 @@ def test_a_binary_file_named_as_a_text_log_is_named_for_what_it_is(tmp_path):
     (tmp_path / "wide.csv").write_bytes("time,x\n0,1\n".encode("utf-16"))
     with pytest.raises(FileFormatError, match="UTF-16"):
         read_raw(tmp_path / "wide.csv")
+
+
+@pytest.mark.parametrize("layout", ["plain", "units_row", "decimal_comma", "ragged"])
+def test_csv_numbers_from_the_c_parser_equal_the_cell_by_cell_reading(tmp_path, monkeypatch,
+                                                                      layout):
+    """The C parser's columns are the same floats as reading each cell with float(); text
+    columns, blank cells, short rows, a unit row and a decimal comma read alike."""
+    import pandas as pd
+
+    from o2diag.io.foreign import read_raw_csv
+
+    rng = np.random.default_rng(3)
+    values = rng.standard_normal((200, 3)) * [1e-3, 10.0, 1e5]
+    rows = [f"{0.05 * i:.2f},{a!r},{b:.6g},{c:.3f},{'on' if i % 7 else 'off'},"
+            f"{'' if i % 5 else 1.5}" for i, (a, b, c) in enumerate(values.tolist())]
+    header = "time,a,b,c,mode,sparse"
+    lines = [header, *rows]
+    if layout == "units_row":
+        lines.insert(1, "s,V,kPa,rpm,,%")
+    if layout == "decimal_comma":
+        lines = [ln.replace(",", ";").replace(".", ",") for ln in lines]
+    if layout == "ragged":
+        lines[10] = lines[10].rsplit(",", 2)[0]  # a row with two cells fewer
+        lines[20] = lines[20] + ",9"  # one cell more than the header
+    path = tmp_path / f"{layout}.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    fast = read_raw_csv(path)
+
+    def refuse(*args, **kwargs):
+        raise ValueError("cell by cell")
+
+    monkeypatch.setattr(pd, "read_csv", refuse)
+    slow = read_raw_csv(path)
+    assert fast.channels.keys() == slow.channels.keys() and fast.notes == slow.notes
+    assert fast.non_numeric == slow.non_numeric == {"mode"}
+    for name, ch in fast.channels.items():
+        other = slow.channels[name]
+        assert np.array_equal(ch.time, other.time)
+        assert np.array_equal(ch.values, other.values, equal_nan=True), name
+        assert (ch.unit, ch.held) == (other.unit, other.held)
+    assert fast.channels["a"].values[1] == values[1, 0]  # repr round trip, to the bit

@@ -264,7 +264,9 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     extra = [i for i in (layout.units, layout.aliases) if i is not None]
     body = layout.body if layout.body is not None else layout.header + 1 + len(extra)
     body_lines = [ln for ln in lines[body:] if ln.strip() and not ln.lstrip().startswith("#")]
-    rows = list(csv.reader(io.StringIO("\n".join(body_lines)), delimiter=delimiter))
+    body_text = "\n".join(body_lines)
+    rows = list(csv.reader(io.StringIO(body_text), delimiter=delimiter))
+    read_rows = len(rows)  # before a unit row or a cut-off last row is taken off
     header = [h.strip() for h in _cells(lines[layout.header], delimiter)]
     log = RawLog(str(path), "csv", logger=layout.logger, header=layout.preamble)
     if header and re.match(r"^MHD\b", header[-1]):  # MHD writes its version as a column
@@ -291,6 +293,7 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     elif rows and _is_unit_row(rows[0], decimal):
         units = [u.strip() for u in rows[0]] + [""] * (width - len(rows[0]))
         rows = rows[1:]
+    first_row = read_rows - len(rows)
     if not rows:
         raise FileFormatError(f"{path}: no data rows")
     rows = drop_truncated_row(rows, width, text, str(path), allow_truncated, log.notes)
@@ -304,16 +307,8 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
     short = sum(len(r) < width for r in rows)
     if short:
         log.notes.append(f"{short} row(s) with fewer than {width} cells (missing values)")
-    matrix = np.full((len(rows), width), np.nan)
-    text_cells = np.zeros(width, int)
-    for i, row in enumerate(rows):
-        for j, cell in enumerate(row[:width]):
-            value = _number(cell, decimal)
-            if value is None:
-                if cell.strip():
-                    text_cells[j] += 1
-            else:
-                matrix[i, j] = value
+    matrix, text_cells = _numbers(rows, width, decimal, body_text, delimiter, read_rows,
+                                  first_row)
     if time is None and layout.time is not None and layout.time in header:
         time = layout.time
     if time is not None:
@@ -360,6 +355,55 @@ def read_raw_csv(path: str | os.PathLike[str], delimiter: str | None = None,
                          "(blank cells between): each on its own time base, held between "
                          "refreshes")
     return log
+
+
+def _numbers(rows: list[list[str]], width: int, decimal: str, body_text: str, delimiter: str,
+             read_rows: int, first_row: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The data rows as numbers (NaN where a cell is empty or text) and, per column, how many
+    cells hold text.
+
+    The C parser of pandas reads the body once; a column it reads as numbers is taken as it
+    is (the same floats as Python's ``float``: round-trip parsing), every other column, and
+    the whole body where the parser disagrees with the rows (a quoted line end, a row wider
+    than the first), is read cell by cell (:func:`_number`)."""
+    import pandas as pd
+
+    from o2diag.io.text import ROUND_TRIP
+
+    matrix = np.full((len(rows), width), np.nan)
+    text_cells = np.zeros(width, np.int64)
+    frame = None
+    try:
+        frame = pd.read_csv(io.StringIO(body_text), sep=delimiter, header=None,
+                            skiprows=first_row, keep_default_na=False, na_values=[""],
+                            decimal=decimal, engine="c", quotechar='"', **ROUND_TRIP)
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        frame = None
+    if frame is not None and len(frame) != read_rows - first_row:
+        frame = None
+    slow = list(range(width))
+    if frame is not None:
+        part = frame.iloc[:len(rows)]
+        slow = []
+        for j in range(width):
+            column = part[j] if j < part.shape[1] else None
+            if column is not None and column.dtype.kind in "fiu":
+                matrix[:, j] = column.to_numpy(np.float64)
+            elif column is None:
+                continue  # no row reaches this column: missing throughout
+            else:
+                slow.append(j)
+    for j in slow:
+        for i, row in enumerate(rows):
+            if j < len(row):
+                cell = row[j]
+                value = _number(cell, decimal)
+                if value is None:
+                    if cell.strip():
+                        text_cells[j] += 1
+                else:
+                    matrix[i, j] = value
+    return matrix, text_cells
 
 
 #: A time column without a unit whose stamps are whole numbers stepping by at least this

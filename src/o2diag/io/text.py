@@ -21,8 +21,8 @@ from o2diag.recording import Recording
 
 __all__ = ["read_csv", "write_csv"]
 
-# pandas < 3 parses floats to the shortest round trip only when asked; 3.x does by default
-_ROUND_TRIP = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
+#: pandas < 3 parses floats to the shortest round trip only when asked; 3.x does by default
+ROUND_TRIP = {"float_precision": "round_trip"} if int(pd.__version__.split(".")[0]) < 3 else {}
 
 
 def write_csv(recording: Recording, path: str | os.PathLike[str]) -> Path:
@@ -86,7 +86,7 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
     try:
         frame = pd.read_csv(io.StringIO("\n".join(lines[body_start:])), header=None,
                             names=header, dtype=np.float64,
-                            **_ROUND_TRIP)  # type: ignore[call-overload]
+                            **ROUND_TRIP)  # type: ignore[call-overload]
     except ValueError as exc:
         raise FileFormatError(f"{path}: non-numeric value in the data rows ({exc})") from exc
     if frame.empty:
