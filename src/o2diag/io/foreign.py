@@ -376,7 +376,8 @@ def _numbers(rows: list[list[str]], width: int, decimal: str, body_text: str, de
     try:
         frame = pd.read_csv(io.StringIO(body_text), sep=delimiter, header=None,
                             skiprows=first_row, keep_default_na=False, na_values=[""],
-                            decimal=decimal, engine="c", quotechar='"', **ROUND_TRIP)
+                            decimal=decimal, engine="c", quotechar='"',
+                            **ROUND_TRIP)  # type: ignore[call-overload]
     except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
         frame = None
     if frame is not None and len(frame) != read_rows - first_row:
