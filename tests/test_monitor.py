@@ -973,3 +973,23 @@ def test_time_to_detection_counts_from_the_trip_start_on_a_logs_clock():
               TripLabel("lean_to_rich_delay", 0.3, False, 50.0)]  # onset after the start
     ttd = evaluate_diagnoses(diags, labels, MonitorConfig())["time_to_detection_s"]
     assert ttd == {"n": 3, "median": 100.0, "max": 343.0}
+
+
+def test_a_fit_that_did_not_converge_is_no_answer(monkeypatch):
+    """least_squares out of evaluations (status 0) gives no answer, not its last iterate."""
+    import scipy.optimize
+
+    from o2diag.monitor.transitions import fit_answer
+
+    t = np.arange(-0.5, 3.0, 0.08) + 0.037
+    phi = np.maximum(np.where(t < 0.2, 1.0, np.exp(-(t - 0.2) / 0.1)), 0.1)
+    assert np.isfinite(fit_answer(t, phi, True, (0.25, 0.05, 1.0), 0.1)[0])
+    real = scipy.optimize.least_squares
+
+    def exhausted(*args, **kwargs):
+        res = real(*args, **kwargs)
+        res.status = 0
+        return res
+
+    monkeypatch.setattr(scipy.optimize, "least_squares", exhausted)
+    assert np.all(np.isnan(fit_answer(t, phi, True, (0.25, 0.05, 1.0), 0.1)))

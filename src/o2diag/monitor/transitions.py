@@ -208,7 +208,8 @@ def fit_answer(t: FloatArray, phi: FloatArray, entry: bool, start: tuple[float, 
     Returns
     -------
     dead_time, time_constant, level, dead_time_std, time_constant_std : float
-        NaN throughout where the fit fails.
+        NaN throughout where the fit fails or does not converge (the evaluations run out
+        before a tolerance is met): such a fit is no answer.
 
     Examples
     --------
@@ -244,6 +245,8 @@ def fit_answer(t: FloatArray, phi: FloatArray, entry: bool, start: tuple[float, 
         res = least_squares(resid, x0, bounds=(lo, hi), x_scale=[0.05, 0.05, 0.1],
                             diff_step=1e-4, max_nfev=200)
     except (ValueError, FloatingPointError):
+        return nan, nan, nan, nan, nan
+    if res.status <= 0:  # evaluations ran out before any tolerance was met: not an answer
         return nan, nan, nan, nan, nan
     td, tau, level = (float(v) for v in res.x)
     n_eff = max(t.size / max(samples_per_log, 1.0), 4.0)
@@ -396,6 +399,11 @@ class _Fit:
                           self.weights, q_phi, self.samples_per_log)
 
 
+#: Why a fitted answer is none.
+_NO_FIT = ("the answer does not fit a first-order lag with dead time (or its fit did not "
+           "converge)")
+
+
 def _entry(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool_],
            speed: NDArray[np.float64], i0: int, i1: int, window: float, min_cut: float,
            settle: float, levels: tuple[float, float], min_span: float,
@@ -435,7 +443,7 @@ def _entry(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.boo
     td_f, tau_f, level, sd_td, sd_tau = fit(t, lam, t0, stop, True,
                                             (td, max(tau, 0.01), phi_s), clamp)
     if not (np.isfinite(td_f) and np.isfinite(tau_f)):
-        return fail("the answer does not fit a first-order lag with dead time", lam0, clamp)
+        return fail(_NO_FIT, lam0, clamp)
     return Transition(RICH_TO_LEAN, t0, float(speed[i0]), td_f, tau_f, 1.0 / level, clamp,
                       dead_time_std=sd_td, time_constant_std=sd_tau)
 
@@ -503,6 +511,6 @@ def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool
     td_f, tau_f, level, sd_td, sd_tau = fit(t, lam, t1, stop, False,
                                             (td, max(tau, 0.01), phi_e), lean, first)
     if not (np.isfinite(td_f) and np.isfinite(tau_f)):
-        return fail("the answer does not fit a first-order lag with dead time", clamp, lam_end)
+        return fail(_NO_FIT, clamp, lam_end)
     return Transition(LEAN_TO_RICH, t1, float(speed[i1]), td_f, tau_f, clamp, 1.0 / level,
                       dead_time_std=sd_td, time_constant_std=sd_tau)
