@@ -993,3 +993,13 @@ def test_a_fit_that_did_not_converge_is_no_answer(monkeypatch):
 
     monkeypatch.setattr(scipy.optimize, "least_squares", exhausted)
     assert np.all(np.isnan(fit_answer(t, phi, True, (0.25, 0.05, 1.0), 0.1)))
+
+
+def test_the_reports_grey_zone_is_the_profiles():
+    from types import SimpleNamespace
+
+    from o2diag.report.html import _grey_zone
+
+    cal = SimpleNamespace(config=MonitorConfig(must_pass_delay=0.04, must_detect_factor=2.5))
+    assert _grey_zone(cal) == "must-pass (ΔT 0.04 s, k 1.5) and must-detect (ΔT 0.3 s, k 2.5)"
+    assert "ΔT 0.05 s" in _grey_zone(None)  # no calibration: the defaults

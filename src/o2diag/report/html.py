@@ -241,7 +241,16 @@ def _iumpr(iumpr: dict[str, Any]) -> str:
     return f"{num} / {den}{ratio}"
 
 
-def _evaluation(ev: dict[str, Any], title: str) -> str:
+def _grey_zone(cal: Any) -> str:
+    """The grey zone's two ends as the calibration's profile sets them."""
+    from o2diag.monitor.config import MonitorConfig
+
+    c = cal.config if cal is not None else MonitorConfig()
+    return (f"must-pass (ΔT {c.must_pass_delay:g} s, k {c.must_pass_factor:g}) and "
+            f"must-detect (ΔT {c.must_detect_delay:g} s, k {c.must_detect_factor:g})")
+
+
+def _evaluation(ev: dict[str, Any], title: str, grey: str) -> str:
     rules = list(ev["rules"])
     rows: list[list[object]] = []
     for name, key in (("false alarms, healthy", lambda r: r["false_alarms"]["healthy"]),
@@ -272,8 +281,7 @@ def _evaluation(ev: dict[str, Any], title: str) -> str:
              for p, rows_ in default["severity_curve"].items() for row in rows_]
     if curve:
         out += ("<p>Detection against severity (default rule; ΔT in s, k as factor; on the "
-                "trips whose decision matured). Grey zone: between must-pass (ΔT 0.05 s, "
-                "k 1.5) and must-detect (ΔT 0.3 s, k 3).</p>")
+                f"trips whose decision matured). Grey zone: between {_esc(grey)}.</p>")
         out += _table(["pattern", "severity", "detected", "not evaluated"], curve, left=3)
     conf = default["isolation"]["confusion"]
     if conf:
@@ -631,13 +639,13 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         if evf.is_file():
             ev = _read_json(evf)
             if "rules" in ev:
-                parts.append(_evaluation(ev, "Labelled trips"))
+                parts.append(_evaluation(ev, "Labelled trips", _grey_zone(cal)))
             else:
                 for name, part in ev.items():
                     if isinstance(part, dict) and "rules" in part:
                         parts.append(_evaluation(part, {"files": "The labelled trip files",
                                                         "fleet": "A fresh simulated fleet"}
-                                                 .get(name, name)))
+                                                 .get(name, name), _grey_zone(cal)))
         else:
             parts.append(_missing("evaluation.json", "o2diag evaluate MODEL --labels "
                                   "labels.csv --workdir WORKDIR"))
