@@ -216,3 +216,23 @@ def test_inject_command_writes_copies_and_labels(tmp_path, capsys):
     assert [f["lean_clamp"] for f in result["files"]] == [pytest.approx(2.0)] * 2
     assert main(["inject", str(log), "--fault", "slowish:2", "-o", str(out)]) == 2
     assert "unknown fault pattern" in capsys.readouterr().err
+
+
+def test_calibration_copies_fault_the_models_own_output_channel():
+    """A bank-2 model's copies get the fault on lambda_sensor_b2, bank 1 stays as logged."""
+    import numpy as np
+
+    from o2diag.jobs.injection import injected_copy
+    from o2diag.monitor.config import MonitorConfig
+    from o2diag.recording import Recording
+    from o2diag.sim import Fault, simulate
+
+    rec = simulate("nedc", raster=0.02, random_state=0)
+    segs = [type(s)(s.time, {**s.data, "lambda_sensor_b2": s.data["lambda_sensor"].copy()})
+            for s in rec.segments]
+    two = Recording(segs, {**rec.units, "lambda_sensor_b2": "-"}, rec.metadata, rec.raster)
+    copy, label = injected_copy(two, Fault("symmetric_delay", 0.3), MonitorConfig(),
+                                "lambda_sensor_b2")
+    assert label == "symmetric_delay:0.3"
+    assert np.array_equal(copy["lambda_sensor"], two["lambda_sensor"])
+    assert not np.allclose(copy["lambda_sensor_b2"], two["lambda_sensor_b2"])

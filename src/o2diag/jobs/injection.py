@@ -127,14 +127,16 @@ def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorC
     out = []
     for trip, (rec,) in parts:
         for fault in faults:
-            faulted, label = injected_copy(rec, fault, config)
+            faulted, label = injected_copy(rec, fault, config,
+                                           str(meta.get("output") or "lambda_sensor"))
             faulted.metadata["file"] = f"{file} + {label}"
             name = f"{trip_name(file, trip, len(parts))} + {label}"
             out.append((analyse_recording(name, faulted, model, meta, config), fault))
     return out
 
 
-def injected_copy(recording: Any, fault: Any, config: MonitorConfig) -> tuple[Any, str]:
+def injected_copy(recording: Any, fault: Any, config: MonitorConfig,
+                  channel: str = "lambda_sensor") -> tuple[Any, str]:
     """A copy of a healthy trip with ``fault`` injected (a Fault, or
     :data:`~o2diag.prep.inject.MUST_PASS` for the worst-acceptable part), and its label.
 
@@ -146,14 +148,17 @@ def injected_copy(recording: Any, fault: Any, config: MonitorConfig) -> tuple[An
         What to inject.
     config : MonitorConfig
         τ_nom and the must-pass severities.
+    channel : str
+        The sensor's reading that gets the fault: the model's output channel (a bank-2
+        model's ``lambda_sensor_b2``).
     """
     from o2diag.prep.inject import MUST_PASS, inject_fault, inject_must_pass
 
     if fault == MUST_PASS:
         return (inject_must_pass(recording, config.must_pass_delay, config.must_pass_factor,
-                                 config.tau_nominal),
+                                 config.tau_nominal, channel),
                 f"{MUST_PASS}:{config.must_pass_delay:g}s/{config.must_pass_factor:g}")
-    return (inject_fault(recording, fault, config.tau_nominal),
+    return (inject_fault(recording, fault, config.tau_nominal, channel),
             f"{fault.pattern}:{fault.severity:g}")
 
 
