@@ -16,6 +16,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from o2diag.conventions import TAU_NOMINAL
 from o2diag.exceptions import O2DiagError, ParameterError
 
 app = typer.Typer(
@@ -877,7 +878,7 @@ def inject(
                                               "log [s].")] = 0.0,
     tau_nominal: Annotated[float, typer.Option(
         help="τ_nom of the nominal sensor for slow faults [s] (default: an LSU-class "
-             "value).")] = 0.075,
+             "value).")] = TAU_NOMINAL,
     file_format: Annotated[str, typer.Option("--format", help="mf4, csv or parquet.")]
     = "mf4",
     channels: ChannelsOpt = None,

@@ -30,6 +30,7 @@ __all__ = [
     "FAULT_PATTERNS",
     "SLOW_PATTERNS",
     "STOICHIOMETRIC_AFR",
+    "TAU_NOMINAL",
     "ChannelSpec",
     "canonical_unit",
     "is_flag",
@@ -37,6 +38,10 @@ __all__ = [
 
 #: Stoichiometric air/fuel ratio of E0 gasoline (thesis eq. 1.1, 1.2) [-].
 STOICHIOMETRIC_AFR = 14.7
+#: Default nominal time constant τ_nom of the installed sensor: an LSU 4.9-class wideband
+#: sensor's step response (DESIGN.md §1) [s]; the monitor's profile (``[monitor]
+#: tau_nominal``) sets the user's own sensor's.
+TAU_NOMINAL = 0.075
 
 
 @dataclass(frozen=True)

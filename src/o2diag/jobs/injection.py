@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from o2diag._files import write_text
+from o2diag.conventions import TAU_NOMINAL
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.config import MonitorConfig
@@ -23,7 +24,7 @@ _log = logging.getLogger(__name__)
 
 
 def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str | Path,
-                 channel_map: Any = None, tau_nominal: float = 0.075, fmt: str = ".mf4",
+                 channel_map: Any = None, tau_nominal: float = TAU_NOMINAL, fmt: str = ".mf4",
                  trips: TripRule | None = None) -> dict[str, Any]:
     """Write a faulted copy of every trip of every log for every fault, and ``labels.csv``.
 

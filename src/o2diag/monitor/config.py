@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from o2diag.conventions import TAU_NOMINAL
 from o2diag.exceptions import ParameterError
 
 __all__ = ["ANSWER_TIMINGS", "DECISIONS", "RULES", "MonitorConfig", "load_profile",
@@ -113,7 +114,7 @@ class MonitorConfig:
     maturation_failing: int = 3
     maturation_last: int = 4
     coolant_min: float = 60.0
-    tau_nominal: float = 0.075
+    tau_nominal: float = TAU_NOMINAL
     must_pass_delay: float = 0.05
     must_pass_factor: float = 1.5
     must_detect_delay: float = 0.30

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
+from o2diag.conventions import TAU_NOMINAL
 from o2diag.monitor.reference import DIRECTIONS, ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
 from o2diag.prep.inject import faulted_phi, faulted_phi_rows
@@ -220,7 +221,7 @@ def _best(grid: FloatArray, sse: FloatArray, n: int) -> tuple[float, float]:
 
 def estimate_fault_parameters(measured: FloatArray, predicted: FloatArray, raster: float,
                               mask: NDArray[np.bool_] | None = None,
-                              tau_nominal: float = 0.075, min_rate: float | None = None,
+                              tau_nominal: float = TAU_NOMINAL, min_rate: float | None = None,
                               detrend: float | None = None,
                               mismatch_limit: float | None = None
                               ) -> dict[str, dict[str, Any]]:
@@ -344,7 +345,7 @@ class _Prepared:
 
 def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArray,
                                       raster: float, mask: NDArray[np.bool_] | None = None,
-                                      tau_nominal: float = 0.075,
+                                      tau_nominal: float = TAU_NOMINAL,
                                       min_rate: float | None = None,
                                       detrend: float | None = None,
                                       mismatch_limit: float | None = None
@@ -400,7 +401,7 @@ def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArra
 
 
 def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.0,
-                      min_samples: int = 20, tau_nominal: float = 0.075,
+                      min_samples: int = 20, tau_nominal: float = TAU_NOMINAL,
                       detrend: float | None = 5.0,
                       engine_speed: FloatArray | None = None,
                       enabled: NDArray[np.bool_] | None = None,
