@@ -118,8 +118,7 @@ def test_the_user_guide_tables_every_canonical_channel():
 
 def test_the_sensors_nominal_time_constant_is_written_once():
     """τ_nom 0.075 s is o2diag.conventions.TAU_NOMINAL, the profile's default; the monitor,
-    the jobs and the CLI name it instead of writing the number (the simulated fleets' part
-    variety, which lists several, and docstring examples aside)."""
+    the jobs and the CLI name it instead of writing the number."""
     from pathlib import Path
 
     src = Path(o2diag.__file__).parent
@@ -129,7 +128,6 @@ def test_the_sensors_nominal_time_constant_is_written_once():
             continue
         for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
             code = line.split("#", 1)[0]
-            if re.search(r"(?<![\d.])0\.075(?!\d)", code) and ">>>" not in line \
-                    and "rng.choice" not in line:
+            if re.search(r"(?<![\d.])0\.075(?!\d)", code):
                 hits.append(f"{path.name}:{n}")
     assert not hits, hits

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from o2diag._parallel import map_tasks
-from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS, TAU_NOMINAL
 from o2diag.exceptions import ParameterError
 from o2diag.jobs._shared import (
     Progress,
@@ -59,7 +59,7 @@ def varied_car(random_state: int, raster: float | None = None) -> dict[str, Any]
         "car": {"exhaust_volume": float(1.0e-3 * rng.uniform(0.6, 1.8)),
                 "mixing_volume": float(0.35e-3 * rng.uniform(0.5, 2.5)),
                 "combustion_delay": float(rng.uniform(360.0, 720.0)),
-                "tau_nominal": float(rng.choice([0.05, 0.075, 0.1, 0.15])),
+                "tau_nominal": float(rng.choice([0.05, TAU_NOMINAL, 0.1, 0.15])),
                 "lean_limit": float(rng.choice([1.38, 2.0, 4.0, 16.0])),
                 "lag_shape": int(rng.choice([0, 1, 2])),
                 "fuel_cut_ramp": float(rng.choice([0.0, 0.0, 0.1, 0.3]))},

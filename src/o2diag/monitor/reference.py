@@ -80,8 +80,8 @@ def tau_factor(time_constant: float, reference: float, tau_nominal: float) -> fl
 
     Examples
     --------
-    >>> round(tau_factor(0.3, 0.2, 0.075), 3), round(tau_factor(0.1, 0.05, 0.075), 3)
-    (1.5, 1.667)
+    >>> round(tau_factor(0.3, 0.2, 0.08), 3), round(tau_factor(0.1, 0.05, 0.08), 3)
+    (1.5, 1.625)
     """
     return 1.0 + (time_constant - reference) / max(reference, tau_nominal)
 
