@@ -160,7 +160,9 @@ def test_the_combined_rule_finds_and_names_a_one_sided_slow_part_on_the_bmw_log(
     """The user guide's walk-through on the shared BMW log, calibrated with injected parts on
     every other 300 s piece: a lean-to-rich k = 3 part injected into the others, which the
     cut-off answers pass (its extra lag hides in the exhaust's own second of answer), is
-    found by the rise share and named; the pieces as logged stay ``ok``."""
+    found by the rise share and named. The pieces as logged raise no alarm, but they are
+    ``not_evaluated``, not ``ok``: the calibration finds too few of its own must-detect copies
+    (the delays hide in the answers' lag too), so a pass there is no evidence."""
     from o2diag.io import write_recording
     from o2diag.io.channelmap import as_channel_map
     from o2diag.jobs import calibrate_model, diagnose_files, train_model
@@ -176,8 +178,14 @@ def test_the_combined_rule_finds_and_names_a_one_sided_slow_part_on_the_bmw_log(
                           inject=True)
     share = res["thresholds"]["combined"]["asymmetry"]
     assert share["trips"] == 3 and all(share["informative"].values())
+    power = res["held_out"]["combined"]["capability"]
+    assert all(p["found"] < 0.9 * p["n"] for p in power.values()), power
     healthy = diagnose_files(tmp_path / "cal.o2m", files[1::2])
-    assert [d["verdict"] for d in healthy] == ["ok", "ok"]
+    assert [d["verdict"] for d in healthy] == ["not_evaluated", "not_evaluated"]
+    for d in healthy:
+        assert "must-detect copies" in d["reason"] and "no evidence" in d["reason"]
+        assert not any(v["capable"] for v in d["directions"].values())
+        assert not any(v["state"] == "fault" for v in d["directions"].values())
     inj = inject_files(files[1::2], [Fault("lean_to_rich_slow", 3.0)], tmp_path / "inj")
     slow = diagnose_files(tmp_path / "cal.o2m", [tmp_path / "inj" / f["file"]
                                                  for f in inj["files"]])

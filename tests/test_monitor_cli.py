@@ -313,14 +313,15 @@ def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_pa
     # the calibration measures its own power per direction; here it is capable
     power = cal["held_out"]["combined"]["capability"]
     assert set(power) == {"rich_to_lean", "lean_to_rich"}
-    for d in power.values():
-        assert d["n"] == 3 * 4 and d["found"] >= 0.9 * d["n"]  # 4 patterns act in each
+    for d in power.values():  # 4 patterns act in each direction, 3 copies each
+        assert d["n"] + d["undecided"] == 3 * 4 and d["n"] == d["found"] + d["passed"]
+        assert d["n"] and d["found"] >= 0.9 * d["n"]
     # a calibration that found few of its lean-to-rich copies: a pass there is no evidence
     from o2diag.narx import load, save
 
     net, meta = load(target)
-    meta["monitor"]["held_out"]["combined"]["capability"]["lean_to_rich"].update(
-        found=2, count=2)
+    weakened = meta["monitor"]["held_out"]["combined"]["capability"]["lean_to_rich"]
+    weakened.update(found=2, count=2, passed=weakened["n"] - 2)
     weak = tmp_path / "weak.o2m"
     save(net, weak, meta)
     assert main(["diagnose", str(weak), str(trips / "healthy0.csv"),
@@ -328,8 +329,8 @@ def test_calibrate_with_injected_parts_places_thresholds_from_them(chain, tmp_pa
     healthy, faulty = [json.loads(line) for line in
                        capsys.readouterr().out.strip().splitlines()]
     assert healthy["verdict"] == "not_evaluated"
-    assert "found 2 of 12 must-detect copies in the lean-to-rich direction" in \
-        healthy["reason"] and "passed: " in healthy["reason"]
+    assert (f"found 2 of the {weakened['n']} must-detect copies it decided in the "
+            "lean-to-rich direction") in healthy["reason"] and "passed: " in healthy["reason"]
     assert healthy["directions"]["lean_to_rich"]["capable"] is False
     assert healthy["directions"]["rich_to_lean"]["capable"] is True
     assert faulty["verdict"] == "fault"  # a fault found is evidence whatever the power

@@ -364,16 +364,19 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
 
 
 def _capability(rule: Rule, detect: Sequence[TripAnalysis]) -> dict[str, Any]:
-    """Per direction, the must-detect copies whose pattern acts in it and how many of them
-    the rule fails in that direction (its power, measured in sample)."""
+    """Per direction, of the must-detect copies whose pattern acts in it, how many the rule
+    fails there, passes there, or leaves undecided (its power, measured in sample). What a
+    pass is worth is the share of the decided copies that fail: ``rate`` (count / n over the
+    decided ones); an undecided copy is neither a miss nor a find."""
     out: dict[str, Any] = {}
     decisions = [(a.injected or "", rule.decide(a)) for a in detect]
     for d in DIRECTIONS:
-        mine = [dec for pattern, dec in decisions
-                if pattern.startswith(d) or pattern.startswith("symmetric")]
-        found = sum(dec.directions.get(d) is not None
-                    and dec.directions[d].maturity.state == "fault" for dec in mine)
-        out[d] = {**rate(found, len(mine)), "found": found}
+        states = [dec.directions[d].maturity.state if d in dec.directions else "pending"
+                  for pattern, dec in decisions
+                  if pattern.startswith(d) or pattern.startswith("symmetric")]
+        found, passed = states.count("fault"), states.count("pass")
+        out[d] = {**rate(found, found + passed), "found": found, "passed": passed,
+                  "undecided": len(states) - found - passed}
     return out
 
 
@@ -393,10 +396,13 @@ def not_capable(calibration: Calibration, rule: str) -> dict[str, str]:
     out = {}
     for d, r in (calibration.held_out.get(rule, {}).get("capability") or {}).items():
         n, found = int(r.get("n", 0)), int(r.get("found", r.get("count", 0)))
-        if n and found < share * n:
-            out[d] = (f"the calibration's {rule} rule found {found} of {n} must-detect copies "
-                      f"in the {d.replace('_', '-')} direction, below "
-                      f"{100 * share:g} %: a pass there is no evidence (more healthy trips "
-                      "with fuel cut-offs, a model that follows λ, or an active test would "
-                      "make it capable)")
+        if found < share * n or not n:
+            what = (f"found {found} of the {n} must-detect copies it decided in the "
+                    f"{d.replace('_', '-')} direction ({int(r.get('undecided', 0))} more "
+                    f"undecided), below {100 * share:g} %" if n else
+                    f"decided none of its must-detect copies in the {d.replace('_', '-')} "
+                    "direction")
+            out[d] = (f"the calibration's {rule} rule {what}: a pass there is no evidence "
+                      "(more healthy trips with fuel cut-offs, a model that follows λ, or an "
+                      "active test would make it capable)")
     return out
