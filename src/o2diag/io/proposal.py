@@ -135,7 +135,6 @@ class MapProposal:
     refused : target → list of (column, reason) tried and refused
     missing : target → what the monitor loses without it
     notes : what else the proposal noticed (logger, rate, engine data to fill in)
-    time : the time column, where it is not found by name
     raster : the model raster [s]
     engine_hint : the map should say the engine's displacement (MAP but no air mass)
     alternatives : target → other columns that fit as well (the ambiguous channels)
@@ -146,7 +145,6 @@ class MapProposal:
     refused: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
     missing: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
-    time: str | None = None
     raster: float = 0.1
     engine_hint: bool = False
     alternatives: dict[str, list[str]] = field(default_factory=dict)
@@ -154,10 +152,7 @@ class MapProposal:
     def to_dict(self) -> dict[str, Any]:
         """The map's TOML tables (as :func:`~o2diag.io.channelmap.channel_map_from_dict`
         reads them)."""
-        channels: dict[str, Any] = {}
-        if self.time is not None:
-            channels["time"] = self.time
-        channels.update({t: c.entry() for t, c in self.choices.items()})
+        channels = {t: c.entry() for t, c in self.choices.items()}
         return {"options": {"raster": self.raster, "stoichiometric_afr": STOICHIOMETRIC_AFR},
                 "channels": channels}
 
@@ -190,8 +185,6 @@ class MapProposal:
                     "engine speed: [m³]", "# cylinders = 4", "# volumetric_efficiency = 0.85",
                     ""]
         out.append("[channels]")
-        if self.time is not None:
-            out.append(f"time = {_toml_value(self.time)}")
         for target, choice in self.choices.items():
             line = f"{target} = {_toml_value(choice.entry())}"
             out.append(f"{line:<58} # {choice.evidence}" if choice.evidence else line)
