@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from o2diag.conventions import STOICHIOMETRIC_AFR, canonical_unit
 from o2diag.exceptions import O2DiagError, ParameterError
 from o2diag.io.raw import RawChannel, RawLog
-from o2diag.io.units import convert, normalize_unit
+from o2diag.io.units import STANDARD_ATMOSPHERE, convert, normalize_unit
 
 __all__ = ["CUT_AGREEMENT", "LEAN_EXCURSION", "TARGETS", "Choice", "MapProposal",
            "known_names", "propose_channel_map"]
@@ -297,38 +297,29 @@ def _check(ctx: _Context, target: str, key: str, entry: dict[str, Any],
         return f"unit {unit or 'none'!r}, expected {' or '.join(a or 'none' for a in allowed)}", \
             found
     convention = entry.get("convention")
-    if entry.get("gauge"):
-        turning = _on_grid(channel, ctx.time)[ctx.turning] if ctx.time is not None \
-            and ctx.turning is not None else values
-        turning = turning[np.isfinite(turning)]
-        if turning.size == 0 or float(np.mean(turning < 0)) < VACUUM_SHARE:
-            return ("a gauge that never reads vacuum (clipped at 0 against the ambient): not "
-                    "the manifold pressure"), found
-        values = values + float(convert(np.array([1013.25]), "hPa", unit or "hPa")[0])
-    if want is not None and target not in _OWN:
-        try:
-            values = convert(values, unit, want, convention=convention)
-        except O2DiagError:
-            return f"unit {unit or 'none'!r} does not convert to {want!r}", found
-    elif target in _OWN:
-        if target == "injector_pulse_width":
-            try:
-                values = convert(values, unit or "ms", "ms")
-            except O2DiagError:
-                return f"unit {unit or 'none'!r} is not a time", found
+    # the samples judged: while the engine turns (engine speed itself: above TURNING)
     sel = values
     if ctx.time is not None and ctx.turning is not None and target != "engine_speed":
-        sel = _on_grid(channel, ctx.time)
-        if target not in _OWN and want is not None:
-            if entry.get("gauge"):
-                sel = sel + float(convert(np.array([1013.25]), "hPa", unit or "hPa")[0])
-            try:
-                sel = convert(sel, unit, want, convention=convention)
-            except O2DiagError:
-                pass
-        sel = sel[ctx.turning]
-    elif target == "engine_speed":
-        sel = values[values > TURNING]
+        sel = _on_grid(channel, ctx.time)[ctx.turning]
+    offset = 0.0
+    if entry.get("gauge"):
+        seen = sel[np.isfinite(sel)]
+        if seen.size == 0 or float(np.mean(seen < 0)) < VACUUM_SHARE:
+            return ("a gauge that never reads vacuum (clipped at 0 against the ambient): not "
+                    "the manifold pressure"), found
+        offset = float(convert(np.array([STANDARD_ATMOSPHERE]), "hPa", unit or "hPa")[0])
+    if want is not None and target not in _OWN:
+        try:
+            sel = convert(sel + offset, unit, want, convention=convention)
+        except O2DiagError:
+            return f"unit {unit or 'none'!r} does not convert to {want!r}", found
+    elif target == "injector_pulse_width":
+        try:
+            convert(np.zeros(1), unit or "ms", "ms")
+        except O2DiagError:
+            return f"unit {unit or 'none'!r} is not a time", found
+    if target == "engine_speed":
+        sel = sel[sel > TURNING]
     sel = sel[np.isfinite(sel)]
     if sel.size < 10:
         return "fewer than 10 samples while the engine turns", found
@@ -391,8 +382,8 @@ def _check_quantity(ctx: _Context, channel: RawChannel,
     if running.size == 0:
         return "no samples while the engine turns"
     floor = float(np.min(running))
-    digit = max(1e-9, float(np.median(np.abs(np.diff(np.unique(running))))) / 2
-                if np.unique(running).size > 1 else 1e-9)
+    levels = np.unique(running)
+    digit = max(1e-9, float(np.median(np.diff(levels))) / 2 if levels.size > 1 else 1e-9)
     median = float(np.median(running))
     zero = floor <= 0.05 * max(median, 1e-12)
     if not zero and floor >= 0.5 * median:
