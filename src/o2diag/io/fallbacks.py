@@ -46,9 +46,10 @@ from numpy.typing import NDArray
 
 from o2diag.recording import Recording, Segment
 
-__all__ = ["CUT_DELAY_MAX", "CUT_SHARE", "FLOOR_HOLD", "FLOOR_SHARE", "FUEL_QUANTITIES",
-           "LEVEL_QUANTILE", "LEVEL_WINDOW", "OVERRUN_MIN", "OVERRUN_SPEED_RATIO",
-           "RUNNING_SPEED", "THROTTLE_CLOSED_MARGIN", "add_fallbacks", "fuel_cut_source"]
+__all__ = ["CUT_DELAY_MAX", "CUT_SHARE", "CUT_TIMING_STD", "FLOOR_HOLD", "FLOOR_SHARE",
+           "FUEL_QUANTITIES", "LEVEL_QUANTILE", "LEVEL_WINDOW", "OVERRUN_MIN",
+           "OVERRUN_SPEED_RATIO", "RUNNING_SPEED", "THROTTLE_CLOSED_MARGIN", "add_fallbacks",
+           "fuel_cut_source"]
 
 #: Fuel-quantity channels a cut-off is read from, in order of preference.
 FUEL_QUANTITIES = ("injector_pulse_width", "fuel_mass", "fuel_flow")
@@ -87,6 +88,8 @@ OVERRUN_MIN = 1.0
 #: An ECU cuts up to this long after the throttle closes (its torque ramp) and resumes when
 #: engine speed nears idle; neither instant is logged [s].
 CUT_DELAY_MAX = 1.5
+#: ... which, spread uniformly over that span, is this standard deviation of an edge's time [s].
+CUT_TIMING_STD = CUT_DELAY_MAX / float(np.sqrt(12.0))
 
 
 def fuel_cut_source(recording: Recording) -> str | None:
@@ -186,6 +189,7 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     none: str | None = None  # why no cut-off can be read
     source: str | None = "flag" if "fuel_cut" in have else None
     floor: float | None = None  # a fuel quantity's value through a cut, where not zero
+    overrun: tuple[float, float] | None = None  # the throttle's overrun position, idle speed
     if "fuel_cut" not in have:
         quantity = next((c for c in FUEL_QUANTITIES if c in have), None)
         running = ("engine_speed" in have)
@@ -207,17 +211,17 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
             source = "lambda_setpoint"
             rules["fuel_cut"] = (f"lambda_setpoint above {cut_off_lambda_target:g}, the end "
                                  "moved to where it leaves its overrun plateau")
-        elif {"throttle", "engine_speed"} <= have and _overrun_levels(recording) is not None:
+        elif {"throttle", "engine_speed"} <= have and \
+                (overrun := _overrun_levels(recording)) is not None:
             source = "throttle"
-            closed, idle = _overrun_levels(recording) or (0.0, 0.0)
-            timing = CUT_DELAY_MAX / np.sqrt(12.0)
+            closed, idle = overrun
             rules["fuel_cut"] = (f"throttle held at its overrun position ({closed:.3g} ± "
                                  f"{THROTTLE_CLOSED_MARGIN:g} %) with engine_speed above "
                                  f"{OVERRUN_SPEED_RATIO:g} × idle "
                                  f"({OVERRUN_SPEED_RATIO * idle:.0f} rpm) for ≥ {OVERRUN_MIN:g} s: "
                                  "the overrun, not the cut "
                                  f"itself; the ECU cuts up to {CUT_DELAY_MAX:g} s later, so each "
-                                 f"answer's dead time carries ± {timing:.2f} s")
+                                 f"answer's dead time carries ± {CUT_TIMING_STD:.2f} s")
         else:
             none = ("none: the log has no fuel cut-off flag, injection time, fuel mass or "
                     "flow, λ target, or throttle with engine speed")
@@ -242,8 +246,8 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
             if floor is not None:
                 cut |= turning & _at(x, floor)
             data["fuel_cut"] = cut.astype(np.float64)
-        elif source == "throttle" and "fuel_cut" in rules:
-            closed, idle = _overrun_levels(recording) or (0.0, 0.0)
+        elif overrun is not None and "fuel_cut" in rules:
+            closed, idle = overrun
             held = np.abs(np.nan_to_num(data["throttle"], nan=np.inf) - closed) \
                 <= THROTTLE_CLOSED_MARGIN
             over = turning & held \
@@ -267,8 +271,8 @@ def add_fallbacks(recording: Recording, cut_off_lambda_target: float = 1.5) -> R
     metadata["fallbacks"] = {**metadata.get("fallbacks", {}), **rules,
                              **({"fuel_cut": none} if none else {})}
     metadata["fuel_cut_source"] = source
-    if source == "throttle" and "fuel_cut" in rules:
-        metadata["fuel_cut_timing_std"] = CUT_DELAY_MAX / float(np.sqrt(12.0))
+    if overrun is not None and "fuel_cut" in rules:
+        metadata["fuel_cut_timing_std"] = CUT_TIMING_STD
     return Recording(segments, units, metadata, recording.raster, recording.origin)
 
 
@@ -302,9 +306,10 @@ def _overrun_levels(recording: Recording) -> tuple[float, float] | None:
 
 def _at_least(mask: NDArray[np.bool_], samples: int) -> NDArray[np.bool_]:
     """``mask`` without its runs shorter than ``samples``."""
+    from o2diag.prep.segments import mask_runs
+
     out = mask.copy()
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
+    for a, b in mask_runs(mask):
         if b - a < samples:
             out[a:b] = False
     return out
