@@ -356,20 +356,21 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
         # the must-detect copies that set the levels, decided by them (in sample: what a
         # calibration review checks first, not an estimate of detection on new trips)
         for name, rule in rules.items():
+            decisions = [(a.injected or "", rule.decide(a)) for a in detect]
             cal.held_out.setdefault(name, {})["must_detect_copies_found"] = rate(
-                _faulted(rule, detect), len(detect))
+                sum(bool(dec.faults) for _, dec in decisions), len(detect))
             if rule.directional:
-                cal.held_out[name]["capability"] = _capability(rule, detect)
+                cal.held_out[name]["capability"] = _capability(decisions)
     return cal
 
 
-def _capability(rule: Rule, detect: Sequence[TripAnalysis]) -> dict[str, Any]:
-    """Per direction, of the must-detect copies whose pattern acts in it, how many the rule
-    fails there, passes there, or leaves undecided (its power, measured in sample). What a
-    pass is worth is the share of the decided copies that fail: ``rate`` (count / n over the
-    decided ones); an undecided copy is neither a miss nor a find."""
+def _capability(decisions: Sequence[tuple[str, Decision]]) -> dict[str, Any]:
+    """Per direction, of the must-detect copies whose pattern acts in it (``decisions``: each
+    copy's injected pattern and the rule's decision on it), how many the rule fails there,
+    passes there, or leaves undecided (its power, measured in sample). What a pass is worth
+    is the share of the decided copies that fail: ``rate`` (count / n over the decided ones);
+    an undecided copy is neither a miss nor a find."""
     out: dict[str, Any] = {}
-    decisions = [(a.injected or "", rule.decide(a)) for a in detect]
     for d in DIRECTIONS:
         states = [dec.directions[d].maturity.state if d in dec.directions else "pending"
                   for pattern, dec in decisions
