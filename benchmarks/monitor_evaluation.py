@@ -3,14 +3,17 @@ calibration never saw: at least 100 healthy and aged-within-specification trips,
 pattern at must-detect severity, non-sensor faults, over a mix of trip types.
 
     python benchmarks/monitor_evaluation.py [--healthy 70] [--workers 2] [--out result.json]
-        [--no-fuel-cut] [--decision m_of_n|sequential] [--train-trips 7]
+        [--no-fuel-cut] [--active-test 0.03[:1.6[:10]]] [--decision m_of_n|sequential]
+        [--train-trips 7]
 
 Trains Model 28 on a simulated steady-state map and sweep (as ``o2diag demo``; with
 ``--train-trips N`` on N healthy trips of the fleet's kind instead, as a user trains on their
 own car's logs), calibrates on a healthy simulated fleet (from healthy trips alone), then
 evaluates every rule; prints each rate with its count and 95 % Clopper–Pearson interval.
 ``--no-fuel-cut``: every car of the calibration and evaluation fleets has its overrun fuel
-cut-off disabled (issue 16's fleet); ``--decision``: how the fuel cut-off rule decides.
+cut-off disabled (issue 16's fleet); ``--active-test``: every car's ECU runs an active A/F
+test once per trip (``o2diag simulate --active-test``), in the calibration and evaluation
+fleets; ``--decision``: how the fuel cut-off rule decides.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--no-fuel-cut", action="store_true")
+    parser.add_argument("--active-test", default=None,
+                        help="AMPLITUDE[:PERIOD[:SWITCHES[:AFTER]]] of an active test")
     parser.add_argument("--decision", default="sequential", choices=("m_of_n", "sequential"))
     parser.add_argument("--train-trips", type=int, default=0,
                         help="train on this many healthy fleet trips instead of map + sweep")
@@ -40,6 +45,9 @@ def main() -> None:
                              "--committee)")
     args = parser.parse_args()
     fuel_cut = not args.no_fuel_cut
+    from o2diag.sim import parse_active_test
+
+    test = None if args.active_test is None else parse_active_test(args.active_test)
 
     from o2diag.io import write_recording
     from o2diag.jobs import (
@@ -57,7 +65,8 @@ def main() -> None:
         files = []
         if args.train_trips:
             for spec in simulated_specs(args.train_trips, args.seed + 50, n_aged=0,
-                                        per_pattern=0, non_sensor=0, fuel_cut=fuel_cut):
+                                        per_pattern=0, non_sensor=0, fuel_cut=fuel_cut,
+                                        active_test=test):
                 rec, _ = simulate_spec(spec, raster=0.02)
                 files.append(write_recording(rec, Path(tmp) / f"{spec['name']}.mf4"))
         for i, cycle in enumerate(() if args.train_trips else ("steady_map", "sweep")):
@@ -71,21 +80,25 @@ def main() -> None:
         model, meta = load(Path(tmp) / "model.o2m")
     t_train = time.perf_counter() - t0
     cal_specs = simulated_specs(args.calibration, args.seed + 100, n_aged=0, per_pattern=0,
-                                non_sensor=0, fuel_cut=fuel_cut)
+                                non_sensor=0, fuel_cut=fuel_cut, active_test=test)
     t0 = time.perf_counter()
     cal = calibrate_fleet(model, meta, cal_specs, MonitorConfig(decision=args.decision),
                           workers=args.workers)
     t_cal = time.perf_counter() - t0
     specs = simulated_specs(args.healthy, args.seed + 200, per_pattern=args.per_pattern,
-                            non_sensor=max(2, args.healthy // 14), fuel_cut=fuel_cut)
+                            non_sensor=max(2, args.healthy // 14), fuel_cut=fuel_cut,
+                            active_test=test)
     t0 = time.perf_counter()
     result = evaluate_fleet(model, meta, cal, specs, workers=args.workers)
     t_eval = time.perf_counter() - t0
     print(f"train {t_train:.0f} s, calibrate on {len(cal_specs)} trips {t_cal:.0f} s, "
           f"evaluate {len(specs)} trips {t_eval:.0f} s ({t_eval / len(specs):.2f} s per trip); "
           f"the model's held-out closed-loop fit {meta['closed_loop_fit_percent_test']:.1f} %")
+    from o2diag.monitor.calibration import budget_line
+
     print("thresholds:", json.dumps({r: cal.thresholds[r]["values"]
-                                     for r in ("transitions", "model")}))
+                                     for r in ("active", "transitions", "model")}))
+    print(budget_line(cal.data.get("budget")))
     print("held-out healthy calibration trips:", json.dumps(cal.held_out))
     for rule, r in result["rules"].items():
         print(f"\n== rule {rule}{' (default)' if rule == result['default_rule'] else ''}")

@@ -457,9 +457,10 @@ def test_trip_record_round_trip_is_exact_and_decides_the_same(small_model, calib
         if f.name == "trace":
             for name in ("time", "segment", "measured", "predicted", "residual", "in_range"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-        elif f.name in ("transitions", "model_estimates", "joint_estimates"):
+        elif f.name in ("transitions", "active", "model_estimates", "joint_estimates"):
             assert [repr(t) for t in a] == [repr(t) for t in b]  # NaN: compare as written
-            assert f.name == "transitions" or a  # the delay gives stretches to estimate
+            # the delay gives stretches to estimate
+            assert f.name in ("transitions", "active") or a
         elif f.name == "timings":  # wall times of the analysis that made it, not the trip's
             assert set(a) == {"answers", "residuals", "estimation"} and b == {}
         else:

@@ -163,6 +163,13 @@ def _parse_aged(text: str | None) -> tuple[float, float]:
         raise ParameterError(f"--aged {text!r} must read FACTOR[:DELAY], e.g. 1.4:0.03") from None
 
 
+ActiveTestOpt = Annotated[str | None, typer.Option(
+    help="The ECU runs an active A/F test once per trip: AMPLITUDE[:PERIOD[:SWITCHES[:AFTER]]], "
+         "the λ set point stepped to 1 ± AMPLITUDE, reversed SWITCHES times every half PERIOD "
+         "s, from AFTER s on, warm, at 1000–4000 rpm and 10–50 % load (default 0.03:1.6:10:60 "
+         "for 0.03).")]
+
+
 @app.command()
 def simulate(
     output: Annotated[Path, typer.Option("-o", "--output",
@@ -197,6 +204,7 @@ def simulate(
     fuel_cut: Annotated[bool, typer.Option(
         "--fuel-cut/--no-fuel-cut", help="Overrun fuel cut-off (DFCO) enabled; "
                                           "--no-fuel-cut as on ECUs with DFCO off.")] = True,
+    active_test: ActiveTestOpt = None,
     workdir: Annotated[Path | None, typer.Option(help="Also write simulation.json (the trip's "
                                                       "summary) here.")] = None,
     json_out: JsonOpt = False,
@@ -205,7 +213,14 @@ def simulate(
     from dataclasses import replace
 
     from o2diag.io import write_recording
-    from o2diag.sim import EngineParams, Environment, Fault, SensorParams, parse_fault
+    from o2diag.sim import (
+        EngineParams,
+        Environment,
+        Fault,
+        SensorParams,
+        parse_active_test,
+        parse_fault,
+    )
     from o2diag.sim import simulate as run
     from o2diag.sim.params import EcuParams
     from o2diag.sim.summary import summarize_trip
@@ -229,6 +244,8 @@ def simulate(
     env = Environment(ambient_temperature=ambient_temperature, altitude=altitude,
                       ambient_pressure=ambient_pressure, start=start)
     ecu = EcuParams() if fuel_cut else EcuParams().without_fuel_cut()
+    if active_test is not None:
+        ecu = ecu.with_active_test(**parse_active_test(active_test))
     recording = run(cycle, fault=flt, sensor=sensor, engine=engine, ecu=ecu, environment=env,
                     raster=raster, dt=dt, random_state=seed)
     write_recording(recording, output)
@@ -607,8 +624,9 @@ def calibrate(
              "must_pass_delay, must_detect_factor, coolant_min, …); stored in the model.")]
     = None,
     rule: Annotated[str | None, typer.Option(
-        help="Default decision rule: combined (per direction, the fuel cut-off answers "
-             "where they decide, the model-based estimates elsewhere), transitions, model, "
+        help="Default decision rule: combined (per direction, the answers to an active "
+             "test's set-point steps, then the fuel cut-off answers, then the model-based "
+             "estimates, where each decides), active, transitions, model, "
              "thesis or residual_events (default: combined; residual_events where neither "
              "of its parts can be calibrated).")] = None,
     window: Annotated[str | None, typer.Option(
@@ -640,6 +658,7 @@ def calibrate(
     from o2diag._files import write_json
     from o2diag.jobs import calibrate_model
     from o2diag.monitor import MonitorConfig
+    from o2diag.monitor.calibration import budget_line
 
     workers = _parallel(workers, scheduler)
     if output is not None:
@@ -666,8 +685,13 @@ def calibrate(
     typer.echo(f"wrote {result['model']} (rule {result['rule']}, false alarm "
                f"{config.false_alarm:g} per trip; {trips['healthy']} healthy and {trips['faulty']} "
                f"faulty trips from {trips['files']} file(s))")
-    for rule_name, what in (("transitions", "fuel cut-off answers"),
+    typer.echo("  " + budget_line(result["data"].get("budget")))
+    for rule_name, what in (("active", "answers to set-point steps"),
+                            ("transitions", "fuel cut-off answers"),
                             ("model", "model-based estimates")):
+        if rule_name == "active" and not result["thresholds"][rule_name].get("values") \
+                and not result["data"].get("active_answers"):
+            continue  # no active test in the healthy logs: nothing to say beyond the budget
         th = result["thresholds"][rule_name]["values"]
         if th is None:
             typer.echo(f"  {rule_name}: not calibrated ("
@@ -827,6 +851,7 @@ def evaluate(
     fuel_cut: Annotated[bool, typer.Option(
         "--fuel-cut/--no-fuel-cut", help="With --simulate: the fleet's cars cut the fuel in "
                                           "overrun (--no-fuel-cut: DFCO off).")] = True,
+    active_test: ActiveTestOpt = None,
     healthy: Annotated[list[Path] | None, typer.Option(
         "--healthy", help="A log of a healthy sensor (repeatable): its trips as logged and "
                           "with each of the six patterns injected at four severities give "
@@ -847,6 +872,9 @@ def evaluate(
     inject: list[str | Path] = [*(healthy or []), *(inject_old or [])]  # --inject: former name
     if sum(x is not None for x in (labels, simulate_n, inject or None)) != 1:
         raise ParameterError("give one of --labels FILE, --simulate N or --healthy LOG")
+    if active_test is not None and simulate_n is None:
+        raise ParameterError("--active-test is a setting of the simulated fleet: give it with "
+                             "--simulate N")
     _make_folders(workdir)
     bar = _bar("evaluating", json_out)
     if inject:
@@ -855,8 +883,11 @@ def evaluate(
         result = evaluate_labels(model, labels, channels, workers, scheduler, bar)
     else:
         assert simulate_n is not None
+        from o2diag.sim import parse_active_test
+
         result = evaluate_simulated(model, simulate_n, seed, workers, scheduler, bar,
-                                    fuel_cut=fuel_cut)
+                                    fuel_cut=fuel_cut, active_test=None if active_test is None
+                                    else parse_active_test(active_test))
     result = {"kind": "evaluation", "version": 1, **result}
     if workdir is not None:
         write_json(workdir / "evaluation.json", result)

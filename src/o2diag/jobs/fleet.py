@@ -125,7 +125,8 @@ def log_like_ecu(recording: Any, logger: dict[str, Any], random_state: int = 0) 
 def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = None,
                     per_pattern: int | None = None, severities: dict[str, tuple[float, ...]]
                     | None = None, non_sensor: int | None = None, fuel_cut: bool = True,
-                    car: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                    car: dict[str, Any] | None = None,
+                    active_test: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """A simulated evaluation fleet: healthy parts in varied environments, aged parts within
     specification, the six patterns, and non-sensor faults, over a mix of trip types.
 
@@ -150,6 +151,10 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
     car : dict, optional
         One car and logger for every trip (:func:`varied_car`); default the simulator's car,
         logged exactly.
+    active_test : dict, optional
+        Every car's ECU runs an active A/F test once per trip, with these settings of
+        :meth:`o2diag.sim.params.EcuParams.with_active_test` (``amplitude``, ``period``,
+        ``switches``, ``after``); default none.
     """
     if n_healthy < 0:
         raise ParameterError(f"{n_healthy} healthy trips")
@@ -167,7 +172,9 @@ def simulated_specs(n_healthy: int, random_state: int = 0, n_aged: int | None = 
                       "ambient": float(rng.uniform(-5, 35)),
                       "altitude": float(rng.uniform(0, 1500)),
                       "start": "cold" if rng.random() < 0.2 else "warm",
-                      **({} if fuel_cut else {"fuel_cut": False}), **(car or {}), **extra})
+                      **({} if fuel_cut else {"fuel_cut": False}),
+                      **({} if active_test is None else {"active_test": dict(active_test)}),
+                      **(car or {}), **extra})
 
     for i in range(n_healthy):
         add(TRIP_MIX[i % len(TRIP_MIX)])
@@ -225,6 +232,8 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
                       start=spec["start"])
     ecu = EcuParams(fuel_cut_ramp=ramp)
     ecu = ecu if spec.get("fuel_cut", True) else ecu.without_fuel_cut()
+    if spec.get("active_test"):
+        ecu = ecu.with_active_test(**spec["active_test"])
     rec = simulate(spec["cycle"], fault=fault, sensor=sensor, engine=engine, ecu=ecu,
                    environment=env, raster=raster, random_state=seed + 2)
     if cond == "maf_drift":  # the ECU fuels by speed density: a drifted MAF misleads the model
@@ -260,7 +269,7 @@ def evaluate_simulated(model_path: str | Path, n_healthy: int, random_state: int
                        workers: int | None = None, scheduler: str | None = None,
                        progress: Progress | None = None, n_aged: int | None = None,
                        per_pattern: int | None = None, non_sensor: int | None = None,
-                       fuel_cut: bool = True
+                       fuel_cut: bool = True, active_test: dict[str, float] | None = None
                        ) -> dict[str, Any]:
     """Evaluate a calibrated model on a simulated fleet (:func:`simulated_specs`).
 
@@ -280,10 +289,12 @@ def evaluate_simulated(model_path: str | Path, n_healthy: int, random_state: int
         Class sizes, as :func:`simulated_specs`.
     fuel_cut : bool
         False: a fleet whose cars never cut the fuel in overrun.
+    active_test : dict, optional
+        The cars' ECUs run an active test (:func:`simulated_specs`).
     """
     model, meta, cal = load_calibrated(model_path)
     specs = simulated_specs(n_healthy, random_state, n_aged=n_aged, per_pattern=per_pattern,
-                            non_sensor=non_sensor, fuel_cut=fuel_cut)
+                            non_sensor=non_sensor, fuel_cut=fuel_cut, active_test=active_test)
     return evaluate_fleet(model, meta, cal, specs, workers, scheduler, progress)
 
 

@@ -1,5 +1,6 @@
 """Everything the monitor measures on one trip, before any threshold: the sensor's answers to
-fuel cut-offs, the closed-loop residual and its windows, plausibility, the IUMPR denominator.
+fuel cut-offs and to an active test's set-point steps, the closed-loop residual and its
+windows, plausibility, the IUMPR denominator.
 
 The analysis depends on the model and the configuration only; thresholds are applied by
 :mod:`o2diag.monitor.calibration` and :mod:`o2diag.monitor.diagnose`, so one analysis serves
@@ -17,6 +18,7 @@ from numpy.typing import NDArray
 
 from o2diag._timing import timed
 from o2diag.io.fallbacks import fuel_cut_source
+from o2diag.monitor.active import find_active_answers
 from o2diag.monitor.asymmetry import RiseShare, rise_share
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.estimation import stretch_estimates
@@ -63,8 +65,11 @@ class TripAnalysis:
     piece : the trip is a piece cut from a longer drive (:attr:`o2diag.prep.trips.TripRule.
         length`), not a driving cycle of its own
     timings : wall time of each stage of the analysis (``reading`` and resampling, a share
-        of its file's; ``answers``, the fuel cut-off answers; ``residuals``, the model's
-        closed-loop run; ``estimation``, the model-based estimates) [s]
+        of its file's; ``answers``, the fuel cut-off and active-test answers;
+        ``residuals``, the model's closed-loop run; ``estimation``, the model-based
+        estimates) [s]
+    active : every step of the logged λ set point (an active A/F test's edges) and the
+        sensor's answer to it (:func:`~o2diag.monitor.active.find_active_answers`)
     """
 
     name: str
@@ -88,6 +93,7 @@ class TripAnalysis:
     rise_share: RiseShare | None = None
     piece: bool = False
     timings: dict[str, float] = field(default_factory=dict)
+    active: list[Transition] = field(default_factory=list)
 
 
 def _value_at(recording: Recording, name: str, t: float) -> float:
@@ -325,6 +331,11 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
                                        min_span=config.min_span, lambda_channel=output,
                                        timing=config.answer_timing, pre=config.answer_pre)
         transitions = _enable(transitions, fine, config)
+        active = _enable(find_active_answers(
+            answers or fine, min_step=config.active_min_step, min_hold=config.active_min_hold,
+            ramp=config.active_ramp, window=config.event_window, levels=config.levels,
+            settle=config.settle, steady=config.active_steady, lambda_channel=output), fine,
+            config)
     with timed(timings, "residuals"):
         trace = generate_residuals(model, recording, inputs, output, ranges,
                                    config.range_margin)
@@ -367,7 +378,7 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         injected=(recording.metadata.get("injected") or {}).get("pattern"),
         joint_estimates=jointly,
         rise_share=rise_share(answers or fine, config, output),
-        piece=bool(trip.get("piece", False)), timings=timings)
+        piece=bool(trip.get("piece", False)), timings=timings, active=active)
 
 
 def analyse_recording(name: str, recording: Recording, model: Any,

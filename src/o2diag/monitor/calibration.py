@@ -45,6 +45,7 @@ from o2diag.monitor.reference import (
     TransitionWindow,
 )
 from o2diag.monitor.rules import (
+    ActiveRule,
     CombinedRule,
     Decision,
     ModelRule,
@@ -56,8 +57,9 @@ from o2diag.monitor.rules import (
 from o2diag.monitor.stats import rate
 from o2diag.prep.inject import MUST_PASS
 
-__all__ = ["DIRECTIONS", "AnswerWindow", "Calibration", "TransitionReference",
-           "TransitionWindow", "calibrate", "fit_rules", "not_capable"]
+__all__ = ["DIRECTIONS", "EVIDENCE_SOURCES", "AnswerWindow", "Calibration",
+           "TransitionReference", "TransitionWindow", "budget", "budget_line", "calibrate",
+           "fit_rules", "not_capable"]
 
 
 #: Significance at which held-out false alarms show the model-based estimates unfit to
@@ -87,9 +89,11 @@ def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
     rules: dict[str, Rule] = {}
     for name in RULES:
         if name == "combined":
-            trans, model = rules["transitions"], rules["model"]
+            trans, model, active = rules["transitions"], rules["model"], rules["active"]
             assert isinstance(trans, TransitionsRule) and isinstance(model, ModelRule)
-            rules[name] = CombinedRule(config).parts(trans, model).fit_asymmetry(healthy)
+            assert isinstance(active, ActiveRule)
+            rules[name] = CombinedRule(config).parts(trans, model, active).fit_asymmetry(
+                healthy)
         elif name == "model" and model_fit is not None and model_fit < config.model_min_fit:
             weak = ModelRule(config)
             weak.record["notes"] = [
@@ -99,7 +103,81 @@ def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
             rules[name] = weak
         else:
             rules[name] = make_rule(name, config).fit(healthy, faulty)
+    # one budget: the evidence sources that can decide share the directional false-alarm
+    # probability equally (the combined rule's false alarm is at most the sum of theirs)
+    deciding = [n for n in EVIDENCE_SOURCES if rules[n].calibrated]
+    if len(deciding) > 1:
+        refit = {n: _with_share(n, config, 1.0 / len(deciding)).fit(healthy, faulty)
+                 for n in deciding}
+        rules.update(refit)
+        combined = rules["combined"]
+        assert isinstance(combined, CombinedRule)
+        trans, model, active = rules["transitions"], rules["model"], rules["active"]
+        assert isinstance(trans, TransitionsRule) and isinstance(model, ModelRule)
+        assert isinstance(active, ActiveRule)
+        combined.parts(trans, model, active)
     return rules
+
+
+#: The directional rules whose evidence the combined rule decides by; they share its
+#: false-alarm budget.
+EVIDENCE_SOURCES = ("active", "transitions", "model")
+
+
+def budget_line(split: dict[str, float] | None) -> str:
+    """How the false-alarm budget is split, in one line (``budget`` of a calibration's data).
+
+    Parameters
+    ----------
+    split : dict or None
+        :func:`budget`; None for a calibration stored before the split was recorded.
+
+    Examples
+    --------
+    >>> print(budget_line({"false_alarm": 1e-3, "rise_share": 1e-4, "active": 4.5e-4,
+    ...                    "transitions": 0.0, "model": 4.5e-4}))
+    ... # doctest: +NORMALIZE_WHITESPACE
+    false-alarm budget 0.001 per trip: active test 0.00045, model-based estimates 0.00045,
+    rise-share test 0.0001 (fuel cut-off answers cannot decide)
+    """
+    if not split:
+        return "false-alarm budget: not recorded (calibrated before the split was stored)"
+    names = {"active": "active test", "transitions": "fuel cut-off answers",
+             "model": "model-based estimates", "rise_share": "rise-share test"}
+    shares = [f"{names[k]} {split[k]:.2g}" for k in (*EVIDENCE_SOURCES, "rise_share")
+              if split.get(k)]
+    idle = [names[k] for k in EVIDENCE_SOURCES if not split.get(k)]
+    return (f"false-alarm budget {split['false_alarm']:g} per trip: " + ", ".join(shares)
+            + (f" ({', '.join(idle)} cannot decide)" if idle else ""))
+
+
+def _with_share(name: str, config: MonitorConfig, share: float) -> TransitionsRule | ModelRule:
+    """An unfitted evidence source with its share of the directional budget."""
+    if name == "model":
+        return ModelRule(config, share)
+    return ActiveRule(config, share) if name == "active" else TransitionsRule(config, share)
+
+
+def budget(rules: dict[str, Rule], config: MonitorConfig) -> dict[str, float]:
+    """How the per-trip false-alarm probability is split: the rise-share test's share and
+    each evidence source's (0 where a source cannot decide).
+
+    Parameters
+    ----------
+    rules : dict
+        The fitted rules (:func:`fit_rules`).
+    config : MonitorConfig
+        Their configuration.
+    """
+    combined = rules.get("combined")
+    share = (config.false_alarm * config.asymmetry_share
+             if isinstance(combined, CombinedRule) and combined.asymmetry is not None else 0.0)
+    out = {"false_alarm": config.false_alarm, "rise_share": share}
+    for name in EVIDENCE_SOURCES:
+        rule = rules.get(name)
+        out[name] = (rule.alpha if isinstance(rule, TransitionsRule | ModelRule)
+                     and rule.calibrated else 0.0)
+    return out
 
 
 @dataclass
@@ -159,7 +237,8 @@ class Calibration:
         analysis : TripAnalysis
             The trip.
         source : str
-            ``"transitions"`` (fuel cut-off answers) or ``"model"`` (model-based stretches).
+            ``"transitions"`` (fuel cut-off answers), ``"active"`` (answers to set-point
+            steps) or ``"model"`` (model-based stretches).
         """
         return self._directional(source).answers(analysis)
 
@@ -225,10 +304,10 @@ class Calibration:
             for name in RULES:
                 entry = thresholds.get(name)
                 if name == "combined":
-                    trans, model = rules["transitions"], rules["model"]
+                    trans, model, active = rules["transitions"], rules["model"], rules["active"]
                     assert isinstance(trans, TransitionsRule)
-                    assert isinstance(model, ModelRule)
-                    combined = CombinedRule(config).parts(trans, model)
+                    assert isinstance(model, ModelRule) and isinstance(active, ActiveRule)
+                    combined = CombinedRule(config).parts(trans, model, active)
                     why = (entry or {}).get("model_left_out")
                     rules[name] = combined if why is None else combined.without_model(why)
                     stored_test = (entry or {}).get("asymmetry")
@@ -302,15 +381,18 @@ def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = No
     rules = fit_rules(healthy, config, faulty, model_fit)
     ref = rules["transitions"]
     assert isinstance(ref, TransitionsRule)
-    model = rules["model"]
-    assert isinstance(model, ModelRule)
+    model, active = rules["model"], rules["active"]
+    assert isinstance(model, ModelRule) and isinstance(active, ActiveRule)
     cal = Calibration(config, rules,
                       data={"healthy": [a.name for a in healthy],
                             "faulty": [a.name for a in faulty],
                             "transitions": None if ref.reference is None
                             else ref.reference.n_events,
                             "model_stretches": None if model.reference is None
-                            else model.reference.n_estimates})
+                            else model.reference.n_estimates,
+                            "active_answers": None if active.reference is None
+                            else active.reference.n_events,
+                            "budget": budget(rules, config)})
     k = min(folds, len(healthy))
     if k >= 2:
         alarms, judged, unvalidated = (dict.fromkeys(rules, 0) for _ in range(3))

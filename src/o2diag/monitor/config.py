@@ -22,7 +22,7 @@ __all__ = ["ANSWER_TIMINGS", "DECISIONS", "RULES", "MonitorConfig", "load_profil
 #: the healthy-sensor model on every stretch of the trip, per direction), ``combined`` (per
 #: direction, the fuel cut-off answers where they decide, the model-based estimates elsewhere;
 #: the default).
-RULES = ("transitions", "thesis", "residual_events", "model", "combined")
+RULES = ("transitions", "thesis", "residual_events", "model", "active", "combined")
 #: How each fuel cut-off answer is timed: ``least_squares`` (every sample of the answer, through
 #: the logger's sample-and-hold and interpolation; a standard error per answer) or
 #: ``crossings`` (the two level crossings alone).
@@ -92,6 +92,12 @@ class MonitorConfig:
     asymmetry_block : closed-loop time per block of the rise-share test [s]
     asymmetry_share : the rise-share test's share of the per-trip false-alarm target; the
         directional rules' tests take the rest (0: the test is off) [-]
+    active_min_step : smallest step of the logged λ set point that is an active test's edge
+        (:func:`~o2diag.monitor.active.set_point_steps`) [-]
+    active_min_hold : the set point holds each level this long around such an edge [s]
+    active_ramp : longest the logged set point takes from one level to the other [s]
+    active_steady : an answer to a set-point step counts where the air charge and the engine
+        speed span at most this share of their mean over it (a held operating point) [-]
     capable_share : a direction whose must-detect copies (``calibrate --inject``) the
         calibrated rule finds in less than this share is not capable: a pass there is no
         evidence, and ``diagnose`` says ``not_evaluated`` for it (OBD monitors are shown to
@@ -136,6 +142,10 @@ class MonitorConfig:
     asymmetry_band: float = 0.1
     asymmetry_block: float = 20.0
     asymmetry_share: float = 0.1
+    active_min_step: float = 0.02
+    active_min_hold: float = 0.5
+    active_ramp: float = 0.3
+    active_steady: float = 0.25
     capable_share: float = 0.9
     bootstrap: int = 200
     random_state: int = 0
@@ -171,7 +181,7 @@ class MonitorConfig:
             raise ParameterError("must-pass severities must lie below the must-detect ones")
         for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch",
                      "settle", "min_span", "model_mismatch_limit", "asymmetry_band",
-                     "asymmetry_block"):
+                     "asymmetry_block", "active_min_step", "active_min_hold", "active_steady"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
 

@@ -14,6 +14,7 @@ from o2diag.monitor.asymmetry import RiseShareTest
 from o2diag.monitor.calibration import DIRECTIONS, Calibration, not_capable
 from o2diag.monitor.decision import SequentialTest
 from o2diag.monitor.isolation import (
+    dead_time_first,
     estimates,
     isolate,
     model_form,
@@ -78,8 +79,14 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         within = _within_specification(calibration, decision)
         joint = (_joint_isolation(calibration, analysis, joint_answers, list(faults), within)
                  if model_only else None)
+        # where the active test found the fault, its answers in both directions name it
+        active_limits = (calibration.isolation_values("active")
+                         if any(dd.source == "active" for dd in faults.values()) else None)
         if joint is not None:
             pattern, confidence = joint
+        elif active_limits is not None and (named := dead_time_first(
+                calibration.answers(analysis, "active"), active_limits)):
+            pattern, confidence = named, None
         elif iso is not None:
             signatures = _signatures(calibration, decision)
             pattern, confidence = isolate(windows, iso, config, in_specification=within,
@@ -158,6 +165,13 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         elif rule in ("model", "combined") and not calibration.rule(rule).calibrated:
             reason = ("the calibration trips gave too few model-based estimates, so the "
                       f"{rule} rule cannot decide; " + "; ".join(th.get("notes", [])))
+        elif rule == "active" and not calibration.rule(rule).calibrated:
+            reason = ("the calibration trips held too few answers to an active test's "
+                      "set-point steps, so the active rule cannot decide; "
+                      + "; ".join(th.get("notes", [])))
+        elif rule == "active" and not analysis.active:
+            reason = ("no step of a logged λ set point in the trip (no active test ran, or "
+                      "lambda_setpoint is not mapped): the sensor's answer cannot be timed")
         elif rule in ("thesis", "residual_events") and not calibration.rule(rule).calibrated:
             reason = (f"the {rule} rule is not calibrated, so it cannot decide"
                       + "".join(f"; {n}" for n in th.get("notes", [])))
@@ -243,6 +257,8 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         "transitions": {"found": len(analysis.transitions),
                         "evaluated": len(cut_answers),
                         "fuel_cut_source": analysis.fuel_cut_source},
+        "active": {"found": len(analysis.active),
+                   "evaluated": len(calibration.answers(analysis, "active"))},
         "model_estimates": _model_summary(analysis, calibration.rules["model"].calibrated,
                                           model_answers, joint_answers),
         "rise_share": _share_summary(calibration, rule, analysis),
@@ -314,7 +330,8 @@ def _share_summary(calibration: Calibration, rule: str, analysis: TripAnalysis
 
 
 #: How a reason names the source of a direction's windows.
-_SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates"}
+_SOURCE = {"transitions": "fuel cut-off answers", "model": "model-based estimates",
+           "active": "answers to the active test's set-point steps"}
 
 
 def _windows_needed(calibration: Calibration, source: str, direction: str) -> str:
@@ -359,15 +376,18 @@ def _within_specification(calibration: Calibration, decision: Decision) -> set[s
 
 
 def _signatures(calibration: Calibration, decision: Decision) -> dict[str, Any] | None:
-    """The injected copies' form signatures of the directions whose pattern the fuel cut-off
-    answers name (:func:`~o2diag.monitor.isolation.form_signatures`; None: none)."""
-    rule = calibration.rules.get("transitions")
-    signatures = rule.form_signatures() if isinstance(rule, TransitionsRule) else None
-    if not signatures:
-        return None
-    mine = {d: v for d, v in signatures.items()
-            if (dd := decision.directions.get(d)) is None or not dd.windows
-            or dd.source == "transitions"}
+    """The injected copies' form signatures of the directions whose pattern answers to
+    fuel cut-offs or to set-point steps name (:func:`~o2diag.monitor.isolation.
+    form_signatures`, of the rule that decided the direction, the cut-off answers' where
+    it has no windows; None: none)."""
+    mine = {}
+    for d in DIRECTIONS:
+        dd = decision.directions.get(d)
+        source = dd.source if dd is not None and dd.windows else "transitions"
+        rule = calibration.rules.get(source)
+        signatures = rule.form_signatures() if isinstance(rule, TransitionsRule) else None
+        if signatures and d in signatures:
+            mine[d] = signatures[d]
     return mine or None
 
 
@@ -456,12 +476,12 @@ def diagnose_trips(analyses: Sequence[TripAnalysis], calibration: Calibration,
              else config.maturation_last)
     # per direction, the windows a trip too short to decide hands on: evaluable cut-off
     # answers and model-based stretches (both fits)
-    fields = ("transitions", "model_estimates", "joint_estimates")
+    fields = ("transitions", "active", "model_estimates", "joint_estimates")
     carried: dict[str, dict[str, list[Any]]] = {d: {f: [] for f in fields}
                                                 for d in DIRECTIONS}
     out = []
     for a in analyses:
-        counts = {d: len(c["transitions"]) + len(c["model_estimates"])
+        counts = {d: len(c["transitions"]) + len(c["active"]) + len(c["model_estimates"])
                   for d, c in carried.items()}
         merged = replace(a, **{f: [x for c in carried.values() for x in c[f]] + getattr(a, f)
                                for f in fields}) if any(counts.values()) else a
@@ -480,6 +500,7 @@ def diagnose_trips(analyses: Sequence[TripAnalysis], calibration: Calibration,
                 continue
             own: dict[str, list[Any]] = {
                 "transitions": [t for t in a.transitions if t.evaluable],
+                "active": [t for t in a.active if t.evaluable],
                 "model_estimates": a.model_estimates, "joint_estimates": a.joint_estimates}
             for f in fields:
                 carried[d][f] += [x for x in own[f] if x.direction == d]

@@ -31,8 +31,8 @@ from numpy.typing import NDArray
 from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 
-__all__ = ["estimates", "form_signatures", "isolate", "model_form", "pattern_of_directions",
-           "strongest_pattern"]
+__all__ = ["dead_time_first", "estimates", "form_signatures", "isolate", "model_form",
+           "pattern_of_directions", "strongest_pattern"]
 
 FloatArray = NDArray[np.float64]
 
@@ -316,6 +316,46 @@ def pattern_of_directions(windows: Sequence[TransitionWindow], directions: Seque
         score = {d: max(delay_score[d], slow_score[d]) for d in delay_score}
         mine = _affected(mine, score, config, in_specification)
     return _named(mine, delay_score, slow_score, med, signatures)
+
+
+def dead_time_first(windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any]
+                    ) -> str | None:
+    """The pattern of answers to commanded steps near λ 1 (an active test), named by the dead
+    time first: where a direction's median e crosses its limit, a delay there (both: a
+    symmetric delay); else where f crosses, a lag there; None where neither does.
+
+    With no clamp to cut the answer short, a first-order fit with dead time separates the
+    two forms: a lag does not move T_d. A delay does move the apparent τ, of both
+    directions, in closed loop: the controller, still tracking, answers the late reading,
+    so f cannot tell the forms apart there, and e decides.
+
+    Parameters
+    ----------
+    windows : sequence of TransitionWindow
+        One trip's evaluated answers.
+    thresholds : mapping
+        Per direction ``{"extra_delay_s": J, "tau_factor": J}`` (the isolation limits).
+
+    Examples
+    --------
+    >>> from o2diag.monitor.reference import AnswerWindow
+    >>> late = [AnswerWindow(i, d, float(i), e, f) for i, (d, e, f) in enumerate(
+    ...     [("lean_to_rich", 0.27, 2.7), ("rich_to_lean", 0.0, 2.3)] * 3)]
+    >>> limits = {d: {"extra_delay_s": 0.17, "tau_factor": 2.2}
+    ...           for d in ("rich_to_lean", "lean_to_rich")}
+    >>> dead_time_first(late, limits)
+    'lean_to_rich_delay'
+    """
+    med = _medians(windows)
+
+    def beyond(index: int, key: str) -> list[str]:
+        return [d for d in DIRECTIONS if d in thresholds and np.isfinite(med[d][index])
+                and med[d][index] >= thresholds[d][key]]
+
+    for form, found in (("delay", beyond(0, "extra_delay_s")), ("slow", beyond(1, "tau_factor"))):
+        if found:
+            return f"{'symmetric' if len(found) == 2 else found[0]}_{form}"
+    return None
 
 
 def strongest_pattern(windows: Sequence[TransitionWindow], config: MonitorConfig

@@ -33,8 +33,9 @@ __all__ = ["RECORD_VERSION", "load_trip_record", "record_name", "save_trip_recor
 #: Layout version of a trip record.
 RECORD_VERSION = 1
 _TRACE = ("time", "segment", "measured", "predicted", "residual", "in_range")
-_LISTS = ("transitions", "trace", "steady", "events", "model_estimates", "joint_estimates",
-          "rise_share", "timings")  # timings: wall times, not the trip's (a record is data)
+# timings: wall times, not the trip's (a record is data)
+_LISTS = ("transitions", "active", "trace", "steady", "events", "model_estimates",
+          "joint_estimates", "rise_share", "timings")
 
 
 def record_name(analysis: TripAnalysis) -> str:
@@ -74,6 +75,7 @@ def save_trip_record(analysis: TripAnalysis, path: str | os.PathLike[str]) -> Pa
            **{f.name: getattr(analysis, f.name) for f in fields(TripAnalysis)
               if f.name not in _LISTS},
            "transitions": [asdict(t) for t in analysis.transitions],
+           "active": [asdict(t) for t in analysis.active],
            "model_estimates": [asdict(e) for e in analysis.model_estimates],
            "joint_estimates": [asdict(e) for e in analysis.joint_estimates],
            "steady": [asdict(w) for w in analysis.steady],
@@ -109,12 +111,12 @@ def load_trip_record(path: str | os.PathLike[str]) -> TripAnalysis:
     def nan(v: Any) -> Any:
         return float("nan") if v is None else v
 
+    numbers = ("dead_time", "time_constant", "lambda_start", "lambda_end", "engine_speed",
+               "dead_time_std", "time_constant_std")
     try:
-        transitions = [Transition(**{k: nan(v) if k in ("dead_time", "time_constant",
-                                                        "lambda_start", "lambda_end",
-                                                        "engine_speed", "dead_time_std",
-                                                        "time_constant_std") else v
-                                     for k, v in t.items()}) for t in doc["transitions"]]
+        transitions, active = ([Transition(**{k: nan(v) if k in numbers else v
+                                              for k, v in t.items()}) for t in doc.get(key, [])]
+                               for key in ("transitions", "active"))
         steady = [ResidualWindow(**w) for w in doc["steady"]]
         events = [ResidualWindow(**w) for w in doc["events"]]
         rest = {f.name: doc[f.name] for f in fields(TripAnalysis)
@@ -123,7 +125,7 @@ def load_trip_record(path: str | os.PathLike[str]) -> TripAnalysis:
                          for e in doc.get(key, [])]
                         for key in ("model_estimates", "joint_estimates"))
         share = doc.get("rise_share")  # a record written before it has none
-        return TripAnalysis(transitions=transitions, trace=trace, steady=steady,
+        return TripAnalysis(transitions=transitions, active=active, trace=trace, steady=steady,
                             events=events, model_estimates=model, joint_estimates=joint,
                             rise_share=None if share is None else RiseShare.from_dict(share),
                             **rest)

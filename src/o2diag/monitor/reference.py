@@ -1,8 +1,8 @@
 """Healthy references of the monitor's directional statistics: what a healthy sensor's answer
 looks like, so that each answer becomes an extra dead time e and a time-constant factor f.
 
-- :class:`TransitionReference`: the answer to fuel cut-offs (dead time and time constant as
-  straight lines in 1000 / engine speed).
+- :class:`TransitionReference`: the answer to fuel cut-offs, or to an active test's set-point
+  steps (dead time and time constant as straight lines in 1000 / engine speed).
 - :class:`ModelReference`: the healthy trips' fault-parameter estimates through the
   healthy-sensor model (:mod:`o2diag.monitor.estimation`), whose centre is the model's own
   bias.
@@ -41,7 +41,8 @@ class AnswerWindow:
     time : the fuel cut-off edge, or the end of the stretch seen through the model [s]
     extra_delay : e, the extra dead time against the healthy reference [s]
     tau_factor : f, the time-constant factor against the healthy reference [-]
-    source : ``"transitions"`` (a fuel cut-off answer) or ``"model"``
+    source : ``"transitions"`` (a fuel cut-off answer), ``"active"`` (an answer to an active
+        test's set-point step) or ``"model"``
     tau_scale : what one unit of k − 1 against the nominal sensor adds to f here,
         τ_nom / max(τ_ref, τ_nom) (:func:`tau_factor`); 1 for the model's k̂ [-]
     """
@@ -124,13 +125,16 @@ class TransitionReference:
     n_events: dict[str, int]
 
     @classmethod
-    def fit(cls, transitions: Sequence[Transition]) -> TransitionReference:
+    def fit(cls, transitions: Sequence[Transition], what: str = "fuel cut-offs"
+            ) -> TransitionReference:
         """Fit on healthy, evaluable answers.
 
         Parameters
         ----------
         transitions : sequence of Transition
             From healthy trips.
+        what : str
+            What they answer, for the error (``"fuel cut-offs"``, ``"set-point steps"``).
         """
         dead: dict[str, list[float]] = {}
         tau: dict[str, list[float]] = {}
@@ -141,7 +145,7 @@ class TransitionReference:
                   and t.engine_speed > 0]
             if len(ev) < _MIN_EVENTS:
                 raise ParameterError(f"only {len(ev)} evaluable {d.replace('_', '-')} answers "
-                                     f"to fuel cut-offs in the healthy trips; calibration "
+                                     f"to {what} in the healthy trips; calibration "
                                      f"needs at least {_MIN_EVENTS}")
             x = np.array([1000.0 / t.engine_speed for t in ev])
             dead[d] = _robust_line(x, np.array([t.dead_time for t in ev]))
@@ -152,7 +156,8 @@ class TransitionReference:
         return cls(dead, tau, speeds, counts)
 
     def windows(self, transitions: Sequence[Transition], tau_nominal: float,
-                speed_margin: float = 0.1) -> list[AnswerWindow]:
+                speed_margin: float = 0.1, source: str = "transitions"
+                ) -> list[AnswerWindow]:
         """The evaluable answers inside the reference's speed range, as statistics.
 
         Parameters
@@ -163,6 +168,8 @@ class TransitionReference:
             τ_nom. [s]
         speed_margin : float
             Relative widening of the speed range. [-]
+        source : str
+            The rule the windows are for, recorded in each.
         """
         out = []
         for i, t in enumerate(transitions):
@@ -176,8 +183,8 @@ class TransitionReference:
             c, d = self.time_constant[t.direction]
             tau_ref = c + d * x
             out.append(AnswerWindow(i, t.direction, t.time, t.dead_time - (a + b * x),
-                                    tau_factor(t.time_constant, tau_ref, tau_nominal),
-                                    tau_scale=tau_nominal / max(tau_ref, tau_nominal)))
+                                    tau_factor(t.time_constant, tau_ref, tau_nominal), source,
+                                    tau_nominal / max(tau_ref, tau_nominal)))
         return out
 
     def to_dict(self) -> dict[str, Any]:

@@ -42,6 +42,7 @@ from o2diag.monitor.thresholds import (
     sequential_thresholds,
     window_failures,
 )
+from o2diag.monitor.transitions import Transition
 from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["Decision", "DirectionDecision", "DirectionThresholds", "ResidualThresholds",
@@ -230,11 +231,19 @@ class _DirectionalRule:
     name: ClassVar[str] = ""
     directional: ClassVar[bool] = True
 
-    def __init__(self, config: MonitorConfig) -> None:
+    def __init__(self, config: MonitorConfig, share: float = 1.0) -> None:
         self.config = config
+        #: this rule's share of the directional false-alarm budget (the combined rule's
+        #: evidence sources share it: :func:`~o2diag.monitor.calibration.fit_rules`)
+        self.share = float(share)
         self.values: dict[str, DirectionThresholds] | None = None
         self.tests: dict[str, dict[str, SequentialTest]] | None = None
         self._record: dict[str, Any] = _uncalibrated(self.name, "not calibrated")
+
+    @property
+    def alpha(self) -> float:
+        """The per-trip false-alarm probability this rule's tests are set for [-]."""
+        return self.config.directional_false_alarm * self.share
 
     @property
     def calibrated(self) -> bool:
@@ -271,13 +280,25 @@ class TransitionsRule(_DirectionalRule):
     """
 
     name: ClassVar[str] = "transitions"
+    #: what the answers answer, in the rule's notes
+    what: ClassVar[str] = "fuel cut-offs"
 
-    def __init__(self, config: MonitorConfig) -> None:
-        super().__init__(config)
+    def __init__(self, config: MonitorConfig, share: float = 1.0) -> None:
+        super().__init__(config, share)
         self.reference: TransitionReference | None = None
 
+    def events(self, analysis: TripAnalysis) -> list[Transition]:
+        """The trip's answers this rule judges: its fuel cut-off entries and exits.
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        """
+        return analysis.transitions
+
     def answers(self, analysis: TripAnalysis) -> list[AnswerWindow]:
-        """The trip's evaluated answers to fuel cut-offs (none without a reference).
+        """The trip's evaluated answers against the healthy reference (none without one).
 
         Parameters
         ----------
@@ -286,31 +307,35 @@ class TransitionsRule(_DirectionalRule):
         """
         if self.reference is None:
             return []
-        return self.reference.windows(analysis.transitions, self.config.tau_nominal)
+        return self.reference.windows(self.events(analysis), self.config.tau_nominal,
+                                      source=self.name)
 
     def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
             ) -> TransitionsRule:
         try:
             self.reference = TransitionReference.fit([t for a in healthy
-                                                      for t in a.transitions])
+                                                      for t in self.events(a)], self.what)
         except ParameterError as exc:
             self.reference = None
             self._load(None)
             self._record = _uncalibrated(self.name, f"{exc}: the rule cannot decide; the "
-                                         "model and residual rules still can")
+                                         "other rules still can")
             return self
         per_trip = [self.answers(a) for a in healthy]
         bad = [self.answers(a) for a in faulty]
         patterns = [a.injected for a in faulty]
         record = directional_thresholds(self.name, per_trip, self.config, bad,
-                                        within_trip=True, faulty_patterns=patterns)
+                                        within_trip=True, faulty_patterns=patterns,
+                                        alpha=self.alpha)
+        record["budget_share"] = self.share
         # what each fault form does to the answers here: it names delay against slow
         detect = [(ws, p) for ws, p in zip(bad, patterns, strict=True) if p != MUST_PASS]
         record["form_signatures"] = form_signatures(per_trip, [ws for ws, _ in detect],
                                                     [p for _, p in detect])
         if self.config.decision == "sequential":
             try:
-                seq = sequential_thresholds(self.name, per_trip, self.config, bad, patterns)
+                seq = sequential_thresholds(self.name, per_trip, self.config, bad, patterns,
+                                            alpha=self.alpha)
             except ParameterError as exc:
                 record["notes"].append(f"{exc}: the answers decide by "
                                        f"{self.config.maturation_failing} of the last "
@@ -350,10 +375,63 @@ class TransitionsRule(_DirectionalRule):
         reference : dict, optional
             :meth:`TransitionReference.to_dict`.
         """
-        rule = cls(config)
+        rule = cls(config, float(data.get("budget_share", 1.0)))
         rule._record = dict(data)
         rule.reference = None if reference is None else TransitionReference.from_dict(reference)
         rule._load(rule._record if rule.reference is not None else None)
+        return rule
+
+
+class ActiveRule(TransitionsRule):
+    """The answers to an active test's set-point steps (:mod:`o2diag.monitor.active`)
+    against their healthy reference in engine speed, decided as the fuel cut-off answers
+    are. Near λ 1 no clamp cuts an answer short: the time constant resolves in both
+    directions.
+
+    Parameters
+    ----------
+    config : MonitorConfig
+        Specification, maturation, false-alarm target.
+    share : float
+        Its share of the directional false-alarm budget.
+    """
+
+    name: ClassVar[str] = "active"
+    what: ClassVar[str] = "set-point steps"
+
+    def events(self, analysis: TripAnalysis) -> list[Transition]:
+        """The trip's answers to the set point's steps.
+
+        Parameters
+        ----------
+        analysis : TripAnalysis
+            The trip.
+        """
+        return analysis.active
+
+    def fit(self, healthy: Sequence[TripAnalysis], faulty: Sequence[TripAnalysis] = ()
+            ) -> ActiveRule:
+        super().fit(healthy, faulty)
+        if self.reference is not None:
+            self._record["reference"] = self.reference.to_dict()
+        return self
+
+    @classmethod
+    def from_dict(cls, config: MonitorConfig, data: dict[str, Any],
+                  reference: dict[str, Any] | None = None) -> ActiveRule:
+        """Inverse of :meth:`to_dict` (its reference is stored in its entry).
+
+        Parameters
+        ----------
+        config : MonitorConfig
+            The calibration's configuration.
+        data : dict
+            The rule's entry.
+        reference : dict, optional
+            Ignored: the entry holds the reference.
+        """
+        rule = super().from_dict(config, data, data.get("reference"))
+        assert isinstance(rule, ActiveRule)
         return rule
 
 
@@ -373,8 +451,8 @@ class ModelRule(_DirectionalRule):
 
     name: ClassVar[str] = "model"
 
-    def __init__(self, config: MonitorConfig) -> None:
-        super().__init__(config)
+    def __init__(self, config: MonitorConfig, share: float = 1.0) -> None:
+        super().__init__(config, share)
         self.reference: ModelReference | None = None
         self.joint_reference: ModelReference | None = None
 
@@ -421,20 +499,23 @@ class ModelRule(_DirectionalRule):
                                                  for e in a.model_estimates])
             record = sequential_thresholds(
                 self.name, [self.answers(a) for a in healthy], self.config,
-                [self.answers(a) for a in faulty], [a.injected for a in faulty])
+                [self.answers(a) for a in faulty], [a.injected for a in faulty],
+                alpha=self.alpha)
         except ParameterError as exc:
             self.reference = None
             self._load(None)
             self._record = _uncalibrated(self.name, f"{exc}: the rule cannot decide")
             return self
         record["reference"] = self.reference.to_dict()
+        record["budget_share"] = self.share
         # the same machinery on the joint fits: their limits name the directions
         try:
             self.joint_reference = ModelReference.fit([e for a in healthy
                                                        for e in a.joint_estimates])
             joint = sequential_thresholds(
                 self.name, [self.joint_answers(a) for a in healthy], self.config,
-                [self.joint_answers(a) for a in faulty], [a.injected for a in faulty])
+                [self.joint_answers(a) for a in faulty], [a.injected for a in faulty],
+                alpha=self.alpha)
         except ParameterError as exc:
             self.joint_reference = None
             record["notes"].append(f"both directions fitted together: {exc}; the "
@@ -473,7 +554,7 @@ class ModelRule(_DirectionalRule):
         data : dict
             The rule's entry.
         """
-        rule = cls(config)
+        rule = cls(config, float(data.get("budget_share", 1.0)))
         rule._record = dict(data)
         ref = data.get("reference")
         rule.reference = None if ref is None else ModelReference.from_dict(ref)
@@ -484,8 +565,9 @@ class ModelRule(_DirectionalRule):
 
 
 class CombinedRule:
-    """Per direction, the fuel cut-off answers where they decide, the model-based estimates
-    where they do not. Where the car has cut-off answers, the model-based estimates
+    """Per direction, the answers to an active test's set-point steps where they decide, then
+    the fuel cut-off answers, then the model-based estimates. Where the car has cut-off
+    answers, the model-based estimates
     supplement them only if they held on the held-out healthy trips
     (:meth:`without_model`, set by :func:`~o2diag.monitor.calibration.calibrate`). A
     direction fails too where the rise-share test (:class:`~o2diag.monitor.asymmetry.
@@ -504,6 +586,7 @@ class CombinedRule:
         self.config = config
         self.transitions = TransitionsRule(config)
         self.model = ModelRule(config)
+        self.active = ActiveRule(config)
         #: why the model-based estimates do not supplement the cut-off answers (None: they do)
         self.model_left_out: str | None = None
         #: the rise-share test (None: too few healthy trips moved in closed loop, or off)
@@ -513,7 +596,7 @@ class CombinedRule:
 
     @property
     def calibrated(self) -> bool:
-        return self.transitions.calibrated or self.model.calibrated
+        return self.transitions.calibrated or self.model.calibrated or self.active.calibrated
 
     @property
     def uses_model(self) -> bool:
@@ -526,9 +609,10 @@ class CombinedRule:
         values = None
         if self.calibrated:
             values = {"transitions": self.transitions.record.get("values"),
-                      "model": self.model.record.get("values") if self.uses_model else None}
-        notes = ["per direction: the fuel cut-off answers where they decide, the "
-                 "model-based estimates where they do not"]
+                      "model": self.model.record.get("values") if self.uses_model else None,
+                      "active": self.active.record.get("values")}
+        notes = ["per direction: the answers to an active test's set-point steps where they "
+                 "decide, then the fuel cut-off answers, then the model-based estimates"]
         if self.model_left_out is not None and self.transitions.calibrated:
             notes.append(self.model_left_out)
         notes.append(self._asymmetry_note())
@@ -601,23 +685,50 @@ class CombinedRule:
             ) -> CombinedRule:
         self.transitions.fit(healthy, faulty)
         self.model.fit(healthy, faulty)
+        self.active.fit(healthy, faulty)
         return self.fit_asymmetry(healthy)
 
-    def parts(self, transitions: TransitionsRule, model: ModelRule) -> CombinedRule:
+    def parts(self, transitions: TransitionsRule, model: ModelRule,
+              active: ActiveRule | None = None) -> CombinedRule:
         """Use rules already fitted on the same trips (the calibration fits each once).
 
         Parameters
         ----------
-        transitions, model : the fitted rules
+        transitions, model, active : the fitted rules (``active`` None: not calibrated)
         """
         self.transitions, self.model = transitions, model
+        self.active = active if active is not None else ActiveRule(self.config)
         return self
+
+    @staticmethod
+    def _after(rule: _DirectionalRule, first: DirectionDecision, then: DirectionDecision,
+               direction: str) -> DirectionDecision:
+        """``first`` where it decided, else ``then``; but a pass of ``then`` does not stand
+        where ``first``'s own windows read beyond the must-pass part (a weaker source's pass
+        against stronger evidence that has not closed: the direction stays undecided), nor
+        does an empty ``then`` replace ``first``'s windows."""
+        if first.maturity.state != "pending":
+            return first
+        if then.maturity.state == "pending" and not then.windows:
+            return first
+        if then.maturity.state == "pass" and first.windows and rule.tests is not None:
+            values = {"extra_delay_s": [w.extra_delay for w in first.windows],
+                      "tau_factor": [w.tau_factor for w in first.windows]}
+            tests = rule.tests.get(direction, {})
+            if any(t.beyond_must_pass(values[k]) for k, t in tests.items() if k in values):
+                return first
+        return then
 
     def decide(self, analysis: TripAnalysis) -> Decision:
         first = self.transitions.decide(analysis).directions
-        second = self.model.decide(analysis).directions
-        out = {d: (first[d] if first[d].maturity.state != "pending" or not
-                   self.uses_model else second[d]) for d in DIRECTIONS}
+        out = first
+        if self.uses_model:
+            second = self.model.decide(analysis).directions
+            out = {d: self._after(self.transitions, first[d], second[d], d)
+                   for d in DIRECTIONS}
+        if self.active.calibrated:
+            active = self.active.decide(analysis).directions
+            out = {d: self._after(self.active, active[d], out[d], d) for d in DIRECTIONS}
         if self.asymmetry is not None:
             for d, slow in self.asymmetry.decide(analysis.rise_share).items():
                 if slow and out[d].maturity.state != "fault":
@@ -717,6 +828,8 @@ def make_rule(name: str, config: MonitorConfig) -> Rule:
     """
     if name == "transitions":
         return TransitionsRule(config)
+    if name == "active":
+        return ActiveRule(config)
     if name == "model":
         return ModelRule(config)
     if name == "combined":
@@ -749,6 +862,8 @@ def rule_from_dict(name: str, config: MonitorConfig, data: dict[str, Any] | None
         return rule
     if name == "transitions":
         return TransitionsRule.from_dict(config, data or {}, reference)
+    if name == "active":
+        return ActiveRule.from_dict(config, data or {})
     if name == "model":
         return ModelRule.from_dict(config, data or {})
     if name in ("thesis", "residual_events"):

@@ -171,8 +171,8 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
                            config: MonitorConfig,
                            faulty: Sequence[Sequence[AnswerWindow]] = (),
                            within_trip: bool = True,
-                           faulty_patterns: Sequence[str | None] | None = None
-                           ) -> dict[str, Any]:
+                           faulty_patterns: Sequence[str | None] | None = None,
+                           alpha: float | None = None) -> dict[str, Any]:
     """Per-direction thresholds on e and f from healthy trips' answers.
 
     Parameters
@@ -193,6 +193,10 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
         logged with a faulty sensor). With injected must-detect copies the thresholds sit
         midway between the healthy bound and what the copies show (their lower quartile of
         trip medians, per direction and statistic) instead of at the grey zone's middle.
+    alpha : float, optional
+        The rule's per-trip false-alarm probability, its share of the budget; default the
+        whole directional budget (:attr:`~o2diag.monitor.config.MonitorConfig.
+        directional_false_alarm`).
 
     Returns
     -------
@@ -217,7 +221,8 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
                                                     max(meds_e, default=0.0)],
                      "tau_factor_trip_medians": [min(meds_f, default=1.0),
                                                  max(meds_f, default=1.0)]}
-    p_total = _solve_window_probability(config.directional_false_alarm, counts, m, n)
+    alpha = config.directional_false_alarm if alpha is None else alpha
+    p_total = _solve_window_probability(alpha, counts, m, n)
 
     floor_delay = 0.5 * (config.must_pass_delay + config.must_detect_delay)
     # the grey zone's middle in f, where a must-detect sensor reads (k − 1)·τ_nom/τ_ref
@@ -288,7 +293,7 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
             "trip_false_alarm_must_pass": trip_final,
             "window_failure_probability": p_total,
             "share_extra_delay": share, "windows_per_trip": counts,
-            "maturation": [m, n], "false_alarm_target": config.directional_false_alarm,
+            "maturation": [m, n], "false_alarm_target": alpha,
             "noise_scale": {d: {"extra_delay_s": te.scale, "tau_factor": tf.scale}
                             for d, (te, tf) in tails.items()},
             "healthy_trips": spread, "injected_levels": parts,
@@ -431,8 +436,8 @@ def _windows_note(needed: Mapping[str, Mapping[str, tuple[int | None, int | None
 def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                           config: MonitorConfig,
                           faulty: Sequence[Sequence[AnswerWindow]] = (),
-                          faulty_patterns: Sequence[str | None] | None = None
-                          ) -> dict[str, Any]:
+                          faulty_patterns: Sequence[str | None] | None = None,
+                          alpha: float | None = None) -> dict[str, Any]:
     """Per direction and statistic, the sequential test of a trip's running median
     (:class:`~o2diag.monitor.decision.SequentialTest`) from healthy trips' windows.
 
@@ -466,6 +471,9 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
         Faulty or injected trips' windows.
     faulty_patterns : sequence of str or None, optional
         Per faulty trip, the injected pattern (None for a logged fault).
+    alpha : float, optional
+        The rule's per-trip false-alarm probability, its share of the budget; default the
+        whole directional budget.
     """
     for d in DIRECTIONS:
         trips_with = sum(any(w.direction == d for w in ws) for ws in per_trip)
@@ -477,7 +485,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     looks = max(config.maturation_last,
                 max((sum(w.direction == d for w in ws) for ws in per_trip
                      for d in DIRECTIONS), default=0))
-    alpha = config.directional_false_alarm  # the rise-share test has the rest
+    alpha = config.directional_false_alarm if alpha is None else alpha
     z_fail = float(norm.isf(alpha / (4 * looks)))
     z_pass = float(norm.isf(config.miss_probability))
     passing_levels = _passing_levels(faulty, faulty_patterns)
@@ -565,8 +573,8 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                               None if sure is None else max(sure, least))
     notes.append(f"sequential test of each trip's running median per direction and statistic: "
                  f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
-                 f"deviations (false alarm {alpha:g} per trip, the target less the "
-                 f"rise-share test's share, shared over 2 directions, 2 statistics and "
+                 f"deviations (false alarm {alpha:g} per trip, this rule's share of the "
+                 f"target, shared over 2 directions, 2 statistics and "
                  f"{looks} looks), pass when it lies z = "
                  f"{z_pass:.2f} below the must-detect level (miss "
                  f"{config.miss_probability:g}) and below the middle of the two levels; the "

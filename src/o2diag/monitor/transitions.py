@@ -42,7 +42,7 @@ from o2diag.recording import Recording
 FloatArray = NDArray[np.float64]
 
 __all__ = ["LEAN_TO_RICH", "RICH_TO_LEAN", "Transition", "find_transitions", "fit_answer",
-           "log_step", "logger_kernel"]
+           "fit_errors", "log_step", "logger_kernel", "segment_timing"]
 
 #: λ rising (fuel cut-off entry): the direction a ``rich_to_lean_*`` fault acts on.
 RICH_TO_LEAN = "rich_to_lean"
@@ -249,16 +249,41 @@ def fit_answer(t: FloatArray, phi: FloatArray, entry: bool, start: tuple[float, 
     if res.status <= 0:  # evaluations ran out before any tolerance was met: not an answer
         return nan, nan, nan, nan, nan
     td, tau, level = (float(v) for v in res.x)
-    n_eff = max(t.size / max(samples_per_log, 1.0), 4.0)
-    dof = max(n_eff - 3.0, 1.0)
-    s2 = max(float(np.sum(res.fun ** 2)) / t.size * n_eff / dof, quantum ** 2 / 12.0, 1e-10)
-    jtj = res.jac.T @ res.jac / max(samples_per_log, 1.0)
+    sd = fit_errors(res.fun, res.jac, quantum, samples_per_log)
+    return td, tau, level, float(sd[0]), float(sd[1])
+
+
+def fit_errors(residuals: FloatArray, jacobian: FloatArray, quantum: float,
+               samples_per_log: float) -> FloatArray:
+    """Standard errors of a least-squares answer fit's parameters: the Jacobian's, with the
+    residual's scatter floored at the log's quantization (q²/12) and each logged sample
+    counted once however many interpolated samples it gave.
+
+    Parameters
+    ----------
+    residuals, jacobian : arrays
+        At the solution (``least_squares``'s ``fun`` and ``jac``).
+    quantum : float
+        The log's quantization step in the fitted signal. [-]
+    samples_per_log : float
+        Fitted samples per logged sample. [-]
+
+    Returns
+    -------
+    array
+        One per parameter (NaN where the fit does not determine it).
+    """
+    n, k = jacobian.shape
+    n_eff = max(n / max(samples_per_log, 1.0), k + 1.0)
+    dof = max(n_eff - k, 1.0)
+    s2 = max(float(np.sum(residuals ** 2)) / n * n_eff / dof, quantum ** 2 / 12.0, 1e-10)
+    jtj = jacobian.T @ jacobian / max(samples_per_log, 1.0)
     try:
         cov = s2 * np.linalg.pinv(jtj)
     except np.linalg.LinAlgError:
-        return td, tau, level, nan, nan
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return td, tau, level, float(sd[0]), float(sd[1])
+        return np.full(k, np.nan)
+    out: FloatArray = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return out
 
 
 def _refresh_frames(lam: FloatArray, raster: float, step: float) -> int:
@@ -327,8 +352,6 @@ def find_transitions(recording: Recording, window: float = 5.0, min_cut: float =
         Samples this long before the edge enter the fit (on exit, from where the reading last
         stood at its lean limit, if that is later). [s]
     """
-    from o2diag.prep.inject import lambda_quantum, refresh_mask
-
     if timing not in ("least_squares", "crossings"):
         raise ValueError(f"timing {timing!r}: expected 'least_squares' or 'crossings'")
     step = log_step(recording, lambda_channel)
@@ -341,18 +364,7 @@ def find_transitions(recording: Recording, window: float = 5.0, min_cut: float =
         lam = seg.data[lambda_channel]
         cut = seg.data["fuel_cut"] > 0.5
         speed = seg.data.get("engine_speed", np.full(t.size, np.nan))
-        fit = None
-        if timing == "least_squares":
-            finite = lam[np.isfinite(lam) & (lam > 0)]
-            quantum = lambda_quantum(finite)[0]
-            if step > 1.5 * raster:  # interpolated from a coarser log: its kernel, on average
-                lags, weights = logger_kernel(raster, step, _refresh_frames(lam, raster, step))
-                fit = _Fit(lags, weights, quantum, step / raster, pre, t)
-            else:  # the log's own samples: each holds the value of the frame that refreshed it
-                held = refresh_mask(np.nan_to_num(lam))
-                source = np.maximum.accumulate(np.where(held, np.arange(t.size), 0))
-                fit = _Fit(np.zeros(1), np.ones(1), quantum, 1.0 / max(float(held.mean()), 0.25),
-                           pre, t[source])
+        fit = segment_timing(t, lam, raster, step, pre) if timing == "least_squares" else None
         edges = np.diff(cut.astype(np.int8))
         starts = np.flatnonzero(edges == 1) + 1
         stops = np.flatnonzero(edges == -1) + 1
@@ -371,6 +383,36 @@ def find_transitions(recording: Recording, window: float = 5.0, min_cut: float =
         out = [replace(e, dead_time_std=float(np.hypot(e.dead_time_std, edge)))
                for e in out]
     return out
+
+
+def segment_timing(t: FloatArray, lam: FloatArray, raster: float, step: float, pre: float
+                   ) -> _Fit:
+    """How one segment's answers are timed through the logger: its kernel, quantization and
+    sample-and-hold.
+
+    Parameters
+    ----------
+    t, lam : arrays
+        The segment's time [s] and λ reading [-] on the recording's raster.
+    raster : float
+        The recording's raster. [s]
+    step : float
+        The λ channel's own logging step (:func:`log_step`). [s]
+    pre : float
+        Samples this long before an edge enter an answer's fit. [s]
+    """
+    from o2diag.prep.inject import lambda_quantum, refresh_mask
+
+    finite = lam[np.isfinite(lam) & (lam > 0)]
+    quantum = lambda_quantum(finite)[0]
+    if step > 1.5 * raster:  # interpolated from a coarser log: its kernel, on average
+        lags, weights = logger_kernel(raster, step, _refresh_frames(lam, raster, step))
+        return _Fit(lags, weights, quantum, step / raster, pre, t)
+    # the log's own samples: each holds the value of the frame that refreshed it
+    held = refresh_mask(np.nan_to_num(lam))
+    source = np.maximum.accumulate(np.where(held, np.arange(t.size), 0))
+    return _Fit(np.zeros(1), np.ones(1), quantum, 1.0 / max(float(held.mean()), 0.25), pre,
+                t[source])
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from o2diag.sim.params import (
     Fault,
     SensorParams,
     VehicleParams,
+    parse_active_test,
     parse_fault,
 )
 from o2diag.sim.simulate import EXTRA_CHANNELS, simulate
@@ -30,6 +31,7 @@ __all__ = [
     "SensorParams",
     "VehicleParams",
     "get_cycle",
+    "parse_active_test",
     "parse_fault",
     "simulate",
 ]

@@ -111,6 +111,17 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
     purge_left = 0.0
     hold = False
     since_exit = 0.0
+    # active A/F test: the time it has run (0: not running), how long its enable conditions
+    # have held, the tests completed; the controller's shaped set point (two lags)
+    test_clock = 0.0
+    test_ready = 0.0
+    tests_done = 0.0
+    tests_started = 0.0
+    closed = False
+    shaped = C.active_test_amplitude > 0.0
+    lam_ref1 = 1.0
+    lam_ref = 1.0
+    fill_ref = p_amb * vd / ncyl / (R_AIR * 293.15)
 
     a_speed = _decay(dt, 0.08)
     a_throttle = _decay(dt, E.throttle_time_constant)
@@ -170,6 +181,40 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
             enrich = (1.0 - C.full_load_lambda) * _clip((n - 3800.0) / 1200.0, 0.0, 1.0) \
                 * _clip((m_air_est / full_charge - 0.85) / 0.15, 0.0, 1.0)
             lam_sp = min(lam_sp, 1.0 - enrich)
+
+        # --- active A/F test: the set point steps ±amplitude around λ 1 ------------------------
+        testing = False
+        if shaped and tests_done < C.active_test_repeats and (
+                test_clock > 0.0 or tests_started < C.active_test_attempts):
+            load = m_air_est / fill_ref
+            enabled = (not released and not cut and gear[k] > 0
+                       and tk >= C.active_test_after and coolant >= C.active_test_coolant_min
+                       and C.active_test_speed_min <= n <= C.active_test_speed_max
+                       and C.active_test_load_min <= load <= C.active_test_load_max)
+            if test_clock > 0.0:
+                if enabled and closed:
+                    half = int(test_clock / (0.5 * C.active_test_period))
+                    if half > C.active_test_switches:  # back at λ 1: the test is complete
+                        tests_done += 1.0
+                        test_clock = 0.0
+                        test_ready = 0.0
+                    else:
+                        testing = True
+                        sign = 1.0 if half % 2 == 0 else -1.0
+                        lam_sp = 1.0 + sign * C.active_test_amplitude
+                        test_clock += dt
+                else:  # the enable conditions broke: aborted, started again when they hold
+                    test_clock = 0.0
+                    test_ready = 0.0
+            elif enabled and closed:
+                test_ready += dt
+                if test_ready >= C.active_test_settle:
+                    tests_started += 1.0
+                    testing = True
+                    lam_sp = 1.0 + C.active_test_amplitude
+                    test_clock = dt
+            else:
+                test_ready = 0.0
 
         # --- ECU: torque request → air-charge set point → throttle and boost --------------------
         t_man_k = t_man + 273.15
@@ -309,13 +354,20 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
         if hold and (lam_meas < C.post_cut_lambda or since_exit > C.post_cut_hold_max):
             hold = False
         closed = (ready and tk >= light_off + C.closed_loop_delay and not cut and not hold
-                  and purge_left <= 0.0 and lam_sp >= 0.98 and fuel_trim[k] == 1.0)
+                  and purge_left <= 0.0 and (lam_sp >= 0.98 or testing)
+                  and fuel_trim[k] == 1.0)
         if closed:
             flow_est = c_cyl * map_meas * (1.0 + 1.0 / AFR)
             flow_est *= R_AIR * exhaust_temperature(n, m_air_est) / p_exh
             loop_delay = (E.combustion_delay / (6.0 * n) + E.exhaust_volume / flow_est
                           + E.mixing_volume / flow_est + S.tau_nominal)
-            err = lam_meas / lam_sp - 1.0
+            if shaped:  # the set point through the expected loop response
+                a_ref = _decay(dt, 0.5 * loop_delay)
+                lam_ref1 += (lam_sp - lam_ref1) * a_ref
+                lam_ref += (lam_ref1 - lam_ref) * a_ref
+            else:
+                lam_ref = lam_sp
+            err = lam_meas / lam_ref - 1.0
             lim_rate = C.controller_ramp / loop_delay
             integral += dt * _clip(C.controller_gain / loop_delay * err, -lim_rate, lim_rate)
             integral = _clip(integral, -C.controller_limit, C.controller_limit)
@@ -323,6 +375,8 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
                            1.0 - C.controller_limit, 1.0 + C.controller_limit)
         else:
             factor = 1.0 + integral
+            lam_ref1 = lam_sp
+            lam_ref = lam_sp
 
         # --- rail pressure, coolant -------------------------------------------------------------
         rail_sp = _clip(E.rail_pressure_min + 150.0 * _clip(m_air_est / 700e-6, 0.0, 1.0)

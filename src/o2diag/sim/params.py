@@ -185,6 +185,26 @@ class EcuParams:
     sensor_light_off_warm, sensor_light_off_cold : sensor heating time after start [s]
     idle_speed : warm idle speed [rpm]
     idle_speed_cold_increase : extra idle speed at 20 °C coolant [rpm]
+    active_test_amplitude : the active A/F test's set-point step: λ 1 ± this (0: the ECU
+        runs no active test) [-]
+    active_test_period : one lean and one rich half of the test's square wave [s]
+    active_test_switches : set-point reversals of the test (its first step leaves λ 1 lean,
+        the last returns to λ 1) [-]
+    active_test_after : earliest start after the engine's [s]
+    active_test_settle : the enable conditions hold this long in closed loop before the test
+        starts [s]
+    active_test_speed_min, active_test_speed_max : enable window of engine speed [rpm]
+    active_test_load_min, active_test_load_max : enable window of the relative air charge
+        (the ECU's air charge over a cylinder's fill at ambient pressure and 20 °C) [-]
+    active_test_coolant_min : enable above this coolant temperature [°C]
+    active_test_repeats : completed tests per trip (an aborted test, whose enable conditions
+        broke, starts again when they hold) [-]
+    active_test_attempts : starts per trip, aborted ones included [-]
+
+    While the test runs, the λ controller keeps tracking: it compares the reading with the
+    set point through the expected loop response (two lags of half the estimated loop delay
+    each), so a healthy sensor's answer to a set-point step leaves its correction still,
+    as production ECUs shape the set point before the controller.
     """
 
     air_charge_error: float = 0.02
@@ -213,6 +233,45 @@ class EcuParams:
     sensor_light_off_cold: float = 20.0
     idle_speed: float = 780.0
     idle_speed_cold_increase: float = 300.0
+    active_test_amplitude: float = 0.0
+    active_test_period: float = 1.6
+    active_test_switches: int = 10
+    active_test_after: float = 60.0
+    active_test_settle: float = 2.0
+    active_test_speed_min: float = 1000.0
+    active_test_speed_max: float = 4000.0
+    active_test_load_min: float = 0.1
+    active_test_load_max: float = 0.5
+    active_test_coolant_min: float = 70.0
+    active_test_repeats: int = 1
+    active_test_attempts: int = 3
+
+    def with_active_test(self, amplitude: float = 0.03, period: float = 1.6,
+                         switches: float = 10, after: float = 60.0) -> EcuParams:
+        """The same ECU running an active A/F test: under its enable conditions the λ set
+        point steps to 1 + ``amplitude``, then reverses ``switches`` times every half
+        ``period``, then returns to 1 (Toyota's "active A/F control", Kia's six-pattern
+        test).
+
+        Parameters
+        ----------
+        amplitude : float
+            Set-point step around λ 1, within (0, 0.2]. [-]
+        period : float
+            One lean and one rich half, at least 0.4 s. [s]
+        switches : int
+            Reversals, a whole number from 1 to 40. [-]
+        after : float
+            Earliest start after the engine's. [s]
+        """
+        if not 0.0 < amplitude <= 0.2 or period < 0.4 or not 1 <= switches <= 40 \
+                or switches != int(switches) or after < 0.0:
+            raise ParameterError(f"active test: amplitude {amplitude:g} must be within (0, "
+                                 f"0.2], period {period:g} s at least 0.4 s, switches "
+                                 f"{switches} within 1 … 40, after {after:g} s not negative")
+        return _replace(self, active_test_amplitude=float(amplitude),
+                        active_test_period=float(period), active_test_switches=int(switches),
+                        active_test_after=float(after))
 
     def without_fuel_cut(self) -> EcuParams:
         """The same ECU with its overrun fuel cut-off disabled (DFCO off, as on many hobby
@@ -393,6 +452,37 @@ def parse_fault(text: str) -> Fault:
     except ValueError:
         raise ParameterError(f"fault severity {value!r} in {text!r} is not a number") from None
     return Fault(pattern.strip(), severity)
+
+
+def parse_active_test(text: str) -> dict[str, float]:
+    """Parse ``"amplitude[:period[:switches[:after]]]"`` (as in ``--active-test 0.03:1.6:10``)
+    into the keywords of :meth:`EcuParams.with_active_test`.
+
+    Parameters
+    ----------
+    text : str
+        The set-point step around λ 1 [-], one lean and one rich half [s], reversals [-],
+        earliest start [s]; omitted ones keep their defaults.
+
+    Examples
+    --------
+    >>> parse_active_test("0.03:2:6")
+    {'amplitude': 0.03, 'period': 2.0, 'switches': 6}
+    """
+    names = ("amplitude", "period", "switches", "after")
+    parts = [p.strip() for p in text.split(":")]
+    if not 1 <= len(parts) <= 4 or not all(parts):
+        raise ParameterError(f"active test {text!r} must read AMPLITUDE[:PERIOD[:SWITCHES"
+                             "[:AFTER]]], e.g. 0.03:1.6:10")
+    out: dict[str, float] = {}
+    for name, value in zip(names, parts, strict=False):
+        try:
+            out[name] = int(value) if name == "switches" else float(value)
+        except ValueError:
+            raise ParameterError(f"active test {text!r}: {name} {value!r} is not a "
+                                 f"{'whole ' if name == 'switches' else ''}number") from None
+    EcuParams().with_active_test(**out)  # refuses values outside the test's ranges
+    return out
 
 
 # --- conversion to numba-friendly named tuples ---------------------------------------------
