@@ -4,6 +4,8 @@ decides from them under its share of the one false-alarm budget."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -162,16 +164,25 @@ def active_fleet():
                              fuel_cut=False, active_test=TEST)
     faulty = [dict(s, cycle="nedc", start="warm") for s in faulty]
     done = map_tasks(analyse_spec, healthy + faulty, (model, meta, config), 2)
-    return [a for a, _ in done[:len(healthy)]], [(a, s) for (a, _), s in
-                                                  zip(done[len(healthy):], faulty, strict=True)]
+    return ([a for a, _ in done[:len(healthy)]],
+            [(a, s) for (a, _), s in zip(done[len(healthy):], faulty, strict=True)],
+            (model, meta))
 
 
-def test_the_active_rule_finds_and_names_faults_a_dfco_off_car_cannot_show(active_fleet):
+@pytest.fixture(scope="module")
+def active_cal(active_fleet):
+    from o2diag.monitor.calibration import calibrate
+
+    return calibrate(active_fleet[0], MonitorConfig())
+
+
+def test_the_active_rule_finds_and_names_faults_a_dfco_off_car_cannot_show(active_fleet,
+                                                                           active_cal):
     from o2diag.monitor import diagnose
-    from o2diag.monitor.calibration import Calibration, calibrate
+    from o2diag.monitor.calibration import Calibration
 
-    healthy, faulty = active_fleet
-    cal = calibrate(healthy, MonitorConfig())
+    healthy, faulty, _ = active_fleet
+    cal = active_cal
     assert cal.rules["active"].calibrated and not cal.rules["transitions"].calibrated
     split = cal.data["budget"]
     # one budget: the sources that decide share it, with the rise-share test's part
@@ -212,3 +223,63 @@ def test_joint_fit_jacobian_matches_finite_differences_and_overlaps_are_resolved
                                                    (0.2, 0.1, 0.06)], 0.97, lags, weights)
     np.testing.assert_allclose(rows[:, :3].ravel(), theta[1:], atol=2e-4)
     assert level == pytest.approx(0.97, abs=1e-5)
+
+
+def test_the_plan_finds_what_it_promises_on_simulated_trips(active_fleet, active_cal):
+    """The plan's test, run by the simulator's ECU on must-detect parts of every pattern, finds
+    them as the plan predicts (95 % each; a hypothesis on any other car)."""
+    from o2diag._parallel import map_tasks
+    from o2diag.jobs.fleet import analyse_spec, simulated_specs
+    from o2diag.monitor import diagnose
+    from o2diag.monitor.plan import plan_active_test
+
+    plan = plan_active_test(active_cal, raster=0.01)
+    assert plan["detect_probability"] == pytest.approx(0.95)
+    assert plan["answers"]["rich_to_lean"] + plan["answers"]["lean_to_rich"] == plan["switches"]
+    assert plan["duration_s"] == pytest.approx((plan["switches"] + 1) * plan["period_s"] / 2)
+    assert plan["cost_lambda_s"] == pytest.approx(plan["amplitude"] * plan["duration_s"])
+    # the plan is the cheapest candidate that finds every pattern
+    able = [c for c in plan["candidates"] if c["finds_every_pattern"]]
+    assert plan["cost_lambda_s"] == min(c["cost_lambda_s"] for c in able)
+    planned = {"amplitude": plan["amplitude"], "period": plan["period_s"],
+               "switches": plan["switches"]}
+    specs = [dict(s, cycle="nedc", start="warm") for s in simulated_specs(
+        0, 21, n_aged=0, per_pattern=1, severities={"delay": (0.3,), "slow": (3.0,)},
+        non_sensor=0, fuel_cut=False, active_test=planned)]
+    model, meta = active_fleet[2]
+    done = map_tasks(analyse_spec, specs, (model, meta, active_cal.config), 2)
+    found = sum(diagnose(a, active_cal)["verdict"] == "fault" for a, _ in done)
+    assert found >= len(specs) - 1  # 95 % each: at most one of six missed
+
+
+def test_a_plan_needs_a_calibrated_active_rule(active_fleet):
+    from o2diag.monitor.calibration import calibrate
+    from o2diag.monitor.plan import plan_active_test
+
+    healthy = active_fleet[0]
+    bare = [dataclasses.replace(a, active=[]) for a in healthy]
+    with pytest.raises(ParameterError, match="no calibrated active rule"):
+        plan_active_test(calibrate(bare, MonitorConfig()))
+
+
+def test_plan_command_writes_the_plan_and_refuses_a_model_without_a_test(active_fleet,
+                                                                         active_cal, tmp_path,
+                                                                         capsys):
+    import json
+
+    from o2diag.cli import main
+    from o2diag.narx import save
+
+    model, meta = active_fleet[2]
+    path = tmp_path / "m.o2m"
+    save(model, path, {**meta, "monitor": active_cal.to_dict()})
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(path), "--raster", "0.02", "-o", str(out), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    written = json.loads(out.read_text())
+    assert printed == written and written["kind"] == "active_test_plan"
+    assert round(written["period_s"] / 2 / 0.02, 9) == round(written["period_s"] / 2 / 0.02)
+    bare = tmp_path / "bare.o2m"
+    save(model, bare, meta)
+    assert main(["plan", str(bare)]) != 0
+    assert "no monitor calibration" in capsys.readouterr().err

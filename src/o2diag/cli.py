@@ -840,6 +840,41 @@ def _print_diagnosis_block(r: dict[str, Any]) -> None:
 
 
 @app.command()
+def plan(
+    model: Annotated[Path, typer.Argument(help="Model calibrated on healthy trips that held an "
+                                               "active test (.o2m).")],
+    raster: Annotated[float | None, typer.Option(
+        help="The logger's raster: each level holds a whole number of frames [s].")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output",
+                                                help="Write the plan here (JSON).")] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """The shortest active test (λ set-point square wave) that finds each must-detect pattern
+    with 95 % probability on the calibrated car: amplitude, period, reversals, duration, and
+    its cost in λ·s away from stoichiometry."""
+    from o2diag.jobs.plan import plan_test
+
+    if output is not None:
+        _check_output(output, (".json",), "a JSON file")
+    result = plan_test(model, raster, output)
+    if json_out:
+        _emit_json(result)
+        return
+    each = result["answers"]
+    typer.echo(f"active test: λ 1 ± {result['amplitude']:g}, period {result['period_s']:.2f} s, "
+               f"{result['switches']} reversals ({each['rich_to_lean']} rich-to-lean and "
+               f"{each['lean_to_rich']} lean-to-rich answers at full step), "
+               f"{result['duration_s']:.1f} s, cost {result['cost_lambda_s']:.3f} λ·s; finds "
+               f"each must-detect pattern with probability {result['detect_probability']:g}")
+    cal = result["calibrated"]
+    typer.echo(f"  calibrated at λ 1 ± {cal['amplitude']:.3f}, {cal['engine_speed']:.0f} rpm")
+    for note in result["assumptions"]:
+        typer.echo(f"  assumes: {note}")
+    if output is not None:
+        typer.echo(f"wrote {output}")
+
+
+@app.command()
 def evaluate(
     model: Annotated[Path, typer.Argument(help="Calibrated model (.o2m).")],
     labels: Annotated[Path | None, typer.Option(help="labels.csv naming the trips and their "

@@ -24,6 +24,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
+import numpy as np
+
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.asymmetry import RiseShareTest
@@ -413,7 +415,14 @@ class ActiveRule(TransitionsRule):
             ) -> ActiveRule:
         super().fit(healthy, faulty)
         if self.reference is not None:
+            answers = [t for a in healthy for t in self.events(a) if t.evaluable]
             self._record["reference"] = self.reference.to_dict()
+            # the test the healthy trips held: what a plan scales from
+            self._record["test"] = {
+                "step": float(np.median([abs(t.lambda_end - t.lambda_start) for t in answers])),
+                "engine_speed": float(np.median([t.engine_speed for t in answers])),
+                "answers_per_trip": float(np.median([sum(t.evaluable for t in self.events(a))
+                                                     for a in healthy]))}
         return self
 
     @classmethod
