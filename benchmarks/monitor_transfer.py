@@ -2,7 +2,8 @@
 
     python benchmarks/monitor_transfer.py [--rasters 0.02,0.05,0.08] [--cars 2]
         [--calibration 8] [--healthy 10] [--aged 5] [--timing least_squares|crossings]
-        [--workers 2] [--seed 5] [--train-trips N] [--out result.json] [-v]
+        [--workers 2] [--seed 5] [--train-trips N] [--active-test 0.03:1.6:10]
+        [--out result.json] [-v]
 
 For each logging raster, ``--cars`` cars are drawn (:func:`o2diag.jobs.fleet.varied_car`:
 exhaust and mixing volumes, combustion delay, the sensor's nominal τ 0.05–0.15 s, the lean
@@ -16,7 +17,8 @@ default car's map and sweep, as ``o2diag demo``) serves every car, and the fuel 
 answers decide. ``--train-trips N``: each car gets its own
 model, trained on N more healthy trips of that car as its logger recorded them (as a user
 trains on their own car's logs), so the model-based estimates take part where that model
-follows λ.
+follows λ. ``--active-test``: every car's ECU also runs an active A/F test once per trip
+(``o2diag simulate --active-test``), in the calibration and the test trips.
 
 Prints per raster: false alarms on healthy and aged trips, detection of must-detect trips
 (ΔT ≥ 0.3 s, k ≥ 3) among those with ≥ 2 evaluable answers per direction, the right
@@ -63,8 +65,9 @@ def _calibration_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
 
 
 def _answers(analysis: Any) -> dict[str, int]:
+    """Evaluable answers per direction: to fuel cut-offs and to an active test's steps."""
     out = {"rich_to_lean": 0, "lean_to_rich": 0}
-    for t in analysis.transitions:
+    for t in [*analysis.transitions, *analysis.active]:
         if t.evaluable:
             out[t.direction] += 1
     return out
@@ -83,6 +86,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--train-trips", type=int, default=0,
                         help="train a model per car on this many of its healthy trips")
+    parser.add_argument("--active-test", default=None,
+                        help="AMPLITUDE[:PERIOD[:SWITCHES[:AFTER]]] of an active test")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("-v", "--verbose", action="store_true",
                         help="every miss, wrong pattern and false alarm with its reason")
@@ -97,7 +102,9 @@ def main() -> None:
     from o2diag.monitor.calibration import calibrate
     from o2diag.monitor.diagnose import diagnose
     from o2diag.narx import load
-    from o2diag.sim import simulate
+    from o2diag.sim import parse_active_test, simulate
+
+    test = None if args.active_test is None else parse_active_test(args.active_test)
 
     def trained(car: dict[str, Any] | None, seed: int) -> tuple[Any, dict[str, Any]]:
         with tempfile.TemporaryDirectory() as tmp:
@@ -109,7 +116,7 @@ def main() -> None:
                     files.append(path)
             else:
                 for spec in simulated_specs(args.train_trips, seed, n_aged=0, per_pattern=0,
-                                            non_sensor=0, car=car):
+                                            non_sensor=0, car=car, active_test=test):
                     rec, _ = simulate_spec(spec)
                     files.append(write_recording(rec, Path(tmp) / f"{spec['name']}.mf4"))
             train_model(files, Path(tmp) / "model.o2m", epochs=200, training="closed")
@@ -136,7 +143,8 @@ def main() -> None:
                       f"trips in {time.perf_counter() - t_car:.0f} s, held-out fit "
                       f"{meta['closed_loop_fit_percent_test']:.1f} %")
             cal_specs = simulated_specs(args.calibration, args.seed + 100 + c, n_aged=0,
-                                        per_pattern=0, non_sensor=0, car=car)
+                                        per_pattern=0, non_sensor=0, car=car,
+                                        active_test=test)
             done = map_tasks(_calibration_task, cal_specs, (model, meta, config), args.workers)
             healthy = [h for h, _ in done]
             injected = [a for _, inj in done for a in inj]
@@ -148,13 +156,15 @@ def main() -> None:
                 continue
             specs = simulated_specs(args.healthy, args.seed + 200 + c, n_aged=args.aged,
                                     per_pattern=1, non_sensor=0,
-                                    severities={"delay": DELAYS, "slow": FACTORS}, car=car)
+                                    severities={"delay": DELAYS, "slow": FACTORS}, car=car,
+                                    active_test=test)
             for analysis, label in map_tasks(analyse_spec, specs, (model, meta, config),
                                              args.workers):
                 d = diagnose(analysis, cal)
                 by_share = any(v.get("source") == "asymmetry"
                                for v in d["directions"].values())
                 rows.append({"car": c, "fault": label.fault, "severity": label.severity,
+                             "lag_shape": int(car["car"].get("lag_shape", 0)),
                              "aged": label.aged, "verdict": d["verdict"],
                              "pattern": d["pattern"], "answers": _answers(analysis),
                              "denominator": bool(analysis.iumpr.get("denominator")),
@@ -198,6 +208,10 @@ def main() -> None:
               f"found {len(found)}/{len(md)}, right pattern {len(right)}/{len(found)}; "
               f"decided {len(decided)}/{len(denom)} denominator trips")
         print(f"  found per severity: {json.dumps(curve)}")
+        lagging = [r for r in md if r["fault"] == "rich_to_lean_slow" and r["lag_shape"] == 1]
+        if lagging:  # a sensor lagging λ, whose rich-to-lean answer the lean clamp cuts short
+            print(f"  rich-to-lean slow on sensors lagging λ: found "
+                  f"{sum(r['verdict'] == 'fault' for r in lagging)}/{len(lagging)}")
         if args.verbose:
             wrong = [r for r in md if r["verdict"] != "fault" or r["pattern"] != r["fault"]]
             alarms = [r for r in healthy_rows + aged_rows if r["verdict"] == "fault"]

@@ -283,3 +283,12 @@ def test_plan_command_writes_the_plan_and_refuses_a_model_without_a_test(active_
     save(model, bare, meta)
     assert main(["plan", str(bare)]) != 0
     assert "no monitor calibration" in capsys.readouterr().err
+
+
+def test_the_report_states_the_budget_and_the_active_tests(active_cal):
+    from o2diag.report.html import _calibration
+
+    html = _calibration(active_cal)
+    assert "false-alarm budget 0.001 per trip: active test" in html
+    for d in ("rich-to-lean", "lean-to-rich"):  # its sequential tests, two statistics each
+        assert html.count(f"<td class='l'>active</td><td>{d}</td>") == 2

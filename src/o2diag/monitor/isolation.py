@@ -322,7 +322,9 @@ def dead_time_first(windows: Sequence[TransitionWindow], thresholds: Mapping[str
                     ) -> str | None:
     """The pattern of answers to commanded steps near λ 1 (an active test), named by the dead
     time first: where a direction's median e crosses its limit, a delay there (both: a
-    symmetric delay); else where f crosses, a lag there; None where neither does.
+    symmetric delay); else where f crosses, a lag there; None where neither does. A direction
+    that crosses with less than half the excess of the strongest one (over e 0, f 1) is left
+    out: in closed loop the controller's answer to one slow direction slows the other's too.
 
     With no clamp to cut the answer short, a first-order fit with dead time separates the
     two forms: a lag does not move T_d. A delay does move the apparent τ, of both
@@ -349,8 +351,12 @@ def dead_time_first(windows: Sequence[TransitionWindow], thresholds: Mapping[str
     med = _medians(windows)
 
     def beyond(index: int, key: str) -> list[str]:
-        return [d for d in DIRECTIONS if d in thresholds and np.isfinite(med[d][index])
-                and med[d][index] >= thresholds[d][key]]
+        crossed = [d for d in DIRECTIONS if d in thresholds and np.isfinite(med[d][index])
+                   and med[d][index] >= thresholds[d][key]]
+        # excess over a healthy answer (e 0, f 1): a direction carrying less than half the
+        # strongest one's is the loop's reaction to it, not part of the pattern
+        excess = {d: med[d][index] - float(index) for d in crossed}
+        return [d for d in crossed if excess[d] >= 0.5 * max(excess.values())]
 
     for form, found in (("delay", beyond(0, "extra_delay_s")), ("slow", beyond(1, "tau_factor"))):
         if found:

@@ -178,8 +178,10 @@ def _model_card(meta: dict[str, Any], doc: dict[str, Any]) -> str:
 
 
 def _calibration(cal: Any) -> str:
+    from o2diag.monitor.calibration import budget_line
+
     th = cal.thresholds
-    out = ""
+    out = f"<p>{_esc(budget_line(cal.data.get('budget')))}.</p>"
     values = th["transitions"]["values"]
     if values:
         rows = [(d.replace("_", "-"), v["extra_delay_s"], v["tau_factor"],
@@ -198,7 +200,7 @@ def _calibration(cal: Any) -> str:
         out += f"<p class='note'>{_esc(note)}</p>"
     seq_rows = [(name, d.replace("_", "-"), key, t["mu0"], t["mu1"], t["sigma_within"],
                  t["sigma_between"], t["z_fail"], t["z_pass"])
-                for name in ("transitions", "model")
+                for name in ("active", "transitions", "model")
                 for d, tests in ((th.get(name) or {}).get("sequential") or {}).items()
                 for key, t in tests.items()]
     if seq_rows:
@@ -419,6 +421,14 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
                                          tmp / "transitions.png"),
                    "The default rule: every evaluated fuel cut-off answer of the trips shown "
                    "— healthy answers belong below and left of the thresholds")
+    if cal.rule("active").calibrated:
+        aw = {c: [w for a, k in zip(analyses, cls, strict=True) if k == c
+                  for w in cal.answers(a, "active")] for c in ("healthy", "faulty")}
+        out += _figure(plot_transition_plane(aw, cal.thresholds["active"]["values"],
+                                             tmp / "active.png",
+                                             ("set point stepped lean", "set point stepped rich")),
+                       "The active test: every evaluated answer to a set-point step of the "
+                       "trips shown — healthy answers belong below and left of the thresholds")
     out += _h2("Trips")
     rows = []
     for a, lab, d in zip(analyses, labels, diagnoses, strict=True):

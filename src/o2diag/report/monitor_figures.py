@@ -160,9 +160,10 @@ def plot_decision_plane(windows: Mapping[str, Sequence[ResidualWindow]],
 
 def plot_transition_plane(windows: Mapping[str, Sequence[TransitionWindow]],
                           thresholds: Mapping[str, Any] | None,
-                          path: str | os.PathLike[str]) -> Path:
-    """Fuel cut-off answers: extra dead time against time-constant factor per direction, with
-    the default rule's thresholds.
+                          path: str | os.PathLike[str],
+                          edges: tuple[str, str] = ("cut-off entry", "cut-off exit")) -> Path:
+    """Answers to fuel cut-offs (or to set-point steps): extra dead time against time-constant
+    factor per direction, with the rule's thresholds.
 
     Parameters
     ----------
@@ -172,6 +173,8 @@ def plot_transition_plane(windows: Mapping[str, Sequence[TransitionWindow]],
         Per direction ``{"extra_delay_s": J, "tau_factor": J}``.
     path : path-like
         Target image.
+    edges : (str, str)
+        What makes λ rise and fall, for the titles.
     """
     fig = _canvas(9.0, 4.2)
     axes = fig.subplots(1, 2, sharey=True)
@@ -185,7 +188,7 @@ def plot_transition_plane(windows: Mapping[str, Sequence[TransitionWindow]],
             ax.axvline(thresholds[d]["tau_factor"], color="k", ls="--", lw=0.8)
             ax.axhline(thresholds[d]["extra_delay_s"], color="k", ls="--", lw=0.8)
         ax.set_xlabel("time-constant factor f = k̂ [-]")
-        what = "λ rising, cut-off entry" if d == DIRECTIONS[0] else "λ falling, cut-off exit"
+        what = f"λ rising, {edges[0]}" if d == DIRECTIONS[0] else f"λ falling, {edges[1]}"
         ax.set_title(f"{d.replace('_', '-')} ({what})", fontsize=9)
     axes[0].set_ylabel("extra dead time e = ΔT̂ [s]")
     if axes[1].get_legend_handles_labels()[0]:  # no answers, no legend

@@ -122,6 +122,9 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
     lam_ref1 = 1.0
     lam_ref = 1.0
     fill_ref = p_amb * vd / ncyl / (R_AIR * 293.15)
+    charge_prev = 0.0
+    charge_rate = 0.0
+    a_rate = _decay(dt, 0.5)
 
     a_speed = _decay(dt, 0.08)
     a_throttle = _decay(dt, E.throttle_time_constant)
@@ -184,10 +187,15 @@ def run_kernel(t, n_drive, torque_req, gear, fuel_trim, noise, E, C, S,  # type:
 
         # --- active A/F test: the set point steps ±amplitude around λ 1 ------------------------
         testing = False
+        if shaped:  # how fast the operating point moves: the ECU's air charge, filtered
+            charge = charge_prev + (m_air_est - charge_prev) * a_rate if k else m_air_est
+            charge_rate = abs(charge - charge_prev) / (dt * max(charge, 1e-9))
+            charge_prev = charge
         if shaped and tests_done < C.active_test_repeats and (
                 test_clock > 0.0 or tests_started < C.active_test_attempts):
             load = m_air_est / fill_ref
             enabled = (not released and not cut and gear[k] > 0
+                       and charge_rate <= C.active_test_steady
                        and tk >= C.active_test_after and coolant >= C.active_test_coolant_min
                        and C.active_test_speed_min <= n <= C.active_test_speed_max
                        and C.active_test_load_min <= load <= C.active_test_load_max)

@@ -197,6 +197,8 @@ class EcuParams:
     active_test_load_min, active_test_load_max : enable window of the relative air charge
         (the ECU's air charge over a cylinder's fill at ambient pressure and 20 °C) [-]
     active_test_coolant_min : enable above this coolant temperature [°C]
+    active_test_steady : enable while the ECU's air-charge estimate, filtered over 0.5 s,
+        changes by at most this share per second: a held operating point [1/s]
     active_test_repeats : completed tests per trip (an aborted test, whose enable conditions
         broke, starts again when they hold) [-]
     active_test_attempts : starts per trip, aborted ones included [-]
@@ -243,6 +245,7 @@ class EcuParams:
     active_test_load_min: float = 0.1
     active_test_load_max: float = 0.5
     active_test_coolant_min: float = 70.0
+    active_test_steady: float = 0.3
     active_test_repeats: int = 1
     active_test_attempts: int = 3
 
