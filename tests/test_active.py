@@ -238,9 +238,11 @@ def test_the_plan_finds_what_it_promises_on_simulated_trips(active_fleet, active
     assert plan["answers"]["rich_to_lean"] + plan["answers"]["lean_to_rich"] == plan["switches"]
     assert plan["duration_s"] == pytest.approx((plan["switches"] + 1) * plan["period_s"] / 2)
     assert plan["cost_lambda_s"] == pytest.approx(plan["amplitude"] * plan["duration_s"])
-    # the plan is the cheapest candidate that finds every pattern
-    able = [c for c in plan["candidates"] if c["finds_every_pattern"]]
-    assert plan["cost_lambda_s"] == min(c["cost_lambda_s"] for c in able)
+    # at the calibrated amplitude, each direction with the answers its patterns need
+    assert plan["amplitude"] == pytest.approx(TEST["amplitude"], abs=0.003)
+    for d, n in plan["answers"].items():
+        need = max(k for p, k in plan["patterns"].items() if d in p or "symmetric" in p)
+        assert n >= need / plan["calibrated"]["evaluable_share"] - 1e-9
     planned = {"amplitude": plan["amplitude"], "period": plan["period_s"],
                "switches": plan["switches"]}
     specs = [dict(s, cycle="nedc", start="warm") for s in simulated_specs(

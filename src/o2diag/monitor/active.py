@@ -426,61 +426,62 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
              timing: Any, pre: float, window: float, levels: tuple[float, float],
              sp_step: float) -> list[Transition]:
     """The answers to a run of consecutive set-point steps (each step's level after is the
-    next one's before), fitted together (:func:`fit_step_answers`); the run starts at its
-    first step whose reading had settled before it."""
+    next one's before), fitted together (:func:`fit_step_answers`); the first step is an
+    answer only where the reading had settled before it, and stays in the fit either way."""
     out: list[Transition] = []
-    while run:
-        first, last = run[0], run[-1]
-        n_first = float(np.interp(first.time, t, speed))
-        begin = max(first.since, first.time - pre)
-        m = (t >= begin) & (t <= min(last.until, last.time + window))
-        lam_m = lam[m]
-        if m.sum() < 8 or not np.all(np.isfinite(lam_m)) or np.any(lam_m <= 0):
-            return out + [_failed(s, float(np.interp(s.time, t, speed)), "reading missing")
-                          for s in run]
-        tm, phi = timing.taken[m], 1.0 / lam_m
-        expected = [1.0 / s.after - 1.0 / s.before for s in run]
-        before = tm < first.time
-        if before.any() and np.ptp(phi[before]) > 0.5 * abs(expected[0]):
-            out.append(_failed(first, n_first, "the reading had not settled before the step"))
-            run = run[1:]
-            continue
-        level = float(np.median(phi[before])) if before.any() else float(phi[0])
-        edges = np.array([s.time for s in run])
-        start = []
-        at = level
-        for k, s in enumerate(run):
-            nxt = float(edges[k + 1]) if k + 1 < len(run) else float(tm[-1])
-            gap = max(nxt - s.time, 1e-3)
-            inside = (tm >= s.time) & (tm <= nxt)
-            rising = expected[k] > 0
-            tx = [_first_crossing(tm[inside] - s.time, phi[inside], at + f * expected[k],
-                                  rising) for f in levels]
-            a = [float(np.log(1.0 / (1.0 - f))) for f in levels]
-            if all(np.isfinite(tx)) and tx[1] > tx[0]:
-                tau0 = (tx[1] - tx[0]) / (a[1] - a[0])
-                td0 = tx[0] - tau0 * a[0]
-            else:  # no crossing yet (a late or slow answer): start within the hold
-                td0, tau0 = 0.25 * gap, 0.15 * gap
-            start.append((float(np.clip(td0, 0.0, gap)), float(np.clip(tau0, 0.01, gap)),
-                          expected[k]))
-            at += expected[k]
-        q_phi = timing.quantum * float(np.median(phi)) ** 2 if timing.quantum > 0 else 0.0
-        fitted = fit_step_answers(tm, phi, edges, start, level, timing.lags, timing.weights,
-                                  q_phi, timing.samples_per_log, sp_step)
-        if fitted is None:
-            return out + [_failed(s, float(np.interp(s.time, t, speed)),
-                                  "the answers do not fit first-order lags with dead time (or "
-                                  "their fit did not converge)") for s in run]
-        rows, at = fitted
-        for s, (td, tau, delta, sd_td, sd_tau), want in zip(run, rows, expected, strict=True):
-            n = float(np.interp(s.time, t, speed))
-            if abs(delta) < 0.5 * abs(want):
-                out.append(_failed(s, n, "the reading does not follow the set point's step"))
-            else:
-                out.append(Transition(s.direction, s.time, n, float(td), float(tau),
-                                      1.0 / at, 1.0 / (at + delta), dead_time_std=float(sd_td),
-                                      time_constant_std=float(sd_tau)))
-            at += delta
+    if not run:
         return out
+    first, last = run[0], run[-1]
+    begin = max(first.since, first.time - pre)
+    m = (t >= begin) & (t <= min(last.until, last.time + window))
+    lam_m = lam[m]
+    if m.sum() < 8 or not np.all(np.isfinite(lam_m)) or np.any(lam_m <= 0):
+        return out + [_failed(s, float(np.interp(s.time, t, speed)), "reading missing")
+                      for s in run]
+    tm, phi = timing.taken[m], 1.0 / lam_m
+    expected = [1.0 / s.after - 1.0 / s.before for s in run]
+    before = tm < first.time
+    # a first step whose reading had not settled is no answer, but stays in the fit: its
+    # answer's tail is part of the next ones' samples
+    unsettled = bool(before.any() and np.ptp(phi[before]) > 0.5 * abs(expected[0]))
+    level = float(np.median(phi[before])) if before.any() else float(phi[0])
+    edges = np.array([s.time for s in run])
+    start = []
+    at = level
+    for k, s in enumerate(run):
+        nxt = float(edges[k + 1]) if k + 1 < len(run) else float(tm[-1])
+        gap = max(nxt - s.time, 1e-3)
+        inside = (tm >= s.time) & (tm <= nxt)
+        rising = expected[k] > 0
+        tx = [_first_crossing(tm[inside] - s.time, phi[inside], at + f * expected[k],
+                              rising) for f in levels]
+        a = [float(np.log(1.0 / (1.0 - f))) for f in levels]
+        if all(np.isfinite(tx)) and tx[1] > tx[0]:
+            tau0 = (tx[1] - tx[0]) / (a[1] - a[0])
+            td0 = tx[0] - tau0 * a[0]
+        else:  # no crossing yet (a late or slow answer): start within the hold
+            td0, tau0 = 0.25 * gap, 0.15 * gap
+        start.append((float(np.clip(td0, 0.0, gap)), float(np.clip(tau0, 0.01, gap)),
+                      expected[k]))
+        at += expected[k]
+    q_phi = timing.quantum * float(np.median(phi)) ** 2 if timing.quantum > 0 else 0.0
+    fitted = fit_step_answers(tm, phi, edges, start, level, timing.lags, timing.weights,
+                              q_phi, timing.samples_per_log, sp_step)
+    if fitted is None:
+        return out + [_failed(s, float(np.interp(s.time, t, speed)),
+                              "the answers do not fit first-order lags with dead time (or "
+                              "their fit did not converge)") for s in run]
+    rows, at = fitted
+    for k, (s, (td, tau, delta, sd_td, sd_tau), want) in enumerate(
+            zip(run, rows, expected, strict=True)):
+        n = float(np.interp(s.time, t, speed))
+        if k == 0 and unsettled:
+            out.append(_failed(s, n, "the reading had not settled before the step"))
+        elif abs(delta) < 0.5 * abs(want):
+            out.append(_failed(s, n, "the reading does not follow the set point's step"))
+        else:
+            out.append(Transition(s.direction, s.time, n, float(td), float(tau),
+                                  1.0 / at, 1.0 / (at + delta), dead_time_std=float(sd_td),
+                                  time_constant_std=float(sd_tau)))
+        at += delta
     return out

@@ -1,5 +1,6 @@
-"""The shortest active test that finds each must-detect pattern: amplitude, period, reversals,
-duration and its cost, from a calibration of the ``active`` rule (``o2diag plan``).
+"""The shortest active test that finds each must-detect pattern: period, reversals, duration
+and its cost at the calibrated amplitude, from a calibration of the ``active`` rule
+(``o2diag plan``).
 
 What a plan rests on, all read from the calibration:
 
@@ -14,21 +15,24 @@ answers :meth:`~o2diag.monitor.decision.SequentialTest.windows_to_fail` gives at
 A delay pattern needs that many answers on e in each direction it acts in, a slow pattern on
 f. A square wave of S reversals gives ⌈S/2⌉ lean-to-rich and ⌊S/2⌋ rich-to-lean answers at full
 step (its first half-step, leaving the limit cycle, and its return to λ 1 are not counted).
-Each level holds long enough for a must-detect answer to come most of the way
-(T_d + ΔT_detect + 3·(τ + (k_detect − 1)·τ_nom), at least ``active_min_hold``).
+Each level holds as long as in the healthy trips' tests; the plan says how long a must-detect
+answer needs to come most of the way (T_d + ΔT_detect + 3·(τ + (k_detect − 1)·τ_nom)).
 
-Another amplitude than the calibrated one is a model, stated in the plan: the within-trip
-spread of an answer's timing comes from the reading's noise and the limit cycle against the
-step, so σ_w (and the healthy tail margins) scale as (calibrated step / step); σ_b, what
-healthy trips' answers scatter beyond that, does not. The plan is checked against simulated
-trips with the planned test (``tests/test_active.py``), a hypothesis on any car but the one
-simulated until real tests agree.
+The plan keeps the amplitude and the level's hold the healthy trips' tests made, and sets
+the number of reversals: answers to another step or hold are not known to keep the healthy
+reference and spreads (on the simulator, a step of λ 1 ± 0.02
+against a calibration at ± 0.03 gave an aged part's false alarm and found half the
+must-detect parts, where σ_w scaled as 1 / step had promised 95 %: the limit cycle and the
+tracking controller's reaction do not scale with the step; a plan that also lengthened each
+level to a must-detect answer's 1.1 s found 4–5 of 10 one-sided slow parts). Each direction
+gets as many more steps as the healthy trips' steps were not evaluable. The plan is checked
+against simulated trips with the planned test (``tests/test_active.py``), a hypothesis on any
+car but the one simulated until real tests agree.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -39,10 +43,8 @@ from o2diag.monitor.decision import SequentialTest
 from o2diag.monitor.reference import DIRECTIONS, TransitionReference
 from o2diag.monitor.rules import ActiveRule
 
-__all__ = ["AMPLITUDES", "plan_active_test"]
+__all__ = ["plan_active_test"]
 
-#: The set-point amplitudes a plan tries (λ 1 ± each) [-].
-AMPLITUDES = tuple(round(0.01 + 0.005 * i, 3) for i in range(19))
 #: Most reversals a plan proposes (a test of 20 answers each way) [-].
 _MOST_SWITCHES = 40
 #: The patterns, with the directions they act in and the statistic that finds them.
@@ -56,15 +58,8 @@ _PATTERNS = {
 }
 
 
-def _scaled(test: SequentialTest, ratio: float) -> SequentialTest:
-    """The test at a step ``1 / ratio`` times the calibrated one: σ_w and the tail margins
-    scale with ``ratio``."""
-    return replace(test, sigma_within=test.sigma_within * ratio,
-                   tail=tuple(x * ratio for x in test.tail))
-
-
-def _answers_needed(tests: dict[str, dict[str, SequentialTest]], ratio: float,
-                    least: int) -> dict[str, int | None]:
+def _answers_needed(tests: dict[str, dict[str, SequentialTest]], least: int
+                    ) -> dict[str, int | None]:
     """Per pattern, the answers in each direction it acts in that find a must-detect part
     with probability 1 − miss (None: no number up to the plan's most)."""
     out: dict[str, int | None] = {}
@@ -75,17 +70,17 @@ def _answers_needed(tests: dict[str, dict[str, SequentialTest]], ratio: float,
             if test is None:
                 counts.append(None)
                 continue
-            n = _scaled(test, ratio).windows_to_fail(test.mu1, test.z_pass,
-                                                     most=_MOST_SWITCHES // 2)
+            n = test.windows_to_fail(test.mu1, test.z_pass, most=_MOST_SWITCHES // 2)
             counts.append(None if n is None else max(n, least))
         out[pattern] = None if None in counts else max(c for c in counts if c is not None)
     return out
 
 
-def plan_active_test(calibration: Calibration, raster: float | None = None,
-                     amplitudes: tuple[float, ...] = AMPLITUDES) -> dict[str, Any]:
-    """The active test of least cost (λ·s away from stoichiometry) that finds every
-    must-detect pattern with probability 1 − ``miss_probability``.
+def plan_active_test(calibration: Calibration, raster: float | None = None
+                     ) -> dict[str, Any]:
+    """The shortest active test at the calibrated amplitude and hold that finds every must-detect
+    pattern with probability 1 − ``miss_probability``, and its cost in λ·s away from
+    stoichiometry.
 
     Parameters
     ----------
@@ -93,16 +88,13 @@ def plan_active_test(calibration: Calibration, raster: float | None = None,
         With a calibrated ``active`` rule (healthy trips that held an active test).
     raster : float, optional
         The logger's raster: each level's hold is a whole number of frames. [s]
-    amplitudes : tuple of float
-        The amplitudes tried. [-]
 
     Returns
     -------
     dict
         ``amplitude``, ``period_s``, ``switches``, ``answers`` per direction, ``duration_s``,
         ``cost_lambda_s``, per pattern the answers it needs (``patterns``), the test it was
-        calibrated at (``calibrated``), the other amplitudes' costs (``candidates``) and the
-        model's assumptions (``assumptions``).
+        calibrated at (``calibrated``) and what the plan assumes (``assumptions``).
     """
     rule = calibration.rules.get("active")
     if not isinstance(rule, ActiveRule) or rule.tests is None or rule.reference is None:
@@ -117,34 +109,35 @@ def plan_active_test(calibration: Calibration, raster: float | None = None,
                              "plans existed): calibrate again")
     speed = float(test.get("engine_speed") or np.mean(
         [np.mean(v) for v in rule.reference.speed_range.values()]))
-    hold = _hold(rule.reference, speed, config, raster)
+    needs = _hold(rule.reference, speed, config, raster)
+    hold = float(test.get("hold") or needs)
+    # a step's answer is evaluable as often as the healthy trips' were
+    share = float(test.get("evaluable_share") or 1.0)
+    amplitude = round(step / 2.0, 3)
+    needed = _answers_needed(rule.tests, config.sequential_min_windows)
     candidates: list[dict[str, Any]] = []
-    for amplitude in amplitudes:
-        ratio = step / (2.0 * amplitude)
-        needed = _answers_needed(rule.tests, ratio, config.sequential_min_windows)
-        if any(n is None for n in needed.values()):
-            candidates.append({"amplitude": amplitude, "finds_every_pattern": False})
-            continue
-        each = {d: max(n or 0 for p, n in needed.items() if d in _PATTERNS[p][0])
-                for d in DIRECTIONS}
+    if all(n is not None for n in needed.values()):
+        each = {d: math.ceil(max(n or 0 for p, n in needed.items() if d in _PATTERNS[p][0])
+                             / share - 1e-9) for d in DIRECTIONS}
         # S reversals: ⌈S/2⌉ lean-to-rich answers, ⌊S/2⌋ rich-to-lean ones
         switches = max(2 * each["lean_to_rich"] - 1, 2 * each["rich_to_lean"])
-        if switches > _MOST_SWITCHES:
-            candidates.append({"amplitude": amplitude, "finds_every_pattern": False})
-            continue
-        duration = (switches + 1) * hold
-        candidates.append({"amplitude": amplitude, "finds_every_pattern": True,
-                           "switches": switches, "duration_s": duration,
-                           "cost_lambda_s": amplitude * duration, "patterns": needed,
-                           "answers": {"rich_to_lean": switches // 2,
-                                       "lean_to_rich": (switches + 1) // 2}})
+        if switches <= _MOST_SWITCHES:
+            duration = (switches + 1) * hold
+            candidates.append({"amplitude": amplitude, "finds_every_pattern": True,
+                               "switches": switches, "duration_s": duration,
+                               "cost_lambda_s": amplitude * duration, "patterns": needed,
+                               "answers": {"rich_to_lean": switches // 2,
+                                           "lean_to_rich": (switches + 1) // 2}})
     able = [c for c in candidates if c["finds_every_pattern"]]
     if not able:
+        blind = sorted(p for p, n in needed.items() if n is None)
         raise ParameterError(
-            f"no square wave of at most {_MOST_SWITCHES} reversals at amplitudes "
-            f"{amplitudes[0]:g}–{amplitudes[-1]:g} finds every must-detect pattern with "
-            f"probability {1 - config.miss_probability:g} on this calibration (its healthy "
-            "answers scatter too much between trips)")
+            f"no square wave of at most {_MOST_SWITCHES} reversals at the calibrated "
+            f"amplitude {amplitude:g} finds every must-detect pattern with probability "
+            f"{1 - config.miss_probability:g} on this calibration"
+            + (f" ({', '.join(blind)}: no number of answers does; the healthy answers scatter "
+               "too much between trips)" if blind else "")
+            + "; calibrate on healthy trips with a larger test step")
     best = min(able, key=lambda c: (c["cost_lambda_s"], c["duration_s"]))
     return {
         "kind": "active_test_plan", "version": 1,
@@ -154,13 +147,17 @@ def plan_active_test(calibration: Calibration, raster: float | None = None,
         "detect_probability": 1.0 - config.miss_probability,
         "false_alarm": calibration.data.get("budget", {}).get("active"),
         "calibrated": {"step": step, "amplitude": step / 2.0, "engine_speed": speed,
-                       "answers_per_trip": test.get("answers_per_trip")},
-        "candidates": candidates,
+                       "answers_per_trip": test.get("answers_per_trip"),
+                       "evaluable_share": share},
         "assumptions": [
-            "each answer's within-trip timing spread scales as the calibrated step over the "
-            "planned one; the trip-to-trip spread does not",
-            f"each level holds {hold:.2f} s: the healthy answer at {speed:.0f} rpm plus the "
-            "must-detect delay and lag, three time constants",
+            "the calibrated amplitude: the healthy reference and spreads of answers to "
+            "other steps are not known (the closed loop's reaction and the limit cycle do "
+            "not scale with the step)",
+            f"a step's answer is evaluable as often as in the healthy trips "
+            f"({100 * share:.0f} %), and each direction gets that many more steps",
+            f"each level holds {hold:.2f} s, as in the healthy trips' tests (a must-detect "
+            f"answer at {speed:.0f} rpm comes most of the way in {needs:.2f} s; answers that "
+            "outlast a level are fitted together with the next)",
             "the first half-step (from the limit cycle) and the return to λ 1 are not counted",
             "run warm, at a held operating point, in closed loop, away from fuel cut-offs"],
     }

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
@@ -422,7 +423,10 @@ class ActiveRule(TransitionsRule):
                 "step": float(np.median([abs(t.lambda_end - t.lambda_start) for t in answers])),
                 "engine_speed": float(np.median([t.engine_speed for t in answers])),
                 "answers_per_trip": float(np.median([sum(t.evaluable for t in self.events(a))
-                                                     for a in healthy]))}
+                                                     for a in healthy])),
+                "evaluable_share": len(answers) / max(
+                    sum(len(self.events(a)) for a in healthy), 1),
+                "hold": _typical_hold([self.events(a) for a in healthy])}
         return self
 
     @classmethod
@@ -442,6 +446,14 @@ class ActiveRule(TransitionsRule):
         rule = super().from_dict(config, data, data.get("reference"))
         assert isinstance(rule, ActiveRule)
         return rule
+
+
+def _typical_hold(per_trip: Sequence[Sequence[Transition]]) -> float | None:
+    """The median time between consecutive set-point steps of a test (steps at most 5 s
+    apart), None where no trip held two. [s]"""
+    gaps = [b.time - a.time for steps in per_trip
+            for a, b in pairwise(steps) if 0 < b.time - a.time <= 5.0]
+    return float(np.median(gaps)) if gaps else None
 
 
 class ModelRule(_DirectionalRule):
