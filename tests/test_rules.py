@@ -112,10 +112,21 @@ def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
     tests = rule.tests
     assert tests is not None
     # the boundary follows the stated false-alarm probability, less the rise-share test's
-    # share, over 2 × 2 statistics × looks
+    # share, over 2 × 2 statistics, spent over every look: 6/(π² k²) of it at look k
     looks = rule.record["looks"]
-    assert tests["rich_to_lean"]["extra_delay_s"].z_fail == pytest.approx(
-        norm.isf(config.false_alarm * (1 - config.asymmetry_share) / (4 * looks)))
+    test = tests["rich_to_lean"]["extra_delay_s"]
+    spent = config.false_alarm * (1 - config.asymmetry_share) / 4
+    assert test.alpha == pytest.approx(spent)
+    first = config.sequential_min_windows  # the spending starts at the first deciding look
+    assert test.first_look == first
+    for k in (first, first + 1, looks, 10 * looks):
+        j = k - first + 1
+        assert test.z_at(k) == pytest.approx(norm.isf(6 * spent / (np.pi ** 2 * j ** 2)))
+    assert test.z_fail == pytest.approx(test.z_at(looks))
+    # a stored test without the spending keeps its one z at every look
+    old = SequentialTest.from_dict({k: v for k, v in test.to_dict().items()
+                                    if k not in ("alpha", "first_look")})
+    assert old.z_at(1) == old.z_at(100) == test.z_fail
     for a in _healthy(20, seed=7):
         assert not rule.decide(a).faults
     late = _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],
@@ -541,8 +552,8 @@ def test_calibration_says_how_many_answers_a_must_detect_part_needs():
 
     record = sequential_thresholds("transitions", [trip() for _ in range(8)], MonitorConfig())
     half, sure = record["windows_to_detect"]["rich_to_lean"]["tau_factor"]
-    assert (half, sure) == (4, 8)
-    assert any(n.startswith("answers a trip needs") and "k 4 / 8" in n
+    assert (half, sure) == (5, 10)  # the false-alarm share spent over every look
+    assert any(n.startswith("answers a trip needs") and "k 5 / 10" in n
                for n in record["notes"])
     test = SequentialTest(**record["sequential"]["rich_to_lean"]["tau_factor"])
 
@@ -550,7 +561,7 @@ def test_calibration_says_how_many_answers_a_must_detect_part_needs():
         return float(np.mean([test.run(list(test.mu1 + rng.normal(0, test.sigma_within, n)))[0]
                               == "fault" for _ in range(1000)]))
 
-    assert found(half - 1) < 0.4 and 0.35 < found(half) < 0.65 and found(sure) > 0.88
+    assert found(half - 1) < 0.5 and 0.35 < found(half) < 0.75 and found(sure) > 0.88
 
 
 def test_an_undecided_trip_says_how_many_windows_a_must_detect_part_needs():

@@ -14,14 +14,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["DTC", "Maturity", "SequentialTest", "empirical_margins", "mature", "sequential",
-           "trip_false_alarm", "trouble_codes"]
+__all__ = ["DTC", "Maturity", "SequentialTest", "empirical_margins", "look_share", "mature",
+           "sequential", "trip_false_alarm", "trouble_codes"]
 
 #: SAE J2012 codes, bank 1 sensor 1 (DESIGN.md §1).
 DTC = {"symmetric_slow": ("P0133",), "lean_to_rich_slow": ("P014D",),
@@ -209,12 +210,33 @@ class SequentialTest:
     #: answers' own distribution to reach it no more often than the false-alarm share
     #: (:func:`empirical_margins`; empty: the normal approximation alone)
     tail: tuple[float, ...] = ()
+    #: the test's false-alarm probability spent over every look, however many
+    #: (:func:`look_share`: the j-th look that can decide spends 6/(π² j²) of it; the fault
+    #: boundary's z grows with the windows, so the per-trip rate holds for a trip of any
+    #: length); 0: ``z_fail`` at every look (a test stored before looks were spent)
+    alpha: float = 0.0
+    #: the first look that can decide (the decision's fewest windows): the spending starts
+    #: there
+    first_look: int = 1
 
     @property
     def middle(self) -> float:
         """The middle of μ0 and μ1: the fault boundary never lies below it, the pass level
         never above it."""
         return 0.5 * (self.mu0 + self.mu1)
+
+    def z_at(self, k: int) -> float:
+        """The fault boundary's z at look k: spent over the looks (``alpha``), else
+        ``z_fail``.
+
+        Parameters
+        ----------
+        k : int
+            Windows so far (≥ 1).
+        """
+        if self.alpha > 0:
+            return float(_norm_isf(look_share(self.alpha, k - self.first_look + 1)))
+        return self.z_fail
 
     def boundary(self, k: int) -> float:
         """The running median at or above which the k-th look fails.
@@ -224,7 +246,7 @@ class SequentialTest:
         k : int
             Windows so far (≥ 1).
         """
-        normal = max(self.mu0 + self.z_fail * self._sd(k), self.middle)
+        normal = max(self.mu0 + self.z_at(k) * self._sd(k), self.middle)
         if 1 <= k <= len(self.tail):
             return max(normal, self.mu0 + self.tail[k - 1])
         return normal
@@ -328,7 +350,8 @@ class SequentialTest:
         """JSON-friendly form."""
         return {"mu0": self.mu0, "mu1": self.mu1, "sigma_within": self.sigma_within,
                 "sigma_between": self.sigma_between, "z_fail": self.z_fail,
-                "z_pass": self.z_pass, "tail": list(self.tail)}
+                "z_pass": self.z_pass, "tail": list(self.tail), "alpha": self.alpha,
+                "first_look": self.first_look}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SequentialTest:
@@ -341,11 +364,38 @@ class SequentialTest:
         """
         return cls(float(data["mu0"]), float(data["mu1"]), float(data["sigma_within"]),
                    float(data["sigma_between"]), float(data["z_fail"]), float(data["z_pass"]),
-                   tuple(float(x) for x in data.get("tail", ())))
+                   tuple(float(x) for x in data.get("tail", ())),
+                   float(data.get("alpha", 0.0)), int(data.get("first_look", 1)))
 
 
-def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, looks: int
-                      ) -> tuple[float, ...]:
+def look_share(alpha: float, k: int) -> float:
+    """What look k spends of a false-alarm probability ``alpha`` spent over every look:
+    6 α / (π² k²), summing to α over k = 1, 2, … (so a trip's rate holds whatever its
+    length).
+
+    Parameters
+    ----------
+    alpha : float
+        The probability spent over all looks. [-]
+    k : int
+        The look (≥ 1).
+
+    Examples
+    --------
+    >>> round(sum(look_share(1e-3, k) for k in range(1, 100_000)) / 1e-3, 4)
+    1.0
+    """
+    return 6.0 * alpha / (math.pi ** 2 * max(int(k), 1) ** 2)
+
+
+def _norm_isf(p: float) -> float:
+    from scipy.stats import norm
+
+    return float(norm.isf(p))
+
+
+def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, looks: int,
+                      spend: bool = False, first_look: int = 1) -> tuple[float, ...]:
     """Per look k = 1 … ``looks``, the margin q above the must-pass level that the lower
     running median of k healthy windows exceeds with probability at most ``alpha``, from
     the healthy windows' own deviations (not their normal approximation: answers whose
@@ -359,9 +409,14 @@ def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, lo
     deviations : sequence of float
         Healthy windows' deviations from their trip's median, pooled.
     alpha : float
-        Probability per look.
+        Probability per look; with ``spend``, spent over every look (:func:`look_share`).
     looks : int
         Looks to cover.
+    spend : bool
+        Look k gets :func:`look_share` of ``alpha`` (counted from ``first_look``) instead of
+        all of it.
+    first_look : int
+        The first look that can decide.
 
     Examples
     --------
@@ -379,8 +434,10 @@ def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, lo
     for k in range(1, looks + 1):
         need = k - (k - 1) // 2  # windows at or above q for the lower median to be
 
-        def excess(p: float, need: int = need, k: int = k) -> float:
-            return float(binom.sf(need - 1, k, p)) - alpha
+        share = look_share(alpha, k - first_look + 1) if spend else alpha
+
+        def excess(p: float, need: int = need, k: int = k, share: float = share) -> float:
+            return float(binom.sf(need - 1, k, p)) - share
 
         p = brentq(excess, 1e-12, 1.0 - 1e-12) if excess(1.0 - 1e-12) > 0 else 1.0
         if p * dev.size < 1.0:

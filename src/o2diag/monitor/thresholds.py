@@ -34,6 +34,7 @@ from o2diag.monitor.config import MonitorConfig
 from o2diag.monitor.decision import (
     SequentialTest,
     empirical_margins,
+    look_share,
     mature,
     trip_false_alarm,
 )
@@ -453,10 +454,12 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     detect. σ_w is the healthy spread within a trip (a standard deviation, floored at half the
     estimator's grid step), σ_b what the trip medians scatter beyond it (also a standard
     deviation; each median weighted by its precision, :func:`between_trip_variance`). The
-    false-alarm probability is shared over the two directions, the two
-    statistics and the looks (the windows of the longest healthy trip, Bonferroni), the miss
-    probability gives z_pass; per look, the boundary is also at least the margin the healthy
-    windows' own distribution gives at that share
+    false-alarm probability is shared over the two directions and the two statistics and
+    spent over every look, 6/(π² j²) of it at the j-th look that can decide (from
+    ``sequential_min_windows``; :func:`~o2diag.monitor.decision.look_share`), so that it
+    holds however many windows a trip holds; the miss probability gives z_pass; per look,
+    the boundary is also at least the margin the healthy windows' own distribution gives at
+    that look's share
     (:func:`~o2diag.monitor.decision.empirical_margins`).
 
     Parameters
@@ -486,7 +489,11 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                 max((sum(w.direction == d for w in ws) for ws in per_trip
                      for d in DIRECTIONS), default=0))
     alpha = config.directional_false_alarm if alpha is None else alpha
-    z_fail = float(norm.isf(alpha / (4 * looks)))
+    # each of the 2 directions × 2 statistics spends its quarter over every look, however
+    # many a trip holds (look k: 6/(π² k²) of it); z_fail is the boundary's z at ``looks``
+    spent = alpha / 4
+    first = config.sequential_min_windows  # the spending starts at the first deciding look
+    z_fail = float(norm.isf(look_share(spent, looks - first + 1)))
     z_pass = float(norm.isf(config.miss_probability))
     passing_levels = _passing_levels(faulty, faulty_patterns)
     levels = _injected_levels(faulty, faulty_patterns)  # never the worst-acceptable copies
@@ -554,8 +561,9 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                                  f"{level:.3g}, within the must-pass level: this statistic "
                                  "does not see the fault there; the specification's "
                                  "must-detect level is used")
-            tail = empirical_margins(within, alpha / (4 * looks), looks)
-            test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail)
+            tail = empirical_margins(within, spent, looks, spend=True, first_look=first)
+            test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail, spent,
+                                  first)
             if not test.closes:
                 notes.append(f"{d.replace('_', '-')} {key}: a must-detect part reads "
                              f"{mu1 - mu0:.3g} above a worst-acceptable one, less than "
@@ -573,9 +581,10 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                               None if sure is None else max(sure, least))
     notes.append(f"sequential test of each trip's running median per direction and statistic: "
                  f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
-                 f"deviations (false alarm {alpha:g} per trip, this rule's share of the "
-                 f"target, shared over 2 directions, 2 statistics and "
-                 f"{looks} looks), pass when it lies z = "
+                 f"deviations at look {looks} (false alarm {alpha:g} per trip, this rule's "
+                 "share of the target, shared over 2 directions and 2 statistics and spent "
+                 "over every look, 6/(π² j²) of it at the j-th look that can decide, so that "
+                 f"it holds however many windows a trip holds), pass when it lies z = "
                  f"{z_pass:.2f} below the must-detect level (miss "
                  f"{config.miss_probability:g}) and below the middle of the two levels; the "
                  f"values shown are the boundary after "
