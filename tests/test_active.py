@@ -143,18 +143,11 @@ def test_steps_without_closed_loop_or_near_a_cut_off_are_no_answers(nedc_test):
 
 # --- the rule, end to end on a small DFCO-off fleet (simulated: a hypothesis) --------------
 @pytest.fixture(scope="module")
-def active_fleet():
+def active_fleet(small_model):
     from o2diag._parallel import map_tasks
-    from o2diag.jobs import training_data
     from o2diag.jobs.fleet import analyse_spec, simulated_specs
-    from o2diag.narx import NARX
 
-    rec = simulate("nedc", raster=0.1, random_state=0)
-    inputs = ["air_mass", "fuel_mass", "lambda_controller"]
-    us, ys, ranges = training_data([rec], inputs, "lambda_sensor", 3.0)
-    model = NARX(3, 3, (4,), epochs=10, random_state=0).fit(us, ys)
-    meta = {"raster": 0.1, "inputs": inputs, "output": "lambda_sensor",
-            "training_ranges": ranges}
+    model, meta = small_model
     config = MonitorConfig()
     healthy = [s for s in simulated_specs(8, 5, n_aged=0, per_pattern=0, non_sensor=0,
                                           fuel_cut=False, active_test=TEST)

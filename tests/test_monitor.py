@@ -254,21 +254,6 @@ def test_config_checks_and_round_trip():
 
 
 # --- end to end on simulated trips ----------------------------------------------------------
-@pytest.fixture(scope="module")
-def small_model():
-    from o2diag.jobs import training_data
-    from o2diag.narx import NARX
-    from o2diag.sim import simulate
-
-    rec = simulate("nedc", raster=0.1, random_state=0)
-    inputs = ["air_mass", "fuel_mass", "lambda_controller"]
-    us, ys, ranges = training_data([rec], inputs, "lambda_sensor", 3.0)
-    model = NARX(3, 3, (4,), epochs=15, random_state=0).fit(us, ys)
-    meta = {"raster": 0.1, "inputs": inputs, "output": "lambda_sensor",
-            "training_ranges": ranges}
-    return model, meta
-
-
 def _trip(model_meta, seed, fault=None, sensor=None, engine=None, cycle="nedc"):
     from o2diag.sim import SensorParams, simulate
     from o2diag.sim.params import EngineParams

@@ -118,14 +118,17 @@ def test_model_rule_finds_a_delay_passes_healthy_trips_and_round_trips():
     spent = config.false_alarm * (1 - config.asymmetry_share) / 4
     assert test.alpha == pytest.approx(spent)
     first = config.sequential_min_windows  # the spending starts at the first deciding look
-    assert test.first_look == first
-    for k in (first, first + 1, looks, 10 * looks):
-        j = k - first + 1
-        assert test.z_at(k) == pytest.approx(norm.isf(6 * spent / (np.pi ** 2 * j ** 2)))
+    assert (test.first_look, test.looks) == (first, looks)
+    span = looks - first + 1
+    for k in (first, looks):  # within the calibration trips' looks: equal shares
+        assert test.z_at(k) == pytest.approx(norm.isf(0.9 * spent / span))
+    for k in (looks + 1, 10 * looks):  # beyond them, a falling share of the last tenth
+        j = k - looks
+        assert test.z_at(k) == pytest.approx(norm.isf(0.1 * spent * 6 / (np.pi ** 2 * j ** 2)))
     assert test.z_fail == pytest.approx(test.z_at(looks))
     # a stored test without the spending keeps its one z at every look
     old = SequentialTest.from_dict({k: v for k, v in test.to_dict().items()
-                                    if k not in ("alpha", "first_look")})
+                                    if k not in ("alpha", "first_look", "looks")})
     assert old.z_at(1) == old.z_at(100) == test.z_fail
     for a in _healthy(20, seed=7):
         assert not rule.decide(a).faults
@@ -552,8 +555,8 @@ def test_calibration_says_how_many_answers_a_must_detect_part_needs():
 
     record = sequential_thresholds("transitions", [trip() for _ in range(8)], MonitorConfig())
     half, sure = record["windows_to_detect"]["rich_to_lean"]["tau_factor"]
-    assert (half, sure) == (5, 10)  # the false-alarm share spent over every look
-    assert any(n.startswith("answers a trip needs") and "k 5 / 10" in n
+    assert (half, sure) == (4, 8)
+    assert any(n.startswith("answers a trip needs") and "k 4 / 8" in n
                for n in record["notes"])
     test = SequentialTest(**record["sequential"]["rich_to_lean"]["tau_factor"])
 

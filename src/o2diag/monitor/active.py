@@ -39,6 +39,7 @@ from o2diag.monitor.transitions import (
     LEAN_TO_RICH,
     RICH_TO_LEAN,
     Transition,
+    crossing,
     fit_errors,
     log_step,
     segment_timing,
@@ -290,22 +291,6 @@ def fit_step_answer(t: FloatArray, phi: FloatArray, start: tuple[float, float, f
     return td, tau, before, before + delta, sd_td, sd_tau
 
 
-def _first_crossing(t: FloatArray, x: FloatArray, level: float, rising: bool) -> float:
-    """First time after which ``x`` stays on the far side of ``level`` for two samples
-    (the limit cycle's ripple crosses once and returns), NaN if it never does."""
-    beyond = x >= level if rising else x <= level
-    both = beyond[:-1] & beyond[1:]
-    idx = np.flatnonzero(both)
-    if idx.size == 0:
-        return float("nan")
-    i = int(idx[0])
-    if i == 0:
-        return float(t[0])
-    x0, x1 = x[i - 1], x[i]
-    frac = (level - x0) / (x1 - x0) if x1 != x0 else 0.0
-    return float(t[i - 1] + np.clip(frac, 0.0, 1.0) * (t[i] - t[i - 1]))
-
-
 #: Why a set-point step near a fuel cut-off is no answer (the purge's steps).
 _NEAR_CUT = "a fuel cut-off lies within the answer or the settling time before it"
 
@@ -453,8 +438,9 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
         gap = max(nxt - s.time, 1e-3)
         inside = (tm >= s.time) & (tm <= nxt)
         rising = expected[k] > 0
-        tx = [_first_crossing(tm[inside] - s.time, phi[inside], at + f * expected[k],
-                              rising) for f in levels]
+        # two samples beyond each level: the limit cycle's ripple crosses once and returns
+        tx = [crossing(tm[inside] - s.time, phi[inside], at + f * expected[k], rising, 2)
+              for f in levels]
         a = [float(np.log(1.0 / (1.0 - f))) for f in levels]
         if all(np.isfinite(tx)) and tx[1] > tx[0]:
             tau0 = (tx[1] - tx[0]) / (a[1] - a[0])

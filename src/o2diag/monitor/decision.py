@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DTC", "Maturity", "SequentialTest", "empirical_margins", "look_share", "mature",
-           "sequential", "trip_false_alarm", "trouble_codes"]
+__all__ = ["BEYOND_SHARE", "DTC", "Maturity", "SequentialTest", "empirical_margins",
+           "look_share", "mature", "sequential", "trip_false_alarm", "trouble_codes"]
 
 #: SAE J2012 codes, bank 1 sensor 1 (DESIGN.md §1).
 DTC = {"symmetric_slow": ("P0133",), "lean_to_rich_slow": ("P014D",),
@@ -211,13 +211,14 @@ class SequentialTest:
     #: (:func:`empirical_margins`; empty: the normal approximation alone)
     tail: tuple[float, ...] = ()
     #: the test's false-alarm probability spent over every look, however many
-    #: (:func:`look_share`: the j-th look that can decide spends 6/(π² j²) of it; the fault
-    #: boundary's z grows with the windows, so the per-trip rate holds for a trip of any
-    #: length); 0: ``z_fail`` at every look (a test stored before looks were spent)
+    #: (:func:`look_share`: equal shares over the calibration trips' looks, a falling share
+    #: of a tenth beyond them, so the per-trip rate holds for a trip of any length); 0:
+    #: ``z_fail`` at every look (a test stored before looks were spent)
     alpha: float = 0.0
-    #: the first look that can decide (the decision's fewest windows): the spending starts
-    #: there
+    #: the first look that can decide (the decision's fewest windows)
     first_look: int = 1
+    #: the looks the calibration trips held (the longest one's windows)
+    looks: int = 0
 
     @property
     def middle(self) -> float:
@@ -235,7 +236,7 @@ class SequentialTest:
             Windows so far (≥ 1).
         """
         if self.alpha > 0:
-            return float(_norm_isf(look_share(self.alpha, k - self.first_look + 1)))
+            return float(_norm_isf(look_share(self.alpha, k, self.looks, self.first_look)))
         return self.z_fail
 
     def boundary(self, k: int) -> float:
@@ -351,7 +352,7 @@ class SequentialTest:
         return {"mu0": self.mu0, "mu1": self.mu1, "sigma_within": self.sigma_within,
                 "sigma_between": self.sigma_between, "z_fail": self.z_fail,
                 "z_pass": self.z_pass, "tail": list(self.tail), "alpha": self.alpha,
-                "first_look": self.first_look}
+                "first_look": self.first_look, "looks": self.looks}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SequentialTest:
@@ -365,27 +366,46 @@ class SequentialTest:
         return cls(float(data["mu0"]), float(data["mu1"]), float(data["sigma_within"]),
                    float(data["sigma_between"]), float(data["z_fail"]), float(data["z_pass"]),
                    tuple(float(x) for x in data.get("tail", ())),
-                   float(data.get("alpha", 0.0)), int(data.get("first_look", 1)))
+                   float(data.get("alpha", 0.0)), int(data.get("first_look", 1)),
+                   int(data.get("looks", 0)))
 
 
-def look_share(alpha: float, k: int) -> float:
-    """What look k spends of a false-alarm probability ``alpha`` spent over every look:
-    6 α / (π² k²), summing to α over k = 1, 2, … (so a trip's rate holds whatever its
-    length).
+#: The share of a test's false-alarm probability kept for the looks beyond the longest
+#: calibration trip's windows (:func:`look_share`) [-].
+BEYOND_SHARE = 0.1
+
+
+def look_share(alpha: float, k: int, looks: int = 0, first: int = 1) -> float:
+    """What look k spends of a false-alarm probability ``alpha`` spent over every look, so
+    that a trip's rate holds whatever its length: the first ``looks`` deciding looks (the
+    longest calibration trip's windows, from look ``first``) share 1 − :data:`BEYOND_SHARE`
+    of it equally, each later one j beyond them 6/(π² j²) of the rest (summing to it);
+    without ``looks``, look j spends 6/(π² j²) of all of it.
 
     Parameters
     ----------
     alpha : float
         The probability spent over all looks. [-]
     k : int
-        The look (≥ 1).
+        The look (windows so far, ≥ 1).
+    looks : int
+        The looks the calibration trips held (0: none given).
+    first : int
+        The first look that can decide.
 
     Examples
     --------
-    >>> round(sum(look_share(1e-3, k) for k in range(1, 100_000)) / 1e-3, 4)
-    1.0
+    >>> total = sum(look_share(1e-3, k, looks=9, first=2) for k in range(2, 100_000))
+    >>> round(total / 1e-3, 4), look_share(1e-3, 2, 9, 2) == look_share(1e-3, 9, 9, 2)
+    (1.0, True)
     """
-    return 6.0 * alpha / (math.pi ** 2 * max(int(k), 1) ** 2)
+    j = max(int(k) - int(first) + 1, 1)
+    span = max(int(looks) - int(first) + 1, 0)
+    if span == 0:
+        return 6.0 * alpha / (math.pi ** 2 * j ** 2)
+    if j <= span:
+        return alpha * (1.0 - BEYOND_SHARE) / span
+    return alpha * BEYOND_SHARE * 6.0 / (math.pi ** 2 * (j - span) ** 2)
 
 
 def _norm_isf(p: float) -> float:
@@ -413,8 +433,8 @@ def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, lo
     looks : int
         Looks to cover.
     spend : bool
-        Look k gets :func:`look_share` of ``alpha`` (counted from ``first_look``) instead of
-        all of it.
+        Look k gets :func:`look_share` of ``alpha`` (over ``looks`` looks from
+        ``first_look``) instead of all of it.
     first_look : int
         The first look that can decide.
 
@@ -434,7 +454,7 @@ def empirical_margins(deviations: Sequence[float] | np.ndarray, alpha: float, lo
     for k in range(1, looks + 1):
         need = k - (k - 1) // 2  # windows at or above q for the lower median to be
 
-        share = look_share(alpha, k - first_look + 1) if spend else alpha
+        share = look_share(alpha, k, looks, first_look) if spend else alpha
 
         def excess(p: float, need: int = need, k: int = k, share: float = share) -> float:
             return float(binom.sf(need - 1, k, p)) - share

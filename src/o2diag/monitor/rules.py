@@ -376,10 +376,11 @@ class TransitionsRule(_DirectionalRule):
         data : dict
             The rule's entry.
         reference : dict, optional
-            :meth:`TransitionReference.to_dict`.
+            :meth:`TransitionReference.to_dict` (default: the entry's own ``reference``).
         """
         rule = cls(config, float(data.get("budget_share", 1.0)))
         rule._record = dict(data)
+        reference = reference if reference is not None else data.get("reference")
         rule.reference = None if reference is None else TransitionReference.from_dict(reference)
         rule._load(rule._record if rule.reference is not None else None)
         return rule
@@ -428,24 +429,6 @@ class ActiveRule(TransitionsRule):
                     sum(len(self.events(a)) for a in healthy), 1),
                 "hold": _typical_hold([self.events(a) for a in healthy])}
         return self
-
-    @classmethod
-    def from_dict(cls, config: MonitorConfig, data: dict[str, Any],
-                  reference: dict[str, Any] | None = None) -> ActiveRule:
-        """Inverse of :meth:`to_dict` (its reference is stored in its entry).
-
-        Parameters
-        ----------
-        config : MonitorConfig
-            The calibration's configuration.
-        data : dict
-            The rule's entry.
-        reference : dict, optional
-            Ignored: the entry holds the reference.
-        """
-        rule = super().from_dict(config, data, data.get("reference"))
-        assert isinstance(rule, ActiveRule)
-        return rule
 
 
 def _typical_hold(per_trip: Sequence[Sequence[Transition]]) -> float | None:

@@ -455,9 +455,10 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     estimator's grid step), σ_b what the trip medians scatter beyond it (also a standard
     deviation; each median weighted by its precision, :func:`between_trip_variance`). The
     false-alarm probability is shared over the two directions and the two statistics and
-    spent over every look, 6/(π² j²) of it at the j-th look that can decide (from
-    ``sequential_min_windows``; :func:`~o2diag.monitor.decision.look_share`), so that it
-    holds however many windows a trip holds; the miss probability gives z_pass; per look,
+    spent over every look: equal shares of nine tenths over the looks of the longest healthy
+    trip (from ``sequential_min_windows``), and the last tenth falling as 6/(π² j²) over the
+    looks beyond (:func:`~o2diag.monitor.decision.look_share`), so that it holds however
+    many windows a trip holds; the miss probability gives z_pass; per look,
     the boundary is also at least the margin the healthy windows' own distribution gives at
     that look's share
     (:func:`~o2diag.monitor.decision.empirical_margins`).
@@ -490,10 +491,11 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                      for d in DIRECTIONS), default=0))
     alpha = config.directional_false_alarm if alpha is None else alpha
     # each of the 2 directions × 2 statistics spends its quarter over every look, however
-    # many a trip holds (look k: 6/(π² k²) of it); z_fail is the boundary's z at ``looks``
+    # many a trip holds (equal shares over the calibration trips' looks, a tenth beyond them);
+    # z_fail is the boundary's z within the calibration trips' looks
     spent = alpha / 4
     first = config.sequential_min_windows  # the spending starts at the first deciding look
-    z_fail = float(norm.isf(look_share(spent, looks - first + 1)))
+    z_fail = float(norm.isf(look_share(spent, looks, looks, first)))
     z_pass = float(norm.isf(config.miss_probability))
     passing_levels = _passing_levels(faulty, faulty_patterns)
     levels = _injected_levels(faulty, faulty_patterns)  # never the worst-acceptable copies
@@ -563,7 +565,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                                  "must-detect level is used")
             tail = empirical_margins(within, spent, looks, spend=True, first_look=first)
             test = SequentialTest(mu0, mu1, sigma_w, sigma_b, z_fail, z_pass, tail, spent,
-                                  first)
+                                  first, looks)
             if not test.closes:
                 notes.append(f"{d.replace('_', '-')} {key}: a must-detect part reads "
                              f"{mu1 - mu0:.3g} above a worst-acceptable one, less than "
@@ -583,8 +585,9 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
                  f"fault when it exceeds the must-pass level by z = {z_fail:.2f} standard "
                  f"deviations at look {looks} (false alarm {alpha:g} per trip, this rule's "
                  "share of the target, shared over 2 directions and 2 statistics and spent "
-                 "over every look, 6/(π² j²) of it at the j-th look that can decide, so that "
-                 f"it holds however many windows a trip holds), pass when it lies z = "
+                 f"over every look: equally over the {looks} looks of the longest calibration "
+                 "trip, a tenth kept for the looks beyond, so that it holds however many "
+                 f"windows a trip holds), pass when it lies z = "
                  f"{z_pass:.2f} below the must-detect level (miss "
                  f"{config.miss_probability:g}) and below the middle of the two levels; the "
                  f"values shown are the boundary after "

@@ -41,8 +41,8 @@ from o2diag.recording import Recording
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["LEAN_TO_RICH", "RICH_TO_LEAN", "Transition", "find_transitions", "fit_answer",
-           "fit_errors", "log_step", "logger_kernel", "segment_timing"]
+__all__ = ["LEAN_TO_RICH", "RICH_TO_LEAN", "Transition", "crossing", "find_transitions",
+           "fit_answer", "fit_errors", "log_step", "logger_kernel", "segment_timing"]
 
 #: λ rising (fuel cut-off entry): the direction a ``rich_to_lean_*`` fault acts on.
 RICH_TO_LEAN = "rich_to_lean"
@@ -90,11 +90,29 @@ class Transition:
                 for k, v in asdict(self).items()}
 
 
-def _crossing(t: NDArray[np.float64], x: NDArray[np.float64], level: float, rising: bool
-              ) -> float:
-    """First time ``x`` crosses ``level`` (linear interpolation), NaN if it never does."""
-    above = x >= level if rising else x <= level
-    idx = np.flatnonzero(above)
+def crossing(t: NDArray[np.float64], x: NDArray[np.float64], level: float, rising: bool,
+             persist: int = 1) -> float:
+    """First time ``x`` crosses ``level`` and stays beyond it for ``persist`` samples
+    (linear interpolation), NaN if it never does.
+
+    Parameters
+    ----------
+    t, x : arrays
+        Times [s] and values.
+    level : float
+        The level.
+    rising : bool
+        Crossing upwards (else downwards).
+    persist : int
+        Samples in a row beyond the level (2: a ripple that crosses once and returns does
+        not count).
+    """
+    side = x >= level if rising else x <= level
+    n = side.size - max(persist, 1) + 1
+    beyond = np.ones(max(n, 0), dtype=bool)
+    for k in range(max(persist, 1)):
+        beyond &= side[k:k + n]
+    idx = np.flatnonzero(beyond)
     if idx.size == 0:
         return float("nan")
     i = int(idx[0])
@@ -102,7 +120,7 @@ def _crossing(t: NDArray[np.float64], x: NDArray[np.float64], level: float, risi
         return float(t[0])
     x0, x1 = x[i - 1], x[i]
     frac = (level - x0) / (x1 - x0) if x1 != x0 else 0.0
-    return float(t[i - 1] + frac * (t[i] - t[i - 1]))
+    return float(t[i - 1] + np.clip(frac, 0.0, 1.0) * (t[i] - t[i - 1]))
 
 
 def _fopdt(t_first: float, t_second: float, a_first: float, a_second: float
@@ -476,7 +494,7 @@ def _entry(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.boo
         return fail("the reading does not rise far enough", lam0, clamp)
     phis = [phi_s - f * (phi_s - phi_c) for f in levels]
     # φ heads for 0 (air): t_x = T_d + τ ln(φ_s / φ_x)
-    tx = [_crossing(t[during], 1.0 / seg_lam, p, rising=False) for p in phis]
+    tx = [crossing(t[during], 1.0 / seg_lam, p, rising=False) for p in phis]
     if not all(np.isfinite(tx)):
         return fail("no answer within the window", lam0, clamp)
     td, tau = _fopdt(tx[0] - t0, tx[1] - t0, *[float(np.log(phi_s / p)) for p in phis])
@@ -534,7 +552,7 @@ def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool
         phi_e = 1.0 / lam_end
     phis = [phi_c + f * (phi_e - phi_c) for f in levels]
     # φ heads for φ_e from 0 (air): t_x = T_d + τ ln(φ_e / (φ_e − φ_x))
-    tx = [_crossing(t[during], 1.0 / seg_lam, p, rising=True) for p in phis]
+    tx = [crossing(t[during], 1.0 / seg_lam, p, rising=True) for p in phis]
     if not all(np.isfinite(tx)):
         return fail("no answer within the window", clamp, lam_end)
     td, tau = _fopdt(tx[0] - t1, tx[1] - t1,
@@ -543,7 +561,7 @@ def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool
         return Transition(LEAN_TO_RICH, t1, float(speed[i1]), td, tau, clamp, lam_end)
     # the answer up to where it has come most of the way (the purge and the controller
     # move the level afterwards)
-    t90 = _crossing(t[during], 1.0 / seg_lam, phi_c + 0.9 * (phi_e - phi_c), rising=True)
+    t90 = crossing(t[during], 1.0 / seg_lam, phi_c + 0.9 * (phi_e - phi_c), rising=True)
     stop = min(t1 + late, (t90 if np.isfinite(t90) else t1 + late) + 3.0 * max(tau, 0.05))
     # the fit starts where the reading last stood at its lean limit (an ECU that ramps the
     # fuel back in over cylinders starts the answer before the flag), at most ``pre`` early
