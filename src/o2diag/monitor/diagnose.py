@@ -58,6 +58,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
     decided = decision.directions
     cut_answers = calibration.answers(analysis, "transitions")
     model_answers = calibration.answers(analysis, "model")
+    active_answers = calibration.answers(analysis, "active")
     joint_answers = _joint_answers(calibration, analysis)
     windows, iso = _isolation_inputs(calibration, decision, cut_answers)
     est = estimates(windows)
@@ -84,8 +85,8 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                          if any(dd.source == "active" for dd in faults.values()) else None)
         if joint is not None:
             pattern, confidence = joint
-        elif active_limits is not None and (named := dead_time_first(
-                calibration.answers(analysis, "active"), active_limits)):
+        elif active_limits is not None and (named := dead_time_first(active_answers,
+                                                                     active_limits)):
             pattern, confidence = named, None
         elif iso is not None:
             signatures = _signatures(calibration, decision)
@@ -258,7 +259,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                         "evaluated": len(cut_answers),
                         "fuel_cut_source": analysis.fuel_cut_source},
         "active": {"found": len(analysis.active),
-                   "evaluated": len(calibration.answers(analysis, "active"))},
+                   "evaluated": len(active_answers)},
         "model_estimates": _model_summary(analysis, calibration.rules["model"].calibrated,
                                           model_answers, joint_answers),
         "rise_share": _share_summary(calibration, rule, analysis),
