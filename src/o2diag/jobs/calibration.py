@@ -146,7 +146,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     cal = calibrate(good, config, bad, model_fit=meta.get("closed_loop_fit_percent_test"))
     if not cal.rule(config.rule).calibrated:
         # the combined rule is uncalibrated when both its parts are: their notes say why
-        parts = ("transitions", "model") if config.rule == "combined" else (config.rule,)
+        parts = (("active", "transitions", "model") if config.rule == "combined"
+                 else (config.rule,))
         why = "; ".join(n for r in parts for n in cal.thresholds[r].get("notes", []))
         fallback = next((r for r in ("model", "residual_events") if cal.rule(r).calibrated),
                         None)
@@ -166,9 +167,12 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
             raise ParameterError(f"rule {config.rule} cannot be calibrated on these "
                                  f"{len(good)} healthy trips: {why}")
     elif config.rule == "combined" and not cal.rule("transitions").calibrated:
+        by = [what for name, what in (("active", "the active test's answers"),
+                                      ("model", "the model-based estimates"))
+              if cal.rule(name).calibrated]
         notes.append("no fuel cut-off answers to calibrate on ("
                      + "; ".join(cal.thresholds["transitions"].get("notes", []))
-                     + "): the combined rule decides by the model-based estimates alone")
+                     + f"): the combined rule decides by {' and '.join(by)} alone")
     warnings = calibration_warnings(cal, len(good))
     meta = dict(meta)
     meta["monitor"] = cal.to_dict()
@@ -219,7 +223,7 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
     for d, why in not_capable(cal, cfg.rule).items():
         out.append(f"not capable in the {d.replace('_', '-')} direction: {why}; diagnose "
                    "says not_evaluated there unless it finds a fault")
-    for name in ("transitions", "model"):
+    for name in ("active", "transitions", "model"):
         values = cal.thresholds[name]["values"]
         detect = cal.thresholds[name].get("must_detect_tau_factor") or {}
         for d, v in (values or {}).items():
@@ -245,14 +249,14 @@ def calibration_warnings(cal: Calibration, n_healthy: int) -> list[str]:
                        f"wider than {WIDE_RESIDUAL_THRESHOLD:g} λ: the model's own error on "
                        "these trips is that large, and few faults will cross "
                        f"{'it' if len(wide) == 1 else 'them'}")
-    for name in ("transitions", "model", "combined"):
+    for name in ("active", "transitions", "model", "combined"):
         worst = cal.held_out.get(name, {}).get("must_pass_copies_failed")
         if worst and worst["count"]:
             out.append(f"{name}: {worst['count']} of {worst['n']} worst-acceptable copies of the "
                        f"healthy trips (ΔT {cfg.must_pass_delay:g} s and k "
                        f"{cfg.must_pass_factor:g} in both directions) fail: a sensor at the "
                        "specification's limit can be called faulty")
-    for name in ("transitions", "combined"):
+    for name in ("active", "transitions", "combined"):
         found = cal.held_out.get(name, {}).get("must_detect_copies_found")
         if found and found["count"] < found["n"]:
             out.append(f"{name}: {found['count']} of {found['n']} must-detect copies of the "
