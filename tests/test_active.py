@@ -287,3 +287,23 @@ def test_the_report_states_the_budget_and_the_active_tests(active_cal):
     assert "false-alarm budget 0.001 per trip: active test" in html
     for d in ("rich-to-lean", "lean-to-rich"):  # its sequential tests, two statistics each
         assert html.count(f"<td class='l'>active</td><td>{d}</td>") == 2
+
+
+@pytest.mark.parametrize("log, channel_map", [
+    ("bmw_n55_mhd_2020-02-25_drive_13hz.csv", "bmw_mhd.toml"),
+    ("audi_rs3_med17_ds1_2023-05-19_90hz.csv", "audi_med17_ds1.toml"),
+])
+def test_real_drives_without_a_test_give_no_active_answer(shared_dir, log, channel_map):
+    """The shared production-ECU drives log a λ target that steps now and then (component
+    protection, tip-ins) but run no active test: every such step is refused with its reason
+    (engine speed moving, reading not settled, a lag the samples do not resolve)."""
+    from pathlib import Path
+
+    from o2diag.io import load_measurement
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    rec = load_measurement(shared_dir / "data" / "logs" / log,
+                           channel_map=examples / channel_map)
+    answers = find_active_answers(rec)
+    assert answers and not any(a.evaluable for a in answers)
+    assert all(a.reason for a in answers)

@@ -291,6 +291,8 @@ def fit_step_answer(t: FloatArray, phi: FloatArray, start: tuple[float, float, f
     return td, tau, before, before + delta, sd_td, sd_tau
 
 
+#: A fitted lag at or below this is its fit's bound (1 ms), not a resolved answer [s].
+_LEAST_TAU = 2e-3
 #: Why a set-point step near a fuel cut-off is no answer (the purge's steps).
 _NEAR_CUT = "a fuel cut-off lies within the answer or the settling time before it"
 
@@ -465,9 +467,14 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
             out.append(_failed(s, n, "the reading had not settled before the step"))
         elif abs(delta) < 0.5 * abs(want):
             out.append(_failed(s, n, "the reading does not follow the set point's step"))
+        elif not (tau > _LEAST_TAU and sd_td > 0 and sd_tau > 0
+                  and np.isfinite(sd_td) and np.isfinite(sd_tau)):
+            # a lag at its bound, with no spread: the samples do not resolve this answer
+            out.append(_failed(s, n, "the answer's lag is not resolved (its fit stopped at a "
+                                     "bound)"))
         else:
             out.append(Transition(s.direction, s.time, n, float(td), float(tau),
-                                  1.0 / at, 1.0 / (at + delta), dead_time_std=float(sd_td),
-                                  time_constant_std=float(sd_tau)))
+                                  float(1.0 / at), float(1.0 / (at + delta)),
+                                  dead_time_std=float(sd_td), time_constant_std=float(sd_tau)))
         at += delta
     return out
