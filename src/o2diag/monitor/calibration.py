@@ -71,7 +71,8 @@ def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
               faulty: Sequence[TripAnalysis] = (), model_fit: float | None = None
               ) -> dict[str, Rule]:
     """Every rule of :data:`~o2diag.monitor.config.RULES`, fitted on the same trips (the
-    combined rule reuses the fitted ``transitions`` and ``model`` rules).
+    combined rule reuses the fitted ``active``, ``transitions`` and ``model`` rules, each at
+    its share of the directional budget).
 
     Parameters
     ----------
@@ -89,12 +90,8 @@ def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
     rules: dict[str, Rule] = {}
     for name in RULES:
         if name == "combined":
-            trans, model, active = rules["transitions"], rules["model"], rules["active"]
-            assert isinstance(trans, TransitionsRule) and isinstance(model, ModelRule)
-            assert isinstance(active, ActiveRule)
-            rules[name] = CombinedRule(config).parts(trans, model, active).fit_asymmetry(
-                healthy)
-        elif name == "model" and model_fit is not None and model_fit < config.model_min_fit:
+            continue  # built from the fitted evidence sources below
+        if name == "model" and model_fit is not None and model_fit < config.model_min_fit:
             weak = ModelRule(config)
             weak.record["notes"] = [
                 f"the model's closed-loop fit on its held-out test blocks is {model_fit:.0f} % "
@@ -107,16 +104,13 @@ def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
     # probability equally (the combined rule's false alarm is at most the sum of theirs)
     deciding = [n for n in EVIDENCE_SOURCES if rules[n].calibrated]
     if len(deciding) > 1:
-        refit = {n: _with_share(n, config, 1.0 / len(deciding)).fit(healthy, faulty)
-                 for n in deciding}
-        rules.update(refit)
-        combined = rules["combined"]
-        assert isinstance(combined, CombinedRule)
-        trans, model, active = rules["transitions"], rules["model"], rules["active"]
-        assert isinstance(trans, TransitionsRule) and isinstance(model, ModelRule)
-        assert isinstance(active, ActiveRule)
-        combined.parts(trans, model, active)
-    return rules
+        rules.update({n: make_rule(n, config, 1.0 / len(deciding)).fit(healthy, faulty)
+                      for n in deciding})
+    trans, model, active = rules["transitions"], rules["model"], rules["active"]
+    assert isinstance(trans, TransitionsRule) and isinstance(model, ModelRule)
+    assert isinstance(active, ActiveRule)
+    rules["combined"] = CombinedRule(config).parts(trans, model, active).fit_asymmetry(healthy)
+    return {name: rules[name] for name in RULES}
 
 
 #: The directional rules whose evidence the combined rule decides by; they share its
@@ -149,13 +143,6 @@ def budget_line(split: dict[str, float] | None) -> str:
     idle = [names[k] for k in EVIDENCE_SOURCES if not split.get(k)]
     return (f"false-alarm budget {split['false_alarm']:g} per trip: " + ", ".join(shares)
             + (f" ({', '.join(idle)} cannot decide)" if idle else ""))
-
-
-def _with_share(name: str, config: MonitorConfig, share: float) -> TransitionsRule | ModelRule:
-    """An unfitted evidence source with its share of the directional budget."""
-    if name == "model":
-        return ModelRule(config, share)
-    return ActiveRule(config, share) if name == "active" else TransitionsRule(config, share)
 
 
 def budget(rules: dict[str, Rule], config: MonitorConfig) -> dict[str, float]:

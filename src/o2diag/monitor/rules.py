@@ -820,7 +820,7 @@ class ResidualRule:
         return rule
 
 
-def make_rule(name: str, config: MonitorConfig) -> Rule:
+def make_rule(name: str, config: MonitorConfig, share: float = 1.0) -> Rule:
     """A new, unfitted rule by name (one of :data:`~o2diag.monitor.config.RULES`).
 
     Parameters
@@ -829,13 +829,16 @@ def make_rule(name: str, config: MonitorConfig) -> Rule:
         The rule.
     config : MonitorConfig
         Its configuration.
+    share : float
+        An evidence source's share of the directional false-alarm budget (the directional
+        rules ``transitions``, ``active`` and ``model``).
     """
     if name == "transitions":
-        return TransitionsRule(config)
+        return TransitionsRule(config, share)
     if name == "active":
-        return ActiveRule(config)
+        return ActiveRule(config, share)
     if name == "model":
-        return ModelRule(config)
+        return ModelRule(config, share)
     if name == "combined":
         return CombinedRule(config)
     if name in ("thesis", "residual_events"):
