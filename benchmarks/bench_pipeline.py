@@ -72,8 +72,8 @@ def _real_log(name: str, log: Path, cmap: Path, epochs: int, workers: int | None
 def _analysis_only(name: str, log: Path, model_path: Path) -> None:
     """The analysis stages of a log on which the monitor cannot be calibrated (no decision)."""
     from o2diag.jobs import resolve_channel_map
+    from o2diag.jobs.reading import analyse_file
     from o2diag.monitor import MonitorConfig
-    from o2diag.monitor.analysis import analyse_file
     from o2diag.narx import load
 
     model, meta = load(model_path)

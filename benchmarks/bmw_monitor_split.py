@@ -42,8 +42,9 @@ def main() -> None:
     from o2diag.io.channelmap import as_channel_map
     from o2diag.jobs import calibrate_model, diagnose_files, train_model
     from o2diag.jobs.injection import inject_files, must_detect_faults
+    from o2diag.jobs.reading import load_trips
     from o2diag.monitor import MonitorConfig
-    from o2diag.prep.trips import TripRule, load_trips
+    from o2diag.prep.trips import TripRule
 
     cmap = as_channel_map(ROOT / "examples" / "bmw_mhd.toml")
     config = MonitorConfig(decision=args.decision, answer_timing=args.timing)

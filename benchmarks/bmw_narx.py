@@ -41,10 +41,11 @@ def main() -> None:
     args = parser.parse_args()
     delays: int | str = args.delays if args.delays == "auto" else int(args.delays)
     t0 = time.perf_counter()
-    cmap = ROOT / "examples/bmw_mhd.toml"
     from o2diag.io import load_measurement
+    from o2diag.io.channelmap import as_channel_map
     from o2diag.prep import derive_from_map
 
+    cmap = as_channel_map(ROOT / "examples/bmw_mhd.toml")
     rec = derive_from_map(load_measurement(LOG, cmap, raster=0.1), cmap)
     split = rec.time[0] + 0.7 * (rec.time[-1] - rec.time[0])
     train = slice_recording(rec, rec.time[0], split)

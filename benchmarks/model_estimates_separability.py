@@ -5,7 +5,7 @@ without fuel cut-off.
 
 λ̂ is a healthy simulated trip's own reading (the fuel cut-off disabled, 20 ms raster), so
 the model is perfect; the "measured" λ is the fault-simulation box's transform of it
-(:func:`o2diag.prep.inject.faulted_phi`: a worst-acceptable part, ΔT 0.05 s and k 1.5 at
+(:func:`o2diag.faults.box.faulted_phi`: a worst-acceptable part, ΔT 0.05 s and k 1.5 at
 once; the aged part that false-alarms on the DFCO-off fleet, ΔT 0.037 s and k 1.43; the
 must-detect k 3 and ΔT 0.3 s) with fresh white noise. Each 120 s stretch gives one estimate
 per direction, as the model rule takes them
@@ -60,12 +60,12 @@ CASES: dict[str, list[tuple[str, float]]] = {
 
 
 def main() -> None:
+    from o2diag.faults.box import faulted_phi
     from o2diag.jobs.fleet import simulate_spec, simulated_specs
     from o2diag.monitor.estimation import (
         estimate_fault_parameters,
         estimate_fault_parameters_jointly,
     )
-    from o2diag.prep.inject import faulted_phi
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trips", type=int, default=8)

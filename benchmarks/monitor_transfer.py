@@ -54,7 +54,7 @@ def _calibration_task(spec: dict[str, Any], model: Any, meta: dict[str, Any],
                       config: Any) -> tuple[Any, list[Any]]:
     from o2diag.jobs import simulate_spec
     from o2diag.jobs.injection import injected_copy, threshold_parts
-    from o2diag.monitor.analysis import analyse_recording
+    from o2diag.jobs.reading import analyse_recording
 
     rec, _ = simulate_spec(spec)
     healthy = analyse_recording(spec["name"], rec, model, meta, config)

@@ -108,6 +108,7 @@ def report(name: str, recording: object, args: argparse.Namespace) -> None:
 
 def main() -> None:
     from o2diag.io import load_measurement
+    from o2diag.io.channelmap import as_channel_map
     from o2diag.jobs.fleet import simulate_spec, simulated_specs
     from o2diag.prep import derive_from_map
 
@@ -123,8 +124,8 @@ def main() -> None:
         if not path.exists():
             print(f"{name}: not found under {LOGS}, skipped")
             continue
-        report(name, derive_from_map(load_measurement(str(path), MAPS / cmap), MAPS / cmap),
-               args)
+        read = as_channel_map(MAPS / cmap)
+        report(name, derive_from_map(load_measurement(str(path), read), read), args)
     for fuel_cut in (True, False):
         for spec in simulated_specs(3, 5, n_aged=0, per_pattern=0, non_sensor=0,
                                     fuel_cut=fuel_cut):

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from o2diag.faults import Fault
+from o2diag.faults.box import inject_fault, inject_must_pass
 from o2diag.monitor import MonitorConfig
 from o2diag.monitor.asymmetry import RiseShareTest, rise_share
-from o2diag.prep.inject import inject_fault, inject_must_pass
 from o2diag.recording import Recording, Segment
-from o2diag.sim.params import Fault
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 CONFIG = MonitorConfig()
@@ -131,7 +131,8 @@ def test_the_bmw_logs_pieces_show_which_way_an_injected_slow_part_is_slow(shared
     300 s pieces passes the other two as logged and with a delay or a worst-acceptable part
     injected, and fails a one-sided k = 3 part in its own direction."""
     from o2diag.io.channelmap import as_channel_map
-    from o2diag.prep.trips import TripRule, load_trips
+    from o2diag.jobs.reading import load_trips
+    from o2diag.prep.trips import TripRule
 
     log = shared_dir / "data/logs/bmw_n55_mhd_2020-02-25_drive_13hz.csv"
     cmap = as_channel_map(EXAMPLES / "bmw_mhd.toml")
@@ -167,7 +168,8 @@ def test_the_combined_rule_finds_and_names_a_one_sided_slow_part_on_the_bmw_log(
     from o2diag.io.channelmap import as_channel_map
     from o2diag.jobs import calibrate_model, diagnose_files, train_model
     from o2diag.jobs.injection import inject_files
-    from o2diag.prep.trips import TripRule, load_trips
+    from o2diag.jobs.reading import load_trips
+    from o2diag.prep.trips import TripRule
 
     log = shared_dir / "data/logs/bmw_n55_mhd_2020-02-25_drive_13hz.csv"
     cmap = as_channel_map(EXAMPLES / "bmw_mhd.toml")

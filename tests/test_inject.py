@@ -11,7 +11,7 @@ import pytest
 
 from o2diag.cli import main
 from o2diag.exceptions import ParameterError
-from o2diag.prep.inject import (
+from o2diag.faults.box import (
     faulted_phi,
     faulted_phi_rows,
     inject_fault,
@@ -126,7 +126,7 @@ def test_a_slowed_answer_crosses_the_clamp_as_a_slow_sensor_does(pattern):
 
 
 def test_a_reading_that_only_touches_its_maximum_is_not_continued():
-    from o2diag.prep.inject import lean_clamp
+    from o2diag.faults.box import lean_clamp
 
     t = np.arange(0, 2, 0.02)
     lam = np.round((1.2 + 0.05 * np.sin(2 * np.pi * 3 * t)) / 0.01) * 0.01  # quantized

@@ -58,7 +58,7 @@ def _drive_checks(rec, proposal, cut_from: str = "flag") -> None:
     assert abs(_at(rec, "lambda_sensor", 20.0) - LAMBDA[200]) < 0.01  # raster phase
     if "coolant_temperature" in proposal.choices:
         assert abs(_at(rec, "coolant_temperature", 30.0) - COOLANT_C[300]) < 0.05
-    from o2diag.io.fallbacks import fuel_cut_source
+    from o2diag.recording import fuel_cut_source
 
     cut, t = rec["fuel_cut"] > 0.5, rec.time - rec.time[0]
     assert cut[(t > 31) & (t < 35)].all()

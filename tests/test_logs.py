@@ -74,11 +74,12 @@ def test_mx5_monitor_on_the_unseen_part_of_the_log(shared_dir, tmp_path):
     the default falls back to residual_events and says why; the residual rules give
     verdicts."""
     from o2diag.io import write_recording
+    from o2diag.io.channelmap import as_channel_map
     from o2diag.jobs import calibrate_model, diagnose_files, train_model
     from o2diag.prep import derive_from_map
     from o2diag.recording import Recording
 
-    cmap = EXAMPLES / "speeduino_mx5.toml"
+    cmap = as_channel_map(EXAMPLES / "speeduino_mx5.toml")
     rec = derive_from_map(load_measurement(
         shared_dir / "data/logs/speeduino_mx5_2020-08-16_long.mlg", cmap, raster=0.02), cmap)
     files = []

@@ -10,12 +10,12 @@ import pytest
 from scipy.stats import binomtest
 
 from o2diag.exceptions import FileFormatError, ParameterError
+from o2diag.jobs.reading import analyse_recording
 from o2diag.monitor import (
     LEAN_TO_RICH,
     RICH_TO_LEAN,
     Calibration,
     MonitorConfig,
-    analyse_recording,
     calibrate,
     clopper_pearson,
     diagnose,
@@ -319,6 +319,18 @@ def test_verdicts_and_patterns(small_model, calibrated, fault, expected):
     f = Fault(*fault) if isinstance(fault, tuple) else None
     _, analysis = _trip(small_model, 21, fault=f, sensor=sensor)
     d = diagnose(analysis, calibrated)
+    # the windows as judged, with the decision's own flags: what the report draws
+    stored = d["windows"]
+    assert len(stored) == d["windows_evaluated"]
+    assert sum(w["failed"] for w in stored) == d["windows_failed"]
+    assert [w["time"] for w in stored] == sorted(w["time"] for w in stored)
+    for w in d["deciding_windows"]:
+        if w["window"] is not None:
+            assert any(s["time"] == w["time"] and s["failed"] == w["failed"] for s in stored)
+    if expected is not None and not expected.startswith("symmetric"):
+        acting = expected.rsplit("_", 1)[0]
+        assert sum(w["failed"] for w in stored if w["direction"] == acting) > \
+            sum(w["failed"] for w in stored if w["direction"] != acting)
     if expected is None:
         assert d["verdict"] == "ok", d["reason"]
         assert d["windows_failed"] <= 2
@@ -637,11 +649,11 @@ def healthy_reading():
     ("symmetric_slow", 3.0), ("rich_to_lean_slow", 4.0), ("lean_to_rich_slow", 2.5)])
 def test_fault_parameters_recovered_through_the_model(healthy_reading, pattern, severity,
                                                       jointly):
+    from o2diag.faults.box import faulted_phi
     from o2diag.monitor.estimation import (
         estimate_fault_parameters,
         estimate_fault_parameters_jointly,
     )
-    from o2diag.prep.inject import faulted_phi
 
     hat = healthy_reading
     t = 0.1 * np.arange(hat.size)
@@ -667,8 +679,8 @@ def test_fault_parameters_recovered_through_the_model(healthy_reading, pattern, 
 @pytest.mark.parametrize(("form", "severities"), [("delay", (0.4, 0.1)), ("delay", (0.0, 0.3)),
                                                    ("slow", (1.5, 3.0)), ("slow", (4.0, 1.0))])
 def test_joint_fit_recovers_a_fault_of_each_direction(healthy_reading, form, severities):
+    from o2diag.faults.box import faulted_phi
     from o2diag.monitor.estimation import estimate_fault_parameters_jointly
-    from o2diag.prep.inject import faulted_phi
 
     hat = healthy_reading
     t = 0.1 * np.arange(hat.size)
@@ -727,12 +739,12 @@ def test_samples_no_fault_of_the_model_output_explains_take_no_part(jointly):
     anyway, the rich-to-lean lag takes the grid's largest value on a healthy sensor and on a
     slow one alike. Left out (the reading more than 0.05 outside λ̂'s recent range), the
     healthy sensor reads healthy and the slow one its own k."""
+    from o2diag.faults.box import faulted_phi
     from o2diag.io import resample_recording
     from o2diag.monitor.estimation import (
         estimate_fault_parameters,
         estimate_fault_parameters_jointly,
     )
-    from o2diag.prep.inject import faulted_phi
     from o2diag.sim import simulate
     from o2diag.sim.params import EcuParams
 
@@ -795,8 +807,8 @@ def test_carry_over_decides_a_direction_over_trips_too_short_alone(small_model, 
     """Trips of one cut-off each leave both directions undecided; carried over, the answers
     of consecutive trips decide: a delayed sensor fails, a healthy one passes, and a carry
     ends with the decision."""
+    from o2diag.faults import Fault
     from o2diag.monitor import diagnose_trips
-    from o2diag.sim.params import Fault
 
     def pieces(analysis):
         entries = [t for t in analysis.transitions
@@ -831,6 +843,7 @@ def test_carry_over_decides_a_direction_over_trips_too_short_alone(small_model, 
 def test_the_batched_joint_search_is_the_search_value_by_value(healthy_reading, form):
     # the joint fit sweeps each direction's grid as one batch of rows; a plain loop over the
     # grid, one faulted λ̂ and one sum per trial, must give the same profiles bit for bit
+    from o2diag.faults.box import faulted_phi
     from o2diag.monitor.estimation import (
         _JOINT_ROUNDS,
         DELAY_GRID,
@@ -839,7 +852,6 @@ def test_the_batched_joint_search_is_the_search_value_by_value(healthy_reading, 
         _without_trend,
     )
     from o2diag.monitor.reference import DIRECTIONS
-    from o2diag.prep.inject import faulted_phi
 
     rng = np.random.default_rng(9)
     hat = healthy_reading[3000:3600]

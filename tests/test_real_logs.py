@@ -381,9 +381,10 @@ def test_mx5_long_log_trains_calibrates_and_diagnoses_per_drive(shared_dir, tmp_
     assert code == 0 and "overrides the channel map stored" in out
     # the same car with a wideband stuck near AFR 8.5 and the controller at neutral
     from o2diag.io import write_recording
+    from o2diag.io.channelmap import as_channel_map
     from o2diag.prep import derive_from_map
 
-    cmap = EXAMPLES / "speeduino_mx5.toml"
+    cmap = as_channel_map(EXAMPLES / "speeduino_mx5.toml")
     rec = derive_from_map(load_measurement(log, cmap, raster=0.02), cmap)
     rng = np.random.default_rng(5)
     stuck = Recording([Segment(seg.time, {

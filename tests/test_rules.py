@@ -3,6 +3,7 @@ combined one on analyses whose statistics are known, thresholds placed by inject
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -485,9 +486,9 @@ def test_worst_acceptable_copies_set_the_cut_off_tests_must_pass_level_and_judge
     read, so a part at that limit passes and a must-detect delay still fails; they are no
     faults to detect. The model rule keeps its levels (its one-statistic fits read such parts
     far above the limit), and the calibration reports and warns how many it fails."""
+    from o2diag.faults.box import MUST_PASS
     from o2diag.jobs.calibration import calibration_warnings
     from o2diag.monitor.thresholds import sequential_thresholds
-    from o2diag.prep.inject import MUST_PASS
 
     rng = np.random.default_rng(11)
     config = MonitorConfig()
@@ -595,3 +596,39 @@ def test_an_undecided_trip_says_how_many_windows_a_must_detect_part_needs():
     reason = diagnose(grey, blind, "model")["reason"]
     assert "k cannot pass a part in specification here" in reason
     assert "cannot pass" not in d["reason"]
+
+
+def _nan_trip(name: str) -> TripAnalysis:
+    """A trip whose every model stretch is NaN (a reading the model never followed)."""
+    nan = float("nan")
+    return _trip(name, {d: [nan] * 6 for d in DIRS}, {d: [nan] * 6 for d in DIRS})
+
+
+@pytest.mark.parametrize("name", RULES)
+def test_every_rule_conforms(name):
+    """Every rule: uncalibrated, it never says ``ok``; its model-file entry gives back a rule
+    that decides the same; the same trips calibrate it to the same record; an empty, an
+    all-NaN and a one-window trip are not evaluated, never ``ok``, and nothing raises."""
+    config = MonitorConfig()
+    # two healthy trips calibrate no rule
+    bare = calibrate(_healthy(2), config)
+    for trip in (_healthy(1, seed=3)[0], _trip("late", {d: [0.3] * 6 for d in DIRS},
+                                                form="delay")):
+        d = diagnose(trip, bare, name)
+        assert d["verdict"] == "not_evaluated", (name, d["verdict"], d["reason"])
+    cal = calibrate(_healthy(12), config)
+    again = calibrate(_healthy(12), config)
+    assert json.dumps(cal.to_dict(), sort_keys=True) == json.dumps(again.to_dict(),
+                                                                   sort_keys=True)
+    back = Calibration.from_dict(json.loads(json.dumps(cal.to_dict())))
+    trips = [*_healthy(4, seed=9),
+             _trip("late", {"rich_to_lean": [0.31, 0.29, 0.30, 0.32, 0.3, 0.28],
+                            "lean_to_rich": [0.0, 0.01, -0.01, 0.0, 0.02, 0.0]}, form="delay")]
+    for trip in trips:
+        assert diagnose(trip, cal, name) == diagnose(trip, back, name)
+    edge = [_trip("empty", {d: [] for d in DIRS}), _nan_trip("nan"),
+            _trip("one", {d: [0.0] for d in DIRS})]
+    for trip in edge:
+        d = diagnose(trip, cal, name)
+        assert d["verdict"] == "not_evaluated", (name, trip.name, d["verdict"], d["reason"])
+        assert d["reason"]

@@ -210,59 +210,26 @@ def simulate(
     json_out: JsonOpt = False,
 ) -> None:
     """Simulate one trip of the car with a healthy or faulty sensor and write it."""
-    from dataclasses import replace
-
-    from o2diag.io import write_recording
-    from o2diag.sim import (
-        EngineParams,
-        Environment,
-        Fault,
-        SensorParams,
-        parse_active_test,
-        parse_fault,
-    )
-    from o2diag.sim import simulate as run
-    from o2diag.sim.params import EcuParams
-    from o2diag.sim.summary import summarize_trip
+    from o2diag.faults import Fault, parse_fault
+    from o2diag.jobs.simulation import simulate_trip
+    from o2diag.sim.params import Environment, parse_active_test
 
     _check_output(output)
     _make_folders(workdir)
     flt = parse_fault(fault) if fault else None
     if flt is not None and fault_onset:
         flt = Fault(flt.pattern, flt.severity, fault_onset)
-    k_aged, d_aged = _parse_aged(aged)
-    sensor = SensorParams()
-    engine = EngineParams()
-    if part_variation:
-        sensor = sensor.sample(seed + 7919)
-        engine = engine.sample(seed + 104729)
-    sensor = replace(sensor, lean_limit=lean_limit, disturbance_amplitude=disturbance,
-                     disturbance_frequency=disturbance_frequency, aged_tau_factor=k_aged,
-                     aged_extra_delay=d_aged)
-    if tau0 is not None:
-        sensor = replace(sensor, tau0=tau0)
     env = Environment(ambient_temperature=ambient_temperature, altitude=altitude,
                       ambient_pressure=ambient_pressure, start=start)
-    ecu = EcuParams() if fuel_cut else EcuParams().without_fuel_cut()
-    if active_test is not None:
-        ecu = ecu.with_active_test(**parse_active_test(active_test))
-    recording = run(cycle, fault=flt, sensor=sensor, engine=engine, ecu=ecu, environment=env,
-                    raster=raster, dt=dt, random_state=seed)
-    write_recording(recording, output)
-    summary = summarize_trip(recording, lean_limit=lean_limit).to_dict()
-    result = {"file": str(output), "cycle": recording.metadata["cycle"], "seed": seed,
-              "fault": recording.metadata["fault"], "raster": raster,
-              "samples": recording.n_samples, "channels": len(recording.channels),
-              "summary": summary}
-    if workdir is not None:
-        from o2diag._files import write_json
-
-        write_json(workdir / "simulation.json", {"kind": "simulation", "version": 1,
-                                                 **result, "file": output.name})
+    result = simulate_trip(output, cycle, flt, seed, raster, dt, env, part_variation, tau0,
+                           _parse_aged(aged), lean_limit, disturbance, disturbance_frequency,
+                           fuel_cut, None if active_test is None
+                           else parse_active_test(active_test), workdir)
+    summary = result["summary"]
     if json_out:
         _emit_json(result)
     else:
-        typer.echo(f"wrote {output}: {recording.metadata['cycle']}, "
+        typer.echo(f"wrote {output}: {result['cycle']}, "
                    f"{summary['duration']:.0f} s, {summary['distance']:.2f} km, "
                    f"λ within ±3 % for {100 * (summary['lambda_within_3pct'] or 0):.1f} % of "
                    f"closed-loop time, {summary['fuel_cuts']} fuel cut-offs")
@@ -658,7 +625,6 @@ def calibrate(
     from o2diag._files import write_json
     from o2diag.jobs import calibrate_model
     from o2diag.monitor import MonitorConfig
-    from o2diag.monitor.calibration import budget_line
 
     workers = _parallel(workers, scheduler)
     if output is not None:
@@ -685,7 +651,7 @@ def calibrate(
     typer.echo(f"wrote {result['model']} (rule {result['rule']}, false alarm "
                f"{config.false_alarm:g} per trip; {trips['healthy']} healthy and {trips['faulty']} "
                f"faulty trips from {trips['files']} file(s))")
-    typer.echo("  " + budget_line(result["data"].get("budget")))
+    typer.echo("  " + result["budget_line"])
     for rule_name, what in (("active", "answers to set-point steps"),
                             ("transitions", "fuel cut-off answers"),
                             ("model", "model-based estimates")):
@@ -955,9 +921,9 @@ def inject(
 ) -> None:
     """Copies of recorded trips with a sensor fault added to λ as a fault-simulation box
     would (on φ = 1/λ, the log's raster, refresh and quantization kept), and labels.csv."""
+    from o2diag.faults import Fault, parse_fault
     from o2diag.jobs.injection import inject_files
     from o2diag.prep.trips import TripRule
-    from o2diag.sim import Fault, parse_fault
 
     faults = [parse_fault(f) for f in fault]
     faults = [Fault(f.pattern, f.severity, onset) for f in faults]

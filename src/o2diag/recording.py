@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from o2diag.exceptions import ChannelError, ParameterError
 
-__all__ = ["GAP_FACTOR", "Recording", "Segment"]
+__all__ = ["GAP_FACTOR", "Recording", "Segment", "fuel_cut_source", "mask_runs"]
 
 #: A time step larger than ``GAP_FACTOR`` rasters is a gap and starts a new segment.
 GAP_FACTOR = 1.5
@@ -34,6 +34,41 @@ def _raster_of(time: FloatArray) -> float:
     if time.size < 2:
         return math.nan
     return float((time[-1] - time[0]) / (time.size - 1))
+
+
+def mask_runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """The ``(start, stop)`` index pairs (stop exclusive) of the runs where ``mask`` holds.
+
+    Parameters
+    ----------
+    mask : bool array
+        One flag per sample.
+
+    Examples
+    --------
+    >>> mask_runs(np.array([True, True, False, True]))
+    [(0, 2), (3, 4)]
+    """
+    edges = np.diff(np.r_[0, np.asarray(mask).astype(np.int8), 0])
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
+def fuel_cut_source(recording: Recording) -> str | None:
+    """Where a recording's ``fuel_cut`` came from (None: no cut-off can be seen): its
+    metadata's ``fuel_cut_source`` where the reader derived the flag
+    (:func:`o2diag.io.fallbacks.add_fallbacks`), ``"flag"`` where the log carries it.
+
+    Parameters
+    ----------
+    recording : Recording
+        A recording as the readers return it.
+    """
+    source = recording.metadata.get("fuel_cut_source")
+    if source is None and "fuel_cut" in recording.channels \
+            and "fuel_cut" not in recording.metadata.get("fallbacks", {}):
+        return "flag"
+    return str(source) if source is not None else None
 
 
 @dataclass(eq=False)

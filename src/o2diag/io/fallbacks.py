@@ -44,12 +44,11 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from o2diag.recording import Recording, Segment
+from o2diag.recording import Recording, Segment, mask_runs
 
 __all__ = ["CUT_DELAY_MAX", "CUT_SHARE", "CUT_TIMING_STD", "FLOOR_HOLD", "FLOOR_SHARE",
            "FUEL_QUANTITIES", "LEVEL_QUANTILE", "LEVEL_WINDOW", "OVERRUN_MIN",
-           "OVERRUN_SPEED_RATIO", "RUNNING_SPEED", "THROTTLE_CLOSED_MARGIN", "add_fallbacks",
-           "fuel_cut_source"]
+           "OVERRUN_SPEED_RATIO", "RUNNING_SPEED", "THROTTLE_CLOSED_MARGIN", "add_fallbacks"]
 
 #: Fuel-quantity channels a cut-off is read from, in order of preference.
 FUEL_QUANTITIES = ("injector_pulse_width", "fuel_mass", "fuel_flow")
@@ -92,21 +91,6 @@ CUT_DELAY_MAX = 1.5
 CUT_TIMING_STD = CUT_DELAY_MAX / float(np.sqrt(12.0))
 
 
-def fuel_cut_source(recording: Recording) -> str | None:
-    """Where a recording's ``fuel_cut`` came from (None: no cut-off can be seen).
-
-    Parameters
-    ----------
-    recording : Recording
-        A recording that went through :func:`add_fallbacks`.
-    """
-    source = recording.metadata.get("fuel_cut_source")
-    if source is None and "fuel_cut" in recording.channels \
-            and "fuel_cut" not in recording.metadata.get("fallbacks", {}):
-        return "flag"
-    return str(source) if source is not None else None
-
-
 def _running_level(x: NDArray[np.float64], valid: NDArray[np.bool_],
                    samples: int) -> NDArray[np.float64]:
     series = pd.Series(np.where(valid, x, np.nan))
@@ -146,7 +130,6 @@ def _at(x: NDArray[np.float64], floor: float) -> NDArray[np.bool_]:
 def _held_floor(recording: Recording, quantity: str) -> float | None:
     """The value ``quantity`` is logged at through a cut-off where that is not zero (see the
     module's rule 2), or None where its smallest value is zero or not such a floor."""
-    from o2diag.prep.segments import mask_runs
 
     values, turning = [], []
     for seg in recording.segments:
@@ -306,7 +289,6 @@ def _overrun_levels(recording: Recording) -> tuple[float, float] | None:
 
 def _at_least(mask: NDArray[np.bool_], samples: int) -> NDArray[np.bool_]:
     """``mask`` without its runs shorter than ``samples``."""
-    from o2diag.prep.segments import mask_runs
 
     out = mask.copy()
     for a, b in mask_runs(mask):

@@ -15,7 +15,8 @@ from o2diag.io.channelmap import (
     as_channel_map,
     stored_channel_map,
 )
-from o2diag.monitor.analysis import TripAnalysis, analyse_file
+from o2diag.jobs.reading import analyse_file
+from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import Calibration
 from o2diag.monitor.config import MonitorConfig
 from o2diag.prep.trips import TripRule

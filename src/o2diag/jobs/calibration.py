@@ -21,7 +21,7 @@ from o2diag.jobs._shared import (
     _flatten,
     resolve_channel_map,
 )
-from o2diag.monitor.calibration import Calibration, calibrate, not_capable
+from o2diag.monitor.calibration import Calibration, budget_line, calibrate, not_capable
 from o2diag.monitor.config import MonitorConfig, window_samples
 from o2diag.monitor.stats import clopper_pearson
 from o2diag.prep.trips import CALIBRATION_PIECE, TripRule
@@ -189,7 +189,8 @@ def calibrate_model(model_path: str | Path, healthy: Sequence[str | Path],
     return {"kind": "calibration", "version": 1, "model": str(target),
             "rule": config.rule, "thresholds": cal.thresholds,
             "reference": cal.to_dict()["reference"], "held_out": cal.held_out,
-            "data": cal.data, "trips": {"healthy": len(good), "faulty": len(bad),
+            "data": cal.data, "budget_line": budget_line(cal.data.get("budget")),
+            "trips": {"healthy": len(good), "faulty": len(bad),
                                         "files": len(healthy) + len(faulty),
                                         "rule": trips.to_dict()},
             "notes": notes, "warnings": warnings}

@@ -87,7 +87,7 @@ def run_demo(workdir: Path, seed: int = 0, raster: float = 0.01,
         process. The results do not depend on it.
     """
     from o2diag._parallel import map_tasks
-    from o2diag.sim import Fault
+    from o2diag.faults import Fault
 
     plan = _plan()
     timings: dict[str, float] = {}

@@ -157,8 +157,7 @@ def diagnose_files(model_path: str | Path, files: Sequence[str | Path],
         for a, d in zip(analyses, out, strict=True):
             stem = Path(a.file or a.name).stem + ("" if a.name == a.file else
                                                   f"_trip{a.trip}")
-            plot_trip_timeline(a, d, cal.transition_windows(a), values,
-                               plots / f"{stem}_timeline.png")
+            plot_trip_timeline(a, d, plots / f"{stem}_timeline.png")
         if values is not None:
             plot_transition_plane({a.name: cal.transition_windows(a) for a in analyses[:9]},
                                   values, plots / "fuel_cut_off_answers.png")

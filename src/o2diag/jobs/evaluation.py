@@ -96,8 +96,8 @@ def evaluate_injected(model_path: str | Path, files: list[str | Path],
         Wraps the iteration over analysed files.
     """
     from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
+    from o2diag.faults import Fault
     from o2diag.jobs.injection import injected_analyses
-    from o2diag.sim.params import Fault
 
     sev = severities or INJECTED_SEVERITIES
     model, meta, cal = load_calibrated(model_path)

@@ -19,7 +19,8 @@ from o2diag.jobs._shared import (
     load_calibrated,
 )
 from o2diag.jobs.evaluation import _evaluate
-from o2diag.monitor.analysis import TripAnalysis, analyse_recording
+from o2diag.jobs.reading import analyse_recording
+from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.calibration import Calibration, calibrate
 from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.diagnose import diagnose

@@ -1,5 +1,5 @@
 """``o2diag inject``: threshold parts from the user's own logs — copies of recorded trips with a
-fault added to the λ reading as a fault-simulation box would (:mod:`o2diag.prep.inject`), on
+fault added to the λ reading as a fault-simulation box would (:mod:`o2diag.faults.box`), on
 the log's own raster, with ``labels.csv`` beside them."""
 
 from __future__ import annotations
@@ -45,10 +45,10 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
     trips : TripRule, optional
         How logs split into trips; default the map's.
     """
+    from o2diag.faults.box import inject_fault
     from o2diag.io import write_recording
     from o2diag.io.channelmap import as_channel_map
-    from o2diag.prep.inject import inject_fault
-    from o2diag.prep.trips import load_trips
+    from o2diag.jobs.reading import load_trips
 
     if fmt not in (".mf4", ".csv", ".parquet"):
         raise ParameterError(f"format {fmt!r}: expected .mf4, .csv or .parquet")
@@ -88,15 +88,15 @@ def inject_files(files: Sequence[str | Path], faults: Sequence[Any], output: str
 def threshold_parts(config: MonitorConfig) -> list[Any]:
     """What ``calibrate --inject`` injects into every healthy trip: the six patterns at the
     must-detect severities (:func:`must_detect_faults`) and one worst-acceptable part,
-    :data:`~o2diag.prep.inject.MUST_PASS` (ΔT_pass and k_pass in both directions,
-    :func:`~o2diag.prep.inject.inject_must_pass`).
+    :data:`~o2diag.faults.box.MUST_PASS` (ΔT_pass and k_pass in both directions,
+    :func:`~o2diag.faults.box.inject_must_pass`).
 
     Parameters
     ----------
     config : MonitorConfig
         Its must-pass and must-detect severities.
     """
-    from o2diag.prep.inject import MUST_PASS
+    from o2diag.faults.box import MUST_PASS
 
     return [*must_detect_faults(config), MUST_PASS]
 
@@ -111,7 +111,7 @@ def must_detect_faults(config: MonitorConfig) -> list[Any]:
         Its ``must_detect_delay`` and ``must_detect_factor``.
     """
     from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
-    from o2diag.sim.params import Fault
+    from o2diag.faults import Fault
 
     return [Fault(p, config.must_detect_delay if p in DELAY_PATTERNS
                   else config.must_detect_factor) for p in FAULT_PATTERNS]
@@ -120,8 +120,8 @@ def must_detect_faults(config: MonitorConfig) -> list[Any]:
 def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorConfig,
                    channel_map: Any, trips: TripRule | None, faults: Sequence[Any]
                    ) -> list[tuple[TripAnalysis, Any]]:
-    from o2diag.monitor.analysis import analyse_recording
-    from o2diag.prep.trips import load_trips, trip_name
+    from o2diag.jobs.reading import analyse_recording, load_trips
+    from o2diag.prep.trips import trip_name
 
     parts = load_trips(path, channel_map, (), trips, native="lambda_sensor")  # its own step
     file = Path(path).name
@@ -139,7 +139,7 @@ def _injected_task(path: str, model: Any, meta: dict[str, Any], config: MonitorC
 def injected_copy(recording: Any, fault: Any, config: MonitorConfig,
                   channel: str = "lambda_sensor") -> tuple[Any, str]:
     """A copy of a healthy trip with ``fault`` injected (a Fault, or
-    :data:`~o2diag.prep.inject.MUST_PASS` for the worst-acceptable part), and its label.
+    :data:`~o2diag.faults.box.MUST_PASS` for the worst-acceptable part), and its label.
 
     Parameters
     ----------
@@ -153,7 +153,7 @@ def injected_copy(recording: Any, fault: Any, config: MonitorConfig,
         The sensor's reading that gets the fault: the model's output channel (a bank-2
         model's ``lambda_sensor_b2``).
     """
-    from o2diag.prep.inject import MUST_PASS, inject_fault, inject_must_pass
+    from o2diag.faults.box import MUST_PASS, inject_fault, inject_must_pass
 
     if fault == MUST_PASS:
         return (inject_must_pass(recording, config.must_pass_delay, config.must_pass_factor,

@@ -56,9 +56,9 @@ def inspect_file(path: str | Path, channel_map: Any = None, raster: float | None
     """
     from o2diag.io import load_measurement
     from o2diag.io.channelmap import as_channel_map
-    from o2diag.io.fallbacks import fuel_cut_source
     from o2diag.prep import derive_from_map, recording_spectrum, track_lines
     from o2diag.prep.trips import ENGINE_OFF_SPEED, TripRule, fuel_cut_events, split_trips
+    from o2diag.recording import fuel_cut_source
     from o2diag.select import principal_components, rank_inputs
 
     cmap = as_channel_map(channel_map)

@@ -40,7 +40,7 @@ def linear_tables(files: Sequence[str | Path], channel_map: Any = None,
         the tables do not depend on it.
     """
     from o2diag.ident.tables import linear_fit_table
-    from o2diag.prep.trips import load_trips
+    from o2diag.jobs.reading import load_trips
 
     # the trips of every file, with the map's derived channels (the [engine] air charge)
     recs = [r[0] for f in files for _, r in load_trips(f, channel_map, (raster,))]

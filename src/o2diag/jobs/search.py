@@ -94,8 +94,8 @@ def sweep_models(files: Sequence[str | Path], grid: str = "thesis", channel_map:
     """
     from dataclasses import asdict
 
+    from o2diag.jobs.reading import load_trips
     from o2diag.narx.sweep import run_sweep, sweep_csv
-    from o2diag.prep.trips import load_trips
 
     configs = load_grid(grid)
     # the trips of every file, with the map's derived channels (the [engine] air charge)

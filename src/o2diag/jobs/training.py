@@ -164,10 +164,10 @@ def train_model(files: Sequence[str | Path], output_path: Path, channel_map: Any
     """
     from o2diag.ident import fit_percent
     from o2diag.io.channelmap import as_channel_map, store_channel_map
+    from o2diag.jobs.reading import load_trips
     from o2diag.narx import NARX, save
     from o2diag.narx.closed_training import locally_unstable
     from o2diag.narx.sweep import test_block_fit
-    from o2diag.prep.trips import load_trips
 
     cmap = as_channel_map(channel_map)
     # the trips of every file: engine-off stretches between drives are no training data

@@ -20,7 +20,7 @@ One module per concept:
   :mod:`~o2diag.monitor.stats`: completion rate, evaluation, Clopper–Pearson intervals.
 """
 
-from o2diag.monitor.analysis import TripAnalysis, analyse_file, analyse_recording, analyse_trip
+from o2diag.monitor.analysis import TripAnalysis, analyse_trip
 from o2diag.monitor.calibration import Calibration, TransitionReference, calibrate
 from o2diag.monitor.config import RULES, MonitorConfig
 from o2diag.monitor.decision import mature, trip_false_alarm, trouble_codes
@@ -43,8 +43,6 @@ __all__ = [
     "TransitionReference",
     "TripAnalysis",
     "TripLabel",
-    "analyse_file",
-    "analyse_recording",
     "analyse_trip",
     "calibrate",
     "clopper_pearson",

@@ -35,6 +35,23 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from o2diag.monitor.config import (
+    ACTIVE_CLOSED_BEFORE,
+    ACTIVE_CLOSED_SHARE,
+    ACTIVE_MIN_SAMPLES,
+    ACTIVE_PRE,
+    DEFAULT,
+    LEAST_HOLD,
+    LEAST_TAU,
+    LEAST_TAU_BOUND,
+    LEAST_TAU_SPAN,
+    LEAST_TAU_START,
+    STEP_FIT_SCALE,
+    STEP_FIT_SCALE_LEVEL,
+    STEP_SIZE_RANGE,
+    STEP_START,
+    STEP_TOLERANCE,
+)
 from o2diag.monitor.transitions import (
     LEAN_TO_RICH,
     RICH_TO_LEAN,
@@ -76,8 +93,10 @@ class SetPointStep:
         return RICH_TO_LEAN if self.after > self.before else LEAN_TO_RICH
 
 
-def set_point_steps(t: FloatArray, setpoint: FloatArray, min_step: float = 0.02,
-                    min_hold: float = 0.5, ramp: float = 0.3) -> list[SetPointStep]:
+def set_point_steps(t: FloatArray, setpoint: FloatArray,
+                    min_step: float = DEFAULT.active_min_step,
+                    min_hold: float = DEFAULT.active_min_hold,
+                    ramp: float = DEFAULT.active_ramp) -> list[SetPointStep]:
     """The steps of a set-point trace: two levels, each held for ``min_hold``, at least
     ``min_step`` apart, joined within ``ramp``.
 
@@ -110,7 +129,7 @@ def set_point_steps(t: FloatArray, setpoint: FloatArray, min_step: float = 0.02,
     t, sp = t[ok], setpoint[ok]
     if t.size < 3:
         return []
-    tol = 0.25 * min_step
+    tol = STEP_TOLERANCE * min_step
     # still: no move beyond tol from one sample to the next, nor over half a ramp (a step
     # interpolated onto a fine raster moves little per sample)
     lag = max(1, round(0.5 * ramp / max(float(np.median(np.diff(t))), 1e-9)))
@@ -222,9 +241,9 @@ def fit_step_answers(t: FloatArray, phi: FloatArray, edges: FloatArray,
     span = float(t[-1] - t[0])
     lo, hi, x0 = [level - 0.5], [level + 0.5], [level]
     for (td0, tau0, delta0) in start:
-        a, b = sorted((0.25 * delta0, 2.0 * delta0))
-        lo += [-0.5 * earliest, 1e-3, a]
-        hi += [span, max(span, 0.01), b]
+        a, b = sorted((STEP_SIZE_RANGE[0] * delta0, STEP_SIZE_RANGE[1] * delta0))
+        lo += [-0.5 * earliest, LEAST_TAU_BOUND, a]
+        hi += [span, max(span, LEAST_TAU_SPAN), b]
         x0 += [td0, tau0, delta0]
     x = np.clip(x0, np.add(lo, 1e-9), np.subtract(hi, 1e-9))
 
@@ -237,7 +256,8 @@ def fit_step_answers(t: FloatArray, phi: FloatArray, edges: FloatArray,
 
     try:
         res = least_squares(resid, x, jac=jac, bounds=(lo, hi),
-                            x_scale=[0.01] + [0.05, 0.05, 0.01] * m, max_nfev=100 * m)
+                            x_scale=[STEP_FIT_SCALE_LEVEL] + list(STEP_FIT_SCALE) * m,
+                            max_nfev=100 * m)
     except (ValueError, FloatingPointError):
         return None
     if res.status <= 0:
@@ -291,8 +311,6 @@ def fit_step_answer(t: FloatArray, phi: FloatArray, start: tuple[float, float, f
     return td, tau, before, before + delta, sd_td, sd_tau
 
 
-#: A fitted lag at or below this is its fit's bound (1 ms), not a resolved answer [s].
-_LEAST_TAU = 2e-3
 #: Why a set-point step near a fuel cut-off is no answer (the purge's steps).
 _NEAR_CUT = "a fuel cut-off lies within the answer or the settling time before it"
 
@@ -316,18 +334,20 @@ def _closed_loop(seg_data: dict[str, FloatArray], t: FloatArray, logged: bool,
                         "the step's answer is not the set point's alone")
     if logged:
         closed = seg_data["closed_loop_active"]
-        before = (t >= max(since, edge - 0.3)) & (t < edge)
+        before = (t >= max(since, edge - ACTIVE_CLOSED_BEFORE)) & (t < edge)
         after = (t >= edge) & (t <= until)
-        if not (np.all(closed[before] > 0.5) and np.mean(closed[after] > 0.5) >= 0.9):
+        if not (np.all(closed[before] > 0.5) and np.mean(closed[after] > 0.5)
+                                                  >= ACTIVE_CLOSED_SHARE):
             return "the λ controller is not in closed loop at the step"
     return ""
 
 
-def find_active_answers(recording: Recording, min_step: float = 0.02, min_hold: float = 0.5,
-                        ramp: float = 0.3, window: float = 5.0, pre: float = 0.3,
-                        levels: tuple[float, float] = (0.2, 0.8), settle: float = 2.0,
-                        steady: float = 0.25, lambda_channel: str = "lambda_sensor"
-                        ) -> list[Transition]:
+def find_active_answers(recording: Recording, min_step: float = DEFAULT.active_min_step,
+                        min_hold: float = DEFAULT.active_min_hold,
+                        ramp: float = DEFAULT.active_ramp, window: float = DEFAULT.event_window,
+                        pre: float = ACTIVE_PRE, levels: tuple[float, float] = DEFAULT.levels,
+                        settle: float = DEFAULT.settle, steady: float = DEFAULT.active_steady,
+                        lambda_channel: str = "lambda_sensor") -> list[Transition]:
     """Every step of the logged λ set point and the sensor's answer to it.
 
     Parameters
@@ -372,7 +392,7 @@ def find_active_answers(recording: Recording, min_step: float = 0.02, min_hold: 
     nan = float("nan")
     for seg in recording.segments:
         t = seg.time
-        if t.size < 8 or lambda_channel not in seg.data:
+        if t.size < ACTIVE_MIN_SAMPLES or lambda_channel not in seg.data:
             continue
         steps = set_point_steps(t, seg.data["lambda_setpoint"], min_step, min_hold, ramp)
         if not steps:
@@ -422,7 +442,7 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
     begin = max(first.since, first.time - pre)
     m = (t >= begin) & (t <= min(last.until, last.time + window))
     lam_m = lam[m]
-    if m.sum() < 8 or not np.all(np.isfinite(lam_m)) or np.any(lam_m <= 0):
+    if m.sum() < ACTIVE_MIN_SAMPLES or not np.all(np.isfinite(lam_m)) or np.any(lam_m <= 0):
         return out + [_failed(s, float(np.interp(s.time, t, speed)), "reading missing")
                       for s in run]
     tm, phi = timing.taken[m], 1.0 / lam_m
@@ -437,7 +457,7 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
     at = level
     for k, s in enumerate(run):
         nxt = float(edges[k + 1]) if k + 1 < len(run) else float(tm[-1])
-        gap = max(nxt - s.time, 1e-3)
+        gap = max(nxt - s.time, LEAST_HOLD)
         inside = (tm >= s.time) & (tm <= nxt)
         rising = expected[k] > 0
         # two samples beyond each level: the limit cycle's ripple crosses once and returns
@@ -448,8 +468,8 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
             tau0 = (tx[1] - tx[0]) / (a[1] - a[0])
             td0 = tx[0] - tau0 * a[0]
         else:  # no crossing yet (a late or slow answer): start within the hold
-            td0, tau0 = 0.25 * gap, 0.15 * gap
-        start.append((float(np.clip(td0, 0.0, gap)), float(np.clip(tau0, 0.01, gap)),
+            td0, tau0 = STEP_START[0] * gap, STEP_START[1] * gap
+        start.append((float(np.clip(td0, 0.0, gap)), float(np.clip(tau0, LEAST_TAU_START, gap)),
                       expected[k]))
         at += expected[k]
     q_phi = timing.quantum * float(np.median(phi)) ** 2 if timing.quantum > 0 else 0.0
@@ -467,7 +487,7 @@ def _answers(run: list[SetPointStep], t: FloatArray, lam: FloatArray, speed: Flo
             out.append(_failed(s, n, "the reading had not settled before the step"))
         elif abs(delta) < 0.5 * abs(want):
             out.append(_failed(s, n, "the reading does not follow the set point's step"))
-        elif not (tau > _LEAST_TAU and sd_td > 0 and sd_tau > 0
+        elif not (tau > LEAST_TAU and sd_td > 0 and sd_tau > 0
                   and np.isfinite(sd_td) and np.isfinite(sd_tau)):
             # a lag at its bound, with no spread: the samples do not resolve this answer
             out.append(_failed(s, n, "the answer's lag is not resolved (its fit stopped at a "

@@ -17,20 +17,28 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag._timing import timed
-from o2diag.io.fallbacks import fuel_cut_source
 from o2diag.monitor.active import find_active_answers
 from o2diag.monitor.asymmetry import RiseShare, rise_share
-from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.config import (
+    COARSE_LOG,
+    FOLLOW_CLIP,
+    FOLLOW_LAG,
+    FOLLOW_MOVES,
+    FOLLOW_SAMPLES,
+    MAD_TO_SD,
+    OFF_SAMPLES,
+    OFF_SHARE,
+    MonitorConfig,
+)
 from o2diag.monitor.estimation import stretch_estimates
 from o2diag.monitor.iumpr import IumprDefinition, iumpr_denominator
 from o2diag.monitor.reference import ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace, generate_residuals
-from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions, log_step
+from o2diag.monitor.transitions import RICH_TO_LEAN, Transition, find_transitions
 from o2diag.monitor.windows import ResidualWindow, event_windows, lambda_steps, steady_windows
-from o2diag.prep.trips import TripRule
-from o2diag.recording import Recording
+from o2diag.recording import Recording, fuel_cut_source
 
-__all__ = ["TripAnalysis", "analyse_file", "analyse_recording", "analyse_trip"]
+__all__ = ["TripAnalysis", "analyse_trip", "coarse_log"]
 
 
 @dataclass
@@ -59,7 +67,7 @@ class TripAnalysis:
     joint_estimates : the same stretches with both directions fitted together (they name
         the direction: :func:`~o2diag.monitor.estimation.estimate_fault_parameters_jointly`)
     injected : the fault pattern injected into this copy of a recorded trip
-        (:func:`o2diag.prep.inject.inject_fault`), None for a trip as logged
+        (:func:`o2diag.faults.box.inject_fault`), None for a trip as logged
     rise_share : how the reading moved in closed loop (:func:`~o2diag.monitor.asymmetry.
         rise_share`), None where it hardly did
     piece : the trip is a piece cut from a longer drive (:attr:`o2diag.prep.trips.TripRule.
@@ -119,15 +127,6 @@ def _enable(transitions: list[Transition], recording: Recording, config: Monitor
     return out
 
 
-#: How much colder than the training data the model-based estimates still run [°C].
-_COOLANT_MARGIN = 5.0
-#: Share of a trip's closed-loop samples on which a reading must sit far from its set point,
-#: with the controller neutral, to be one the loop cannot make [-].
-_OFF_SHARE = 0.9
-#: Fewest such samples to judge on [-].
-_OFF_SAMPLES = 100
-
-
 def _off_set_point(recording: Recording, running: np.ndarray, config: MonitorConfig,
                    output: str) -> str | None:
     """A reading far from the set point through the whole trip while the λ controller makes
@@ -138,7 +137,7 @@ def _off_set_point(recording: Recording, running: np.ndarray, config: MonitorCon
     mask = running.copy()
     if "closed_loop_active" in recording.channels:
         mask &= recording["closed_loop_active"] > 0.5
-    if mask.sum() < _OFF_SAMPLES:
+    if mask.sum() < OFF_SAMPLES:
         return None
     lam = recording[output][mask]
     ctl = recording["lambda_controller"][mask]
@@ -148,7 +147,7 @@ def _off_set_point(recording: Recording, running: np.ndarray, config: MonitorCon
     limit = config.implausible_offset * (1.0 if logged else 2.0)
     far = np.abs(lam - setpoint) > limit
     neutral = np.abs(ctl - 1.0) < config.neutral_band
-    if far.mean() >= _OFF_SHARE and neutral.mean() >= _OFF_SHARE:
+    if far.mean() >= OFF_SHARE and neutral.mean() >= OFF_SHARE:
         return (f"{output} reads {float(np.median(lam)):.3g} against a set point of "
                 f"{float(np.median(setpoint)):.3g}{'' if logged else ' (assumed)'} on "
                 f"{100 * far.mean():.0f} % of the trip's closed-loop samples while the λ "
@@ -158,29 +157,19 @@ def _off_set_point(recording: Recording, running: np.ndarray, config: MonitorCon
     return None
 
 
-#: Longest lag at which a reading is searched for λ̂'s moves (a delayed sensor follows late) [s].
-_FOLLOW_LAG = 2.0
-#: Fewest modelled samples behind the check [-].
-_FOLLOW_SAMPLES = 300
-#: λ̂ must move at least this much (standard deviation of its fast part) for the check [-].
-_FOLLOW_MOVES = 0.005
-#: The fast parts are clipped at this many robust standard deviations (1.4826 · MAD) of their
-#: own stretch before they are correlated [-].
-_FOLLOW_CLIP = 3.0
-
-
 def _winsorized(x: NDArray[np.float64], ok: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """``x`` clipped at ±:data:`_FOLLOW_CLIP` robust standard deviations of its ``ok``
-    samples (about its median), so that a few large swings do not make the correlation."""
+    """``x`` clipped at ±:data:`~o2diag.monitor.config.FOLLOW_CLIP` robust standard deviations
+    of its ``ok`` samples (about its median), so that a few large swings do not make the
+    correlation."""
     v = x[ok]
     if v.size == 0:
         return x
     centre = float(np.median(v))
-    scale = 1.4826 * float(np.median(np.abs(v - centre)))
+    scale = MAD_TO_SD * float(np.median(np.abs(v - centre)))
     if not scale > 0:
         return x
-    out: NDArray[np.float64] = np.clip(x, centre - _FOLLOW_CLIP * scale,
-                                       centre + _FOLLOW_CLIP * scale)
+    out: NDArray[np.float64] = np.clip(x, centre - FOLLOW_CLIP * scale,
+                                       centre + FOLLOW_CLIP * scale)
     return out
 
 
@@ -202,7 +191,7 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
     if fit is None or not float(fit) >= config.model_min_fit:
         return None
     ok = np.isfinite(trace.measured) & np.isfinite(trace.predicted) & trace.in_range
-    if ok.sum() < _FOLLOW_SAMPLES:
+    if ok.sum() < FOLLOW_SAMPLES:
         return None
     width = max(3, round(config.model_detrend / raster))
     kernel = np.ones(width) / width
@@ -215,10 +204,10 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
         return out
 
     lam, hat = fast(trace.measured), fast(trace.predicted)
-    if float(np.std(hat[ok])) < _FOLLOW_MOVES:
+    if float(np.std(hat[ok])) < FOLLOW_MOVES:
         return None
-    size = max(round(config.model_stretch / raster), _FOLLOW_SAMPLES)
-    lags = max(1, round(_FOLLOW_LAG / raster))
+    size = max(round(config.model_stretch / raster), FOLLOW_SAMPLES)
+    lags = max(1, round(FOLLOW_LAG / raster))
     found = []
     for a in range(0, lam.size, size):
         b = min(lam.size, a + size)
@@ -234,7 +223,7 @@ def _does_not_follow(trace: ResidualTrace, raster: float, metadata: Mapping[str,
     if typical < config.follow_correlation:
         below = sum(c < config.follow_correlation for c in found)
         return (f"{output} does not follow the model's λ̂: the correlation of their "
-                f"fast parts is {typical:.2f} at the best lag up to {_FOLLOW_LAG:g} s on the "
+                f"fast parts is {typical:.2f} at the best lag up to {FOLLOW_LAG:g} s on the "
                 f"typical stretch (below {config.follow_correlation:g} on {below} of "
                 f"{len(found)} stretches, {int(ok.sum())} samples; a working sensor, even a "
                 "late or slow one, moves with the engine's fuelling)")
@@ -250,7 +239,7 @@ def _best_correlation(lam: NDArray[np.float64], hat: NDArray[np.float64],
     best: float | None = None
     for lag in range(0, lags + 1):
         both = ok[lag:] & ok[:ok.size - lag]
-        if both.sum() < _FOLLOW_SAMPLES:
+        if both.sum() < FOLLOW_SAMPLES:
             break
         x, y = lam[lag:][both], hat[:hat.size - lag][both]
         den = float(np.sqrt(np.sum(x * x) * np.sum(y * y)))
@@ -265,7 +254,7 @@ def _implausible(recording: Recording, transitions: list[Transition],
     lam = recording[output]
     running = np.isfinite(lam)
     if "engine_speed" in recording.channels:
-        running &= recording["engine_speed"] > 400
+        running &= recording["engine_speed"] > config.running_speed
     if "fuel_cut" in recording.channels:
         running &= recording["fuel_cut"] < 0.5
     if running.sum() < 10:
@@ -287,10 +276,18 @@ def _implausible(recording: Recording, transitions: list[Transition],
     return None
 
 
-def _coarse(step: float, config: MonitorConfig) -> bool:
+def coarse_log(step: float, config: MonitorConfig) -> bool:
     """Whether a log is coarser than the event raster: its answers are then timed on its own
-    samples, not on an interpolation of them."""
-    return step > 1.5 * config.event_raster
+    samples, not on an interpolation of them.
+
+    Parameters
+    ----------
+    step : float
+        The log's own step [s] (:func:`~o2diag.monitor.transitions.log_step`).
+    config : MonitorConfig
+        Holds the event raster [s].
+    """
+    return step > COARSE_LOG * config.event_raster
 
 
 def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
@@ -338,10 +335,10 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
             config)
     with timed(timings, "residuals"):
         trace = generate_residuals(model, recording, inputs, output, ranges,
-                                   config.range_margin)
+                                   config.range_margin, config.lean_clamp_min)
     steady = steady_windows(trace, recording, config.window, config.coolant_min)
     events = [(t.time, t.direction) for t in transitions]
-    events += lambda_steps(trace, recording.raster)
+    events += lambda_steps(trace, recording.raster, config.lambda_step, config.lambda_step_time)
     ev_windows = event_windows(trace, events, config.window)
     bias = float(np.median([w.mean for w in steady])) if steady else None
     speed = (np.concatenate([seg.data["engine_speed"] for seg in recording.segments])
@@ -351,7 +348,7 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         # warm, and at least as warm as the training data (a colder wall film lags the fuel
         # in a way the model never saw)
         trained = (metadata.get("operating_ranges") or {}).get("coolant_temperature")
-        floor = max(config.coolant_min, float(trained[0]) - _COOLANT_MARGIN if trained
+        floor = max(config.coolant_min, float(trained[0]) - config.coolant_margin if trained
                     else config.coolant_min)
         enabled &= np.concatenate([seg.data["coolant_temperature"]
                                    for seg in recording.segments]) >= floor
@@ -379,89 +376,3 @@ def analyse_trip(name: str, recording: Recording, fine: Recording, model: Any,
         joint_estimates=jointly,
         rise_share=rise_share(answers or fine, config, output),
         piece=bool(trip.get("piece", False)), timings=timings, active=active)
-
-
-def analyse_recording(name: str, recording: Recording, model: Any,
-                      metadata: Mapping[str, Any], config: MonitorConfig,
-                      iumpr: IumprDefinition | None = None) -> TripAnalysis:
-    """Analyse a trip held in memory (any raster at least as fine as the event raster).
-
-    Parameters
-    ----------
-    name : str
-        How the trip is called in results.
-    recording : Recording
-        The trip.
-    model : NARX
-        The healthy-sensor model.
-    metadata : mapping
-        The model file's metadata.
-    config : MonitorConfig
-        Enable conditions and windows.
-    iumpr : IumprDefinition, optional
-        The denominator's conditions.
-    """
-    from o2diag.io import resample_recording
-
-    raster = float(metadata.get("raster", 0.1))
-    output = str(metadata.get("output", "lambda_sensor"))
-    coarse = recording if (config.answer_timing == "least_squares"
-                           and _coarse(log_step(recording, output), config)) else None
-    return analyse_trip(name, resample_recording(recording, raster),
-                        resample_recording(recording, config.event_raster), model, metadata,
-                        config, iumpr, coarse)
-
-
-def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: MonitorConfig,
-                 channel_map: Any = None, iumpr: IumprDefinition | None = None,
-                 trips: TripRule | None = None) -> list[TripAnalysis]:
-    """Analyse each trip of a measurement file, read once onto the model raster and the event
-    raster (:func:`o2diag.prep.trips.load_trips`).
-
-    Parameters
-    ----------
-    path : path-like
-        The log (any format :func:`o2diag.io.load_measurement` reads).
-    model : NARX
-        The healthy-sensor model.
-    metadata : mapping
-        The model file's metadata.
-    config : MonitorConfig
-        Enable conditions and windows.
-    channel_map : ChannelMap or path-like, optional
-        The log's channel map (its ``[engine]`` data derive the air charge when needed).
-    iumpr : IumprDefinition, optional
-        The denominator's conditions.
-    trips : TripRule, optional
-        How the log splits into trips; default the map's.
-
-    Returns
-    -------
-    list of TripAnalysis
-        One per trip, named by :func:`~o2diag.prep.trips.trip_name`.
-    """
-    from pathlib import Path
-
-    from o2diag.prep.trips import load_trips, trip_name
-
-    raster = float(metadata.get("raster", 0.1))
-    file = Path(path).name
-    output = str(metadata.get("output", "lambda_sensor"))
-    # with the log on its own step too: a coarse log's answers are fitted on its samples
-    least = config.answer_timing == "least_squares"
-    reading: dict[str, float] = {}
-    with timed(reading, "reading"):
-        parts = load_trips(path, channel_map, (raster, config.event_raster), trips,
-                           native=output if least else None)
-    out = []
-    for trip, recs in parts:
-        coarse, fine = recs[0], recs[1]
-        coarse.metadata["file"] = file
-        own = recs[2] if least and _coarse(recs[2].raster, config) else None
-        analysis = analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
-                                metadata, config, iumpr, own)
-        # each trip carries its share of the file's reading, by duration
-        share = analysis.duration / max(sum(r[0].duration for _, r in parts), 1e-9)
-        analysis.timings["reading"] = reading["reading"] * share
-        out.append(analysis)
-    return out

@@ -12,7 +12,7 @@ What one unit of slowness does to the share depends on the car (how fast the gas
 moves against the sensor's lag, how much of the reading's motion is noise after the
 sensor): each trip measures it on itself, with the lag of a worst-acceptable part (k_pass)
 and of a must-detect part (k_detect) added to its own reading in one direction, as a
-fault-simulation box would (:func:`o2diag.prep.inject.inject_slow`). Those shifts set the
+fault-simulation box would (:func:`o2diag.faults.box.inject_slow`). Those shifts set the
 test's must-pass and must-detect levels; the healthy trips' own shares set its centre and
 spread (within a trip, over blocks of closed-loop time, and between trips).
 
@@ -33,18 +33,15 @@ from numpy.typing import NDArray
 from scipy.stats import norm
 
 from o2diag.exceptions import ParameterError
-from o2diag.monitor.config import MonitorConfig
+from o2diag.faults.box import inject_slow
+from o2diag.monitor.config import DETECT_QUANTILE, MIN_BLOCK_STEPS, MIN_TRIP_STEPS, MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, LEAN_TO_RICH
-from o2diag.prep.inject import inject_slow
 from o2diag.recording import Recording
 
 __all__ = ["RiseShare", "RiseShareTest", "closed_loop_mask", "rise_share"]
 
 FloatArray = NDArray[np.float64]
 
-#: Fewest moving steps a block needs to count, and a trip to be judged [-].
-_MIN_BLOCK_STEPS = 20
-_MIN_TRIP_STEPS = 200
 #: Fewest healthy trips the test learns its spread between trips from [-].
 MIN_TRIPS = 3
 
@@ -93,7 +90,7 @@ class RiseShare:
         """Each block's share, for the blocks with enough moving steps [-]."""
         r = np.asarray(self.rises, dtype=float)
         n = r + np.asarray(self.falls, dtype=float)
-        keep = n >= _MIN_BLOCK_STEPS
+        keep = n >= MIN_BLOCK_STEPS
         out: FloatArray = r[keep] / n[keep]
         return out
 
@@ -146,7 +143,7 @@ def closed_loop_mask(recording: Recording, config: MonitorConfig,
         ok &= np.isfinite(ref) & (np.abs(ref - 1.0) <= band)
         ok &= np.abs(np.where(ok, lam, 1.0) - np.where(ok, ref, 1.0)) <= band
         if "engine_speed" in seg.data:
-            ok &= np.asarray(seg.data["engine_speed"]) > 400.0
+            ok &= np.asarray(seg.data["engine_speed"]) > config.running_speed
         if "coolant_temperature" in seg.data:
             ok &= np.asarray(seg.data["coolant_temperature"]) >= config.coolant_min
         if "sensor_ready" in seg.data:
@@ -218,7 +215,7 @@ def rise_share(recording: Recording, config: MonitorConfig,
     falls:
 
     >>> from o2diag.recording import Recording, Segment
-    >>> from o2diag.prep.inject import inject_slow
+    >>> from o2diag.faults.box import inject_slow
     >>> t = np.arange(0.0, 120.0, 0.02)
     >>> lam = 1.0 + 0.03 * np.sin(2 * np.pi * 0.8 * t)
     >>> rec = Recording([Segment(t, {"lambda_sensor": lam})], {"lambda_sensor": "-"}, {}, 0.02)
@@ -234,7 +231,7 @@ def rise_share(recording: Recording, config: MonitorConfig,
     masks = closed_loop_mask(recording, config, lambda_channel)
     block = config.asymmetry_block
     rises, falls = _counts(recording, masks, block, lambda_channel)
-    if sum(rises) + sum(falls) < _MIN_TRIP_STEPS:
+    if sum(rises) + sum(falls) < MIN_TRIP_STEPS:
         return None
     share = float(sum(rises)) / (sum(rises) + sum(falls))
     shifts: dict[str, dict[str, float]] = {"pass": {}, "detect": {}}
@@ -315,7 +312,7 @@ class RiseShareTest:
         # a standard deviation of one block's share, floored at the binomial spread of a
         # block with the median block's steps
         steps = np.median([n for s in have for n in np.add(s.rises, s.falls)
-                           if n >= _MIN_BLOCK_STEPS] or [_MIN_BLOCK_STEPS])
+                           if n >= MIN_BLOCK_STEPS] or [MIN_BLOCK_STEPS])
         floor = float(np.sqrt(centre * (1.0 - centre) / steps))
         sigma_w = max(float(np.sqrt(np.sum(dev ** 2) / max(dev.size - len(within), 1)))
                       if dev.size > len(within) else 0.0, floor)
@@ -325,7 +322,7 @@ class RiseShareTest:
                                     - float(np.mean(sigma_w ** 2 / m)))))
         pass_level = {d: float(np.median([s.pass_shift[d] for s in have]))
                       for d in DIRECTIONS}
-        detect_level = {d: float(np.quantile([s.detect_shift[d] for s in have], 0.25))
+        detect_level = {d: float(np.quantile([s.detect_shift[d] for s in have], DETECT_QUANTILE))
                         for d in DIRECTIONS}
         z = float(norm.isf(config.false_alarm * config.asymmetry_share / len(DIRECTIONS)))
         return cls(centre, sigma_w, sigma_b, pass_level, detect_level, z,

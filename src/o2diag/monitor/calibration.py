@@ -35,9 +35,10 @@ from typing import Any
 from scipy.stats import binom
 
 from o2diag.exceptions import ParameterError
+from o2diag.faults.box import MUST_PASS
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.asymmetry import RiseShareTest
-from o2diag.monitor.config import RULES, MonitorConfig
+from o2diag.monitor.config import FOLDS, HELD_OUT_LEVEL, RULES, MonitorConfig
 from o2diag.monitor.reference import (
     DIRECTIONS,
     AnswerWindow,
@@ -55,16 +56,12 @@ from o2diag.monitor.rules import (
     rule_from_dict,
 )
 from o2diag.monitor.stats import rate
-from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["DIRECTIONS", "EVIDENCE_SOURCES", "AnswerWindow", "Calibration",
            "TransitionReference", "TransitionWindow", "budget", "budget_line", "calibrate",
            "fit_rules", "not_capable"]
 
 
-#: Significance at which held-out false alarms show the model-based estimates unfit to
-#: supplement the cut-off answers [-].
-_HELD_OUT_LEVEL = 0.05
 
 
 def fit_rules(healthy: Sequence[TripAnalysis], config: MonitorConfig,
@@ -334,7 +331,7 @@ def _model_left_out(rules: dict[str, Rule], config: MonitorConfig, count: int, n
     combined, model, ref = rules["combined"], rules["model"], rules["transitions"]
     assert isinstance(combined, CombinedRule)
     p = float(binom.sf(count - 1, n, config.false_alarm)) if count else 1.0
-    if model.calibrated and ref.calibrated and p < _HELD_OUT_LEVEL \
+    if model.calibrated and ref.calibrated and p < HELD_OUT_LEVEL \
             and combined.model_left_out is None:
         combined.without_model(f"the model rule {what} (p = {p:.2g} at the "
                                f"{config.false_alarm:g} target): the combined rule decides by "
@@ -342,7 +339,7 @@ def _model_left_out(rules: dict[str, Rule], config: MonitorConfig, count: int, n
 
 
 def calibrate(healthy: Sequence[TripAnalysis], config: MonitorConfig | None = None,
-              faulty: Sequence[TripAnalysis] = (), folds: int = 5,
+              faulty: Sequence[TripAnalysis] = (), folds: int = FOLDS,
               model_fit: float | None = None) -> Calibration:
     """Calibrate every rule on the same healthy trips.
 

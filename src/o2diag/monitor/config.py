@@ -1,7 +1,13 @@
-"""The monitor's configuration: enable conditions, windows, maturation, specification.
+"""The monitor's configuration: enable conditions, windows, maturation, specification, and
+the method's own numbers.
 
-Every number a calibration engineer sets lives here, with its unit; the configuration is
-stored in the model file with the thresholds calibrated for it.
+Every number a calibration engineer sets lives in :class:`MonitorConfig`, with its unit and
+its default's origin; a profile (:func:`load_profile`) sets any of them, and the configuration
+is stored in the model file with the thresholds calibrated for it. The module's constants
+below it are the method's own numbers, the same for every car and sensor (statistics, the
+fits' bounds and scales, search grids, regulatory IUMPR conditions): no other module of
+:mod:`o2diag.monitor` holds a numeric literal beyond 0, ±1, 2, 3, 4, 10, 100, 1000, ½ and
+round-off guards (``tests/test_constants.py`` checks).
 """
 
 from __future__ import annotations
@@ -9,10 +15,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from o2diag.conventions import TAU_NOMINAL
 from o2diag.exceptions import ParameterError
 
-__all__ = ["ANSWER_TIMINGS", "DECISIONS", "RULES", "MonitorConfig", "load_profile",
+__all__ = ["ANSWER_TIMINGS", "DECISIONS", "DEFAULT", "RULES", "MonitorConfig", "load_profile",
            "window_samples"]
 
 #: Decision rules: ``transitions`` (the sensor's dead time and time constant at each
@@ -98,6 +107,27 @@ class MonitorConfig:
     active_ramp : longest the logged set point takes from one level to the other [s]
     active_steady : an answer to a set-point step counts where the air charge and the engine
         speed span at most this share of their mean over it (a held operating point) [-]
+    running_speed : the engine runs above this speed (cranking turns at 150–300 rpm; the
+        implausibility checks and the rise-share test count running samples only) [rpm]
+    coolant_margin : how much colder than the training data the model-based estimates still
+        run [°C]
+    lean_clamp_min : a reading held at its largest value above this λ is at the ECU's lean
+        clamp (production ECUs clamp at 1.2–2; no residual there) [-]
+    lambda_step : a move of λ̂ by more than this within ``lambda_step_time`` is a λ event
+        whose residual window the ``residual_events`` rule evaluates [-]
+    lambda_step_time : see ``lambda_step`` [s]
+    tail_floor_delay, tail_floor_factor : smallest spread of the healthy answers' e [s] and
+        f [-] the m-of-n thresholds assume (a few identical answers do not make a zero-width
+        tail)
+    spread_floor_delay, spread_floor_factor : smallest within-trip spread of e [s] and f [-]
+        the sequential tests and the isolation assume
+    residual_floor_mean, residual_floor_log_std : smallest spread of the healthy windows'
+        μ_r [-] and log σ_r [-] the ``thesis`` and ``residual_events`` thresholds assume
+    detect_margin : where a must-detect sensor's statistic lies less than this multiple of the
+        must-pass one's above the healthy answer, the sequential test assumes this multiple
+        (and says so) [-]
+    outside_note_share : a diagnosis notes operation outside the training ranges beyond this
+        share of the modelled samples [-]
     capable_share : a direction whose must-detect copies (``calibrate --inject``) the
         calibrated rule finds in less than this share is not capable: a pass there is no
         evidence, and ``diagnose`` says ``not_evaluated`` for it (OBD monitors are shown to
@@ -146,6 +176,19 @@ class MonitorConfig:
     active_min_hold: float = 0.5
     active_ramp: float = 0.3
     active_steady: float = 0.25
+    running_speed: float = 400.0
+    coolant_margin: float = 5.0
+    lean_clamp_min: float = 1.2
+    lambda_step: float = 0.03
+    lambda_step_time: float = 0.5
+    tail_floor_delay: float = 0.005
+    tail_floor_factor: float = 0.02
+    spread_floor_delay: float = 0.01
+    spread_floor_factor: float = 0.05
+    residual_floor_mean: float = 1e-4
+    residual_floor_log_std: float = 0.02
+    detect_margin: float = 1.2
+    outside_note_share: float = 0.1
     capable_share: float = 0.9
     bootstrap: int = 200
     random_state: int = 0
@@ -176,12 +219,17 @@ class MonitorConfig:
                                  "[0, 1)")
         if not 0 < self.levels[0] < self.levels[1] < 1:
             raise ParameterError(f"levels {self.levels} must be 0 < a < b < 1")
+        if not self.detect_margin > 1:
+            raise ParameterError(f"detect_margin {self.detect_margin} must exceed 1")
         if not (self.must_pass_delay < self.must_detect_delay
                 and 1 <= self.must_pass_factor < self.must_detect_factor):
             raise ParameterError("must-pass severities must lie below the must-detect ones")
         for name in ("event_raster", "event_window", "min_cut", "tau_nominal", "model_stretch",
                      "settle", "min_span", "model_mismatch_limit", "asymmetry_band",
-                     "asymmetry_block", "active_min_step", "active_min_hold", "active_steady"):
+                     "asymmetry_block", "active_min_step", "active_min_hold", "active_steady",
+                     "running_speed", "lean_clamp_min", "lambda_step", "lambda_step_time",
+                     "tail_floor_delay", "tail_floor_factor", "spread_floor_delay",
+                     "spread_floor_factor", "residual_floor_mean", "residual_floor_log_std"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} = {getattr(self, name)} must be positive")
 
@@ -279,3 +327,161 @@ def window_samples(text: str | int, raster: float) -> int:
     except ValueError:
         raise ParameterError(f"window {text!r} must read like 50 (samples) or 5s (seconds)"
                              ) from None
+
+
+#: The defaults: what a function of the monitor called without a configuration uses.
+DEFAULT = MonitorConfig()
+
+# -- The method's own numbers: the same for every car, sensor and logger. -----------------
+
+# statistics
+#: Median absolute deviation to standard deviation of normal data, 1/Φ⁻¹(3/4) [-].
+MAD_TO_SD = 1.4826
+#: Standard error of a median of n normal values, times √n, in their standard deviations:
+#: √(π/2) [-].
+MEDIAN_SE = 1.2533
+#: 6 in the alpha-spending weights 6/(π² j²), which sum to one over j ≥ 1 [-].
+BASEL_SCALE = 6.0
+#: Variance of a uniform rounding error of step q is q² / this [-].
+ROUNDING_VARIANCE_DIVISOR = 12.0
+#: Confidence of the interval a detection or false-alarm rate is given with [-].
+CONFIDENCE = 0.95
+#: Bins of the isolation confidence in the evaluation's reliability table [-].
+CONFIDENCE_BINS = (0.0, 0.5, 0.8, 0.95, 1.0 + 1e-9)
+#: A robust tail's threshold is searched up to this many scales beyond its centre [-].
+TAIL_SPAN = 12
+#: Bisection steps of a tail's threshold and of the per-window failure probability [-].
+TAIL_BISECTIONS = 80
+WINDOW_BISECTIONS = 60
+#: Shares of the m-of-n budget split between e and f that are tried: start, stop, count [-].
+SHARE_GRID = (0.1, 0.9, 17)
+#: Quantile of the injected must-detect copies' trip medians that sets the detect level, and
+#: of the must-pass copies' that sets the pass level [-].
+DETECT_QUANTILE = 0.25
+PASS_QUANTILE = 0.75
+#: A must-detect sensor's f lies at least this above the must-pass factor [-].
+DETECT_ABOVE_PASS = 0.1
+#: Significance at which held-out false alarms show the model-based estimates unfit to
+#: supplement the cut-off answers [-].
+HELD_OUT_LEVEL = 0.05
+#: Folds of the calibration's held-out check [-].
+FOLDS = 5
+#: Share of the sequential tests' budget spent over the calibration's looks; the rest goes
+#: to later looks as 6/(π² j²) [-].
+BEYOND_SHARE = 0.1
+
+# the healthy reference
+#: Fewest evaluable answers per direction for a healthy reference [-].
+REFERENCE_MIN_EVENTS = 5
+#: Fewest answers, and least relative spread of 1000 / engine speed, for a line in engine
+#: speed instead of a constant [-].
+LINE_MIN_EVENTS = 8
+LINE_MIN_SPREAD = 0.05
+#: Answers are judged within the reference's speed range widened by this share [-].
+SPEED_MARGIN = 0.1
+
+# timing the answers
+#: A log whose step exceeds this many rasters is coarser than the raster [-].
+COARSE_LOG = 1.5
+#: Fewest samples of an answer's fit, of a cut-off answer and of an active run [-].
+ANSWER_FIT_MIN_SAMPLES = 6
+ACTIVE_MIN_SAMPLES = 8
+#: Lower bound of a fitted time constant [s], and of the span its upper bound allows [s].
+LEAST_TAU_BOUND = 1e-3
+LEAST_TAU_SPAN = 0.01
+#: Smallest time constant an answer's fit starts from [s].
+LEAST_TAU_START = 0.01
+#: A fitted lag at or below this is its fit's bound (1 ms), not a resolved answer [s].
+LEAST_TAU = 2e-3
+#: Bounds of the level before an entry in φ [-], and of the level an exit heads for, as
+#: shares of where the reading settles (the purge and the controller's first steps move it)
+#: [-].
+ENTRY_LEVEL_RANGE = (0.05, 3.0)
+EXIT_LEVEL_RANGE = (0.9, 1.15)
+#: Scales of (T_d [s], τ [s], level [-]) and the finite-difference step of a cut-off answer's
+#: fit, and its most evaluations [-].
+ANSWER_FIT_SCALE = (0.05, 0.05, 0.1)
+ANSWER_FIT_DIFF_STEP = 1e-4
+ANSWER_FIT_EVALUATIONS = 200
+#: An exit's answer is fitted up to this share of its way, plus three time constants of at
+#: least ``EXIT_LEAST_TAU`` [-], [s].
+EXIT_FIT_REACH = 0.9
+EXIT_LEAST_TAU = 0.05
+#: An exit's fit starts where the reading stood within this share of the way from its lean
+#: limit [-].
+LEAN_NEAR = 0.05
+#: Refresh detection: a move of the logged λ beyond this over two steps [-], and the least
+#: share of refreshed frames (at most one in four frames refreshed is not told apart) [-].
+REFRESH_MOVE = 0.02
+REFRESH_LEAST_SHARE = 0.25
+
+# active tests
+#: A set point still within this share of the smallest step is at its level [-].
+STEP_TOLERANCE = 0.25
+#: A step's fitted size lies within these multiples of the set point's step [-].
+STEP_SIZE_RANGE = (0.25, 2.0)
+#: Scales of the joint fit's level [-] and of each edge's (T_d [s], τ [s], size [-]).
+STEP_FIT_SCALE_LEVEL = 0.01
+STEP_FIT_SCALE = (0.05, 0.05, 0.01)
+#: Where a step's reading has not crossed its levels, its fit starts from these shares of
+#: the hold for T_d and τ [-].
+STEP_START = (0.25, 0.15)
+#: Shortest hold a step's fit allows [s].
+LEAST_HOLD = 1e-3
+#: The λ controller must be in closed loop this long before an edge, and on this share of
+#: the answer [s], [-].
+ACTIVE_CLOSED_BEFORE = 0.3
+ACTIVE_CLOSED_SHARE = 0.9
+#: Samples this long before an active test's first edge enter its fit [s].
+ACTIVE_PRE = 0.3
+#: Consecutive set-point steps at most this far apart belong to one test [s].
+ACTIVE_HOLD_MAX = 5.0
+#: Most switches a test plan proposes [-].
+MOST_SWITCHES = 40
+
+# the rise-share test
+#: Fewest moving steps a block needs to count, and a trip to be judged [-].
+MIN_BLOCK_STEPS = 20
+MIN_TRIP_STEPS = 200
+
+# the model-based estimates
+#: Share of a stretch's samples whose |dλ̂/dt| is below a move (the default ``min_rate``) [-].
+MOVING_QUANTILE = 0.75
+#: Extra dead times tried [s]: 0 … 1 s by 20 ms.
+DELAY_GRID: NDArray[np.float64] = np.round(np.arange(0.0, 1.0001, 0.02), 4).astype(np.float64)
+#: Time-constant factors tried [-]: 1 … 3 by 0.1, then … 8 by 0.25.
+FACTOR_GRID: NDArray[np.float64] = np.round(np.concatenate([np.arange(1.0, 3.0, 0.1),
+                                                            np.arange(3.0, 8.01, 0.25)]),
+                                            4).astype(np.float64)
+#: A λ̂ step is looked for again this many horizons after one [-].
+LAMBDA_STEP_GAP = 5
+
+# plausibility
+#: Share of a trip's closed-loop samples on which a reading must sit far from its set point,
+#: with the controller neutral, to be one the loop cannot make, and the fewest such samples
+#: [-].
+OFF_SHARE = 0.9
+OFF_SAMPLES = 100
+#: Longest lag at which a reading is searched for λ̂'s moves (a delayed sensor follows late)
+#: [s]; fewest modelled samples behind the check [-]; λ̂ must move at least this much
+#: (standard deviation of its fast part) [-]; the fast parts are clipped at this many robust
+#: standard deviations of their own stretch before they are correlated [-].
+FOLLOW_LAG = 2.0
+FOLLOW_SAMPLES = 300
+FOLLOW_MOVES = 0.005
+FOLLOW_CLIP = 3.0
+
+# in-use monitor performance (IUMPR): the general denominator's conditions, 40 CFR 86.1806 /
+# CARB 1968.2 and Regulation (EU) 2017/1151
+#: Trip duration [s], ambient temperature [°C] and pressure (2440 m altitude) [hPa].
+IUMPR_MIN_DURATION = 600.0
+IUMPR_MIN_AMBIENT_TEMPERATURE = -7.0
+IUMPR_MIN_AMBIENT_PRESSURE = 750.0
+#: Vehicle speed counted as driving [km/h] and the cumulative time at or above it [s].
+IUMPR_SPEED = 40.0
+IUMPR_MIN_SPEED_TIME = 300.0
+#: Vehicle speed counted as idle [km/h] and the continuous idle needed [s].
+IUMPR_IDLE_SPEED = 1.6
+IUMPR_MIN_IDLE = 30.0
+#: The required ratio (CARB 0.336; EU 0.1) [-].
+IUMPR_MINIMUM_RATIO = 0.336

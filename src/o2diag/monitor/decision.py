@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from o2diag.monitor.config import BASEL_SCALE, BEYOND_SHARE
+
 __all__ = ["BEYOND_SHARE", "DTC", "Maturity", "SequentialTest", "empirical_margins",
            "look_share", "mature", "sequential", "trip_false_alarm", "trouble_codes"]
 
@@ -370,15 +372,11 @@ class SequentialTest:
                    int(data.get("looks", 0)))
 
 
-#: The share of a test's false-alarm probability kept for the looks beyond the longest
-#: calibration trip's windows (:func:`look_share`) [-].
-BEYOND_SHARE = 0.1
-
-
 def look_share(alpha: float, k: int, looks: int = 0, first: int = 1) -> float:
     """What look k spends of a false-alarm probability ``alpha`` spent over every look, so
     that a trip's rate holds whatever its length: the first ``looks`` deciding looks (the
-    longest calibration trip's windows, from look ``first``) share 1 − :data:`BEYOND_SHARE`
+    longest calibration trip's windows, from look ``first``) share 1 −
+    :data:`~o2diag.monitor.config.BEYOND_SHARE`
     of it equally, each later one j beyond them 6/(π² j²) of the rest (summing to it);
     without ``looks``, look j spends 6/(π² j²) of all of it.
 
@@ -402,10 +400,10 @@ def look_share(alpha: float, k: int, looks: int = 0, first: int = 1) -> float:
     j = max(int(k) - int(first) + 1, 1)
     span = max(int(looks) - int(first) + 1, 0)
     if span == 0:
-        return 6.0 * alpha / (math.pi ** 2 * j ** 2)
+        return BASEL_SCALE * alpha / (math.pi ** 2 * j ** 2)
     if j <= span:
         return alpha * (1.0 - BEYOND_SHARE) / span
-    return alpha * BEYOND_SHARE * 6.0 / (math.pi ** 2 * (j - span) ** 2)
+    return alpha * BEYOND_SHARE * BASEL_SCALE / (math.pi ** 2 * (j - span) ** 2)
 
 
 def _norm_isf(p: float) -> float:

@@ -24,7 +24,7 @@ from o2diag.monitor.isolation import (
 from o2diag.monitor.rules import CombinedRule, Decision, ModelRule, TransitionsRule
 from o2diag.monitor.thresholds import STATISTIC_SYMBOLS
 
-__all__ = ["VERDICTS", "diagnose", "diagnose_trips"]
+__all__ = ["VERDICTS", "decided_windows", "diagnose", "diagnose_trips"]
 
 #: The verdicts of DESIGN.md §4.
 VERDICTS = ("ok", "fault", "implausible", "not_evaluated")
@@ -235,7 +235,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                      "cover); not the sensor's response")
     ran = np.isfinite(analysis.trace.predicted)
     outside = float(1.0 - analysis.trace.in_range[ran].mean()) if ran.any() else 0.0
-    if outside > 0.1:
+    if outside > config.outside_note_share:
         notes.append(f"{100 * outside:.0f} % of the modelled samples lie outside the training "
                      "data's ranges (inputs, λ or |dλ/dt|): no residual there")
     numerator = verdict in ("ok", "fault")
@@ -251,6 +251,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         "detected_after_s": (None if detected_at is None
                              else detected_at - float(analysis.trip_start or 0.0)),
         "deciding_windows": deciding,
+        "windows": decided_windows(decided),
         "mixture_bias": analysis.mixture_bias, "notes": notes,
         "outside_training_range": outside,
         "iumpr": {"numerator": bool(numerator), "denominator": analysis.iumpr["denominator"],
@@ -264,6 +265,38 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                                           model_answers, joint_answers),
         "rise_share": _share_summary(calibration, rule, analysis),
     }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def decided_windows(directions: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every window the decision judged, with the flag it gave: what the report draws.
+
+    An answer (cut-off, active test, model stretch) gives its ``time`` [s], ``extra_delay_s``
+    (e) [s] and ``tau_factor`` (f) [-]; a residual window its ``time`` (start) and ``stop``
+    [s], ``mean`` (μ_r) and ``std`` (σ_r) [-]. ``failed`` is the decision's own flag: beyond
+    the thresholds (m of n), or beyond the middle of μ0 and μ1 in either statistic
+    (sequential).
+
+    Parameters
+    ----------
+    directions : mapping of str to DirectionDecision
+        A decision's directions (:attr:`~o2diag.monitor.rules.Decision.directions`).
+    """
+    out: list[dict[str, Any]] = []
+    for d, dd in directions.items():
+        for w, failed in zip(dd.windows, dd.failed, strict=True):
+            if hasattr(w, "extra_delay"):
+                out.append({"direction": d, "source": w.source, "time": float(w.time),
+                            "extra_delay_s": _finite(w.extra_delay),
+                            "tau_factor": _finite(w.tau_factor), "failed": bool(failed)})
+            else:
+                out.append({"direction": d, "source": dd.source, "time": float(w.start),
+                            "stop": float(w.stop), "mean": _finite(w.mean),
+                            "std": _finite(w.std), "failed": bool(failed)})
+    return sorted(out, key=lambda w: w["time"])
 
 
 def _passed(passes: dict[str, Any], decided: dict[str, Any], rule: str) -> str:

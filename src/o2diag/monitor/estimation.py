@@ -2,7 +2,7 @@
 
 λ̂ from the model of the healthy sensor is what a healthy sensor would read for the gas the
 engine made. Per direction, the extra dead time ΔT and the time-constant factor k are the
-values that make the fault-transformed λ̂ (:func:`o2diag.prep.inject.faulted_phi`: a delay
+values that make the fault-transformed λ̂ (:func:`o2diag.faults.box.faulted_phi`: a delay
 or an extra lag on φ = 1/λ, in that direction only) match the measured λ best, in least
 squares over the informative samples: where λ̂ moves in that direction (cut-off edges,
 tip-ins and tip-outs, set-point steps, the limit cycle) and the moments after.
@@ -28,10 +28,11 @@ from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 
 from o2diag.conventions import TAU_NOMINAL
+from o2diag.faults.box import faulted_phi, faulted_phi_rows
+from o2diag.monitor.config import DEFAULT, DELAY_GRID, FACTOR_GRID, MOVING_QUANTILE
 from o2diag.monitor.reference import DIRECTIONS, ModelEstimate
 from o2diag.monitor.residuals import ResidualTrace
-from o2diag.prep.inject import faulted_phi, faulted_phi_rows
-from o2diag.prep.segments import mask_runs
+from o2diag.recording import mask_runs
 
 __all__ = ["DELAY_GRID", "FACTOR_GRID", "MOVING_QUANTILE", "estimate_fault_parameters",
            "estimate_fault_parameters_jointly", "explicable_samples", "fault_span",
@@ -39,14 +40,6 @@ __all__ = ["DELAY_GRID", "FACTOR_GRID", "MOVING_QUANTILE", "estimate_fault_param
 
 FloatArray = NDArray[np.float64]
 
-#: Share of a stretch's samples whose |dλ̂/dt| is below a move (the default ``min_rate``) [-].
-MOVING_QUANTILE = 0.75
-#: Extra dead times tried [s].
-DELAY_GRID: FloatArray = np.round(np.arange(0.0, 1.0001, 0.02), 4).astype(np.float64)
-#: Time-constant factors tried [-].
-FACTOR_GRID: FloatArray = np.round(np.concatenate([np.arange(1.0, 3.0, 0.1),
-                                                   np.arange(3.0, 8.01, 0.25)]),
-                                   4).astype(np.float64)
 #: Rounds of the coordinate search of :func:`estimate_fault_parameters_jointly`.
 _JOINT_ROUNDS = 3
 
@@ -400,9 +393,11 @@ def estimate_fault_parameters_jointly(measured: FloatArray, predicted: FloatArra
     return {d: prep.result(d, delays[j], lags[j], n) for j, d in enumerate(DIRECTIONS)}
 
 
-def stretch_estimates(trace: ResidualTrace, raster: float, stretch: float = 120.0,
-                      min_samples: int = 20, tau_nominal: float = TAU_NOMINAL,
-                      detrend: float | None = 5.0,
+def stretch_estimates(trace: ResidualTrace, raster: float,
+                      stretch: float = DEFAULT.model_stretch,
+                      min_samples: int = DEFAULT.model_min_samples,
+                      tau_nominal: float = DEFAULT.tau_nominal,
+                      detrend: float | None = DEFAULT.model_detrend,
                       engine_speed: FloatArray | None = None,
                       enabled: NDArray[np.bool_] | None = None,
                       mismatch_limit: float | None = None,

@@ -20,7 +20,7 @@ import numpy as np
 
 from o2diag.conventions import DELAY_PATTERNS, FAULT_PATTERNS
 from o2diag.exceptions import FileFormatError
-from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.config import CONFIDENCE_BINS, IUMPR_MINIMUM_RATIO, MonitorConfig
 from o2diag.monitor.stats import rate
 
 __all__ = ["NON_SENSOR", "TripLabel", "evaluate_diagnoses", "read_labels"]
@@ -67,7 +67,8 @@ def _severity_class(label: TripLabel, config: MonitorConfig) -> str:
 
 
 def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[TripLabel],
-                       config: MonitorConfig, minimum_iumpr: float = 0.336) -> dict[str, Any]:
+                       config: MonitorConfig,
+                       minimum_iumpr: float = IUMPR_MINIMUM_RATIO) -> dict[str, Any]:
     """Detection, false alarms, isolation, time to detection and IUMPR.
 
     Parameters
@@ -171,7 +172,7 @@ def evaluate_diagnoses(diagnoses: Sequence[dict[str, Any]], labels: Sequence[Tri
 
 def _reliability(detected: Sequence[tuple[dict[str, Any], TripLabel]]) -> list[dict[str, Any]]:
     """Stated confidence against achieved accuracy, in bins of confidence."""
-    edges = (0.0, 0.5, 0.8, 0.95, 1.0 + 1e-9)
+    edges = CONFIDENCE_BINS
     rows = []
     for lo, hi in itertools.pairwise(edges):
         inside = [(d, lab) for d, lab in detected

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from o2diag.monitor.config import MonitorConfig
+from o2diag.monitor.config import DEFAULT, DETECT_ABOVE_PASS, MEDIAN_SE, MonitorConfig
 from o2diag.monitor.reference import DIRECTIONS, TransitionWindow, detect_factor
 
 __all__ = ["dead_time_first", "estimates", "form_signatures", "isolate", "model_form",
@@ -53,7 +53,10 @@ def _scores(med: Mapping[str, tuple[float, float]], config: MonitorConfig,
 
 def form_signatures(healthy: Sequence[Sequence[TransitionWindow]],
                     faulty: Sequence[Sequence[TransitionWindow]],
-                    patterns: Sequence[str | None]) -> dict[str, dict[str, list[float]]] | None:
+                    patterns: Sequence[str | None],
+                    floors: tuple[float, float] = (DEFAULT.spread_floor_delay,
+                                                   DEFAULT.spread_floor_factor)
+                    ) -> dict[str, dict[str, list[float]]] | None:
     """What each fault form does to a direction's medians on this car's answers, from the
     injected must-detect copies of the healthy trips: per direction, the healthy trips'
     centre and spread of (e, f), and the copies' median (e, f) of the delay patterns and of
@@ -70,6 +73,8 @@ def form_signatures(healthy: Sequence[Sequence[TransitionWindow]],
         Per injected copy, its answers.
     patterns : sequence of str or None
         Each copy's injected pattern.
+    floors : (float, float)
+        Smallest spread of e [s] and f [-] (``spread_floor_delay``, ``spread_floor_factor``).
 
     Examples
     --------
@@ -98,9 +103,9 @@ def form_signatures(healthy: Sequence[Sequence[TransitionWindow]],
             continue
         h = [np.median(v, axis=0) for v in healthy_d]
         centre = np.median(np.array(h), axis=0)
-        # the answers' spread within a trip sets the units (floors: 10 ms, 0.05)
+        # the answers' spread within a trip sets the units, above the floors
         dev = np.concatenate([v - m for v, m in zip(healthy_d, h, strict=True)])
-        scale = np.maximum(np.std(dev, axis=0), [0.01, 0.05])
+        scale = np.maximum(np.std(dev, axis=0), list(floors))
         sig: dict[str, list[float]] = {"centre": centre.tolist(), "scale": scale.tolist()}
         for form in ("delay", "slow"):
             mine = [ws for ws, p in zip(faulty, patterns, strict=True)
@@ -114,7 +119,7 @@ def form_signatures(healthy: Sequence[Sequence[TransitionWindow]],
             # two forms a trip of two answers can tell apart at 2 standard errors of its
             # median (1.2533/√2 answers' spreads): the delay beyond the healthy answers, and
             # the slow part off the delay's line
-            apart = 2.0 * 1.2533 / np.sqrt(2.0)
+            apart = 2.0 * MEDIAN_SE / np.sqrt(2.0)
             if np.linalg.norm(a) >= apart:
                 u = a / np.linalg.norm(a)
                 if np.linalg.norm(b - (b @ u) * u) >= apart:
@@ -173,7 +178,7 @@ def _detect_levels(windows: Sequence[TransitionWindow], config: MonitorConfig
                    ) -> dict[str, float]:
     """Per direction, f of a must-detect sensor on these answers (above the must-pass)."""
     return {d: max(detect_factor(windows, d, config.must_detect_factor),
-                   config.must_pass_factor + 0.1) for d in DIRECTIONS}
+                   config.must_pass_factor + DETECT_ABOVE_PASS) for d in DIRECTIONS}
 
 
 def _pattern(med: Mapping[str, tuple[float, float]], thresholds: Mapping[str, Any] | None,
@@ -229,7 +234,7 @@ def estimates(windows: Sequence[TransitionWindow]) -> dict[str, dict[str, Any]]:
             out[d] = {"extra_delay_s": None, "tau_factor": None, "n": 0,
                       "extra_delay_s_uncertainty": None, "tau_factor_uncertainty": None}
             continue
-        se = 1.2533 / np.sqrt(e.size)
+        se = MEDIAN_SE / np.sqrt(e.size)
         out[d] = {"extra_delay_s": float(np.median(e)), "tau_factor": float(np.median(f)),
                   "n": int(e.size),
                   "extra_delay_s_uncertainty": float(se * np.std(e)) if e.size > 1 else None,

@@ -15,8 +15,17 @@ from typing import Any
 
 import numpy as np
 
-from o2diag.prep.segments import mask_runs
-from o2diag.recording import Recording
+from o2diag.monitor.config import (
+    IUMPR_IDLE_SPEED,
+    IUMPR_MIN_AMBIENT_PRESSURE,
+    IUMPR_MIN_AMBIENT_TEMPERATURE,
+    IUMPR_MIN_DURATION,
+    IUMPR_MIN_IDLE,
+    IUMPR_MIN_SPEED_TIME,
+    IUMPR_MINIMUM_RATIO,
+    IUMPR_SPEED,
+)
+from o2diag.recording import Recording, mask_runs
 
 __all__ = ["IumprDefinition", "iumpr_denominator"]
 
@@ -37,14 +46,14 @@ class IumprDefinition:
     minimum_ratio : required ratio (CARB 0.336; EU 0.1) [-]
     """
 
-    min_duration: float = 600.0
-    min_ambient_temperature: float = -7.0
-    min_ambient_pressure: float = 750.0
-    speed: float = 40.0
-    min_speed_time: float = 300.0
-    idle_speed: float = 1.6
-    min_idle: float = 30.0
-    minimum_ratio: float = 0.336
+    min_duration: float = IUMPR_MIN_DURATION
+    min_ambient_temperature: float = IUMPR_MIN_AMBIENT_TEMPERATURE
+    min_ambient_pressure: float = IUMPR_MIN_AMBIENT_PRESSURE
+    speed: float = IUMPR_SPEED
+    min_speed_time: float = IUMPR_MIN_SPEED_TIME
+    idle_speed: float = IUMPR_IDLE_SPEED
+    min_idle: float = IUMPR_MIN_IDLE
+    minimum_ratio: float = IUMPR_MINIMUM_RATIO
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""

@@ -39,14 +39,13 @@ import numpy as np
 
 from o2diag.exceptions import ParameterError
 from o2diag.monitor.calibration import Calibration
+from o2diag.monitor.config import LEAST_TAU_BOUND, MOST_SWITCHES
 from o2diag.monitor.decision import SequentialTest
 from o2diag.monitor.reference import DIRECTIONS, TransitionReference
 from o2diag.monitor.rules import ActiveRule
 
 __all__ = ["plan_active_test"]
 
-#: Most reversals a plan proposes (a test of 20 answers each way) [-].
-_MOST_SWITCHES = 40
 #: The patterns, with the directions they act in and the statistic that finds them.
 _PATTERNS = {
     "rich_to_lean_delay": (("rich_to_lean",), "extra_delay_s"),
@@ -70,7 +69,7 @@ def _answers_needed(tests: dict[str, dict[str, SequentialTest]], least: int
             if test is None:
                 counts.append(None)
                 continue
-            n = test.windows_to_fail(test.mu1, test.z_pass, most=_MOST_SWITCHES // 2)
+            n = test.windows_to_fail(test.mu1, test.z_pass, most=MOST_SWITCHES // 2)
             counts.append(None if n is None else max(n, least))
         out[pattern] = None if None in counts else max(c for c in counts if c is not None)
     return out
@@ -121,7 +120,7 @@ def plan_active_test(calibration: Calibration, raster: float | None = None
                              / share - 1e-9) for d in DIRECTIONS}
         # S reversals: ⌈S/2⌉ lean-to-rich answers, ⌊S/2⌋ rich-to-lean ones
         switches = max(2 * each["lean_to_rich"] - 1, 2 * each["rich_to_lean"])
-        if switches <= _MOST_SWITCHES:
+        if switches <= MOST_SWITCHES:
             duration = (switches + 1) * hold
             candidates.append({"amplitude": amplitude, "finds_every_pattern": True,
                                "switches": switches, "duration_s": duration,
@@ -132,7 +131,7 @@ def plan_active_test(calibration: Calibration, raster: float | None = None
     if not able:
         blind = sorted(p for p, n in needed.items() if n is None)
         raise ParameterError(
-            f"no square wave of at most {_MOST_SWITCHES} reversals at the calibrated "
+            f"no square wave of at most {MOST_SWITCHES} reversals at the calibrated "
             f"amplitude {amplitude:g} finds every must-detect pattern with probability "
             f"{1 - config.miss_probability:g} on this calibration"
             + (f" ({', '.join(blind)}: no number of answers does; the healthy answers scatter "
@@ -171,7 +170,7 @@ def _hold(reference: TransitionReference, speed: float, config: Any,
     for d in DIRECTIONS:
         a, b = reference.dead_time[d]
         c, e = reference.time_constant[d]
-        td, tau = a + b * x, max(c + e * x, 1e-3)
+        td, tau = a + b * x, max(c + e * x, LEAST_TAU_BOUND)
         slow = tau + (config.must_detect_factor - 1.0) * config.tau_nominal
         longest = max(longest, td + config.must_detect_delay + 3.0 * slow)
     hold = max(longest, config.active_min_hold)

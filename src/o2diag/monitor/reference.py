@@ -21,13 +21,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ParameterError
+from o2diag.monitor.config import (
+    LINE_MIN_EVENTS,
+    LINE_MIN_SPREAD,
+    MAD_TO_SD,
+    REFERENCE_MIN_EVENTS,
+    SPEED_MARGIN,
+)
 from o2diag.monitor.transitions import LEAN_TO_RICH, RICH_TO_LEAN, Transition
 
 __all__ = ["DIRECTIONS", "AnswerWindow", "ModelEstimate", "ModelReference",
            "TransitionReference", "TransitionWindow", "detect_factor", "tau_factor"]
 
 DIRECTIONS = (RICH_TO_LEAN, LEAN_TO_RICH)
-_MIN_EVENTS = 5
 
 
 @dataclass(frozen=True)
@@ -143,10 +149,10 @@ class TransitionReference:
         for d in DIRECTIONS:
             ev = [t for t in transitions if t.direction == d and t.evaluable
                   and t.engine_speed > 0]
-            if len(ev) < _MIN_EVENTS:
+            if len(ev) < REFERENCE_MIN_EVENTS:
                 raise ParameterError(f"only {len(ev)} evaluable {d.replace('_', '-')} answers "
                                      f"to {what} in the healthy trips; calibration "
-                                     f"needs at least {_MIN_EVENTS}")
+                                     f"needs at least {REFERENCE_MIN_EVENTS}")
             x = np.array([1000.0 / t.engine_speed for t in ev])
             dead[d] = _robust_line(x, np.array([t.dead_time for t in ev]))
             tau[d] = _robust_line(x, np.array([t.time_constant for t in ev]))
@@ -156,7 +162,7 @@ class TransitionReference:
         return cls(dead, tau, speeds, counts)
 
     def windows(self, transitions: Sequence[Transition], tau_nominal: float,
-                speed_margin: float = 0.1, source: str = "transitions"
+                speed_margin: float = SPEED_MARGIN, source: str = "transitions"
                 ) -> list[AnswerWindow]:
         """The evaluable answers inside the reference's speed range, as statistics.
 
@@ -210,14 +216,15 @@ class TransitionReference:
 
 def _robust_line(x: NDArray[np.float64], y: NDArray[np.float64]) -> list[float]:
     """a + b·x by least squares with one trimming pass; a constant for a narrow x range."""
-    if x.size < 8 or np.ptp(x) < 0.05 * max(float(np.mean(x)), 1e-9):
+    if x.size < LINE_MIN_EVENTS or \
+            np.ptp(x) < LINE_MIN_SPREAD * max(float(np.mean(x)), 1e-9):
         return [float(np.median(y)), 0.0]
     keep = np.ones(x.size, dtype=bool)
     coef = np.zeros(2)
     for _ in range(2):
         coef = np.polyfit(x[keep], y[keep], 1)
         res = y - np.polyval(coef, x)
-        scale = 1.4826 * np.median(np.abs(res - np.median(res))) + 1e-12
+        scale = MAD_TO_SD * np.median(np.abs(res - np.median(res))) + 1e-12
         trimmed = np.abs(res) <= 4 * scale
         if trimmed.sum() < max(3, x.size // 2):  # values on a grid: nothing to trim
             break
@@ -297,10 +304,10 @@ class ModelReference:
         typical: dict[str, float] = {}
         for d in DIRECTIONS:
             mine = [e for e in estimates if e.direction == d and np.isfinite(e.extra_delay)]
-            if len(mine) < _MIN_EVENTS:
+            if len(mine) < REFERENCE_MIN_EVENTS:
                 raise ParameterError(f"only {len(mine)} {d.replace('_', '-')} stretches with "
                                      "model-based estimates in the healthy trips; the model "
-                                     f"rule needs at least {_MIN_EVENTS}")
+                                     f"rule needs at least {REFERENCE_MIN_EVENTS}")
             x = _speed_axis(mine, 0.0)
             delay[d] = _robust_line(x, np.array([e.extra_delay for e in mine]))
             factor[d] = _robust_line(x, np.array([e.tau_factor for e in mine]))

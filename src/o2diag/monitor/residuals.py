@@ -17,8 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from o2diag.exceptions import ChannelError
-from o2diag.prep.segments import mask_runs
-from o2diag.recording import Recording
+from o2diag.monitor.config import DEFAULT
+from o2diag.recording import Recording, mask_runs
 
 __all__ = ["ResidualTrace", "generate_residuals", "in_training_ranges"]
 
@@ -50,21 +50,22 @@ class ResidualTrace:
         return np.isfinite(self.residual)
 
 
-def _at_clamp(y: NDArray[np.float64]) -> NDArray[np.bool_]:
+def _at_clamp(y: NDArray[np.float64], lean_clamp: float) -> NDArray[np.bool_]:
     """Samples on the reading's upper clamp: a plateau (≥ 3 samples) at the maximum, lean
-    of λ = 1.2."""
+    of ``lean_clamp``."""
     finite = y[np.isfinite(y)]
     if finite.size == 0:
         return np.zeros(y.size, dtype=bool)
     top = float(finite.max())
     at = np.isfinite(y) & (y >= top - 1e-9)
-    return at if (top > 1.2 and at.sum() >= 3) else np.zeros(y.size, dtype=bool)
+    return at if (top > lean_clamp and at.sum() >= 3) else np.zeros(y.size, dtype=bool)
 
 
 def in_training_ranges(data: Mapping[str, NDArray[np.float64]], output: str,
                        time: NDArray[np.float64],
                        training_ranges: Mapping[str, Sequence[float]] | None,
-                       range_margin: float = 0.05) -> NDArray[np.bool_]:
+                       range_margin: float = DEFAULT.range_margin,
+                       lean_clamp: float = DEFAULT.lean_clamp_min) -> NDArray[np.bool_]:
     """Samples a residual may be judged on: every channel of ``training_ranges`` that
     ``data`` has inside its range widened by ``range_margin`` of the span, the output's rate of
     change (the ``|d…/dt|`` entry) below its largest training value, and the output off its
@@ -82,6 +83,8 @@ def in_training_ranges(data: Mapping[str, NDArray[np.float64]], output: str,
         [min, max] per channel, as the model file records them.
     range_margin : float
         Relative widening of the ranges. [-]
+    lean_clamp : float
+        A plateau at the reading's maximum above this λ is its clamp (``lean_clamp_min``). [-]
     """
     y = data[output]
     inside = np.ones(y.size, dtype=bool)
@@ -95,14 +98,15 @@ def in_training_ranges(data: Mapping[str, NDArray[np.float64]], output: str,
             continue
         x = data[c]
         inside &= (x >= lo - pad) & (x <= hi + pad)
-    inside &= ~_at_clamp(y)
+    inside &= ~_at_clamp(y, lean_clamp)
     return inside
 
 
 def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
                        output: str = "lambda_sensor",
                        training_ranges: Mapping[str, Sequence[float]] | None = None,
-                       range_margin: float = 0.05) -> ResidualTrace:
+                       range_margin: float = DEFAULT.range_margin,
+                       lean_clamp: float = DEFAULT.lean_clamp_min) -> ResidualTrace:
     """Closed-loop residual of a trip, re-initialized after every gap or disabled stretch.
 
     Parameters
@@ -121,6 +125,8 @@ def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
         and samples on the reading's clamp, are not evaluated.
     range_margin : float
         Relative widening of the ranges. [-]
+    lean_clamp : float
+        A plateau at the reading's maximum above this λ is its clamp (``lean_clamp_min``). [-]
     """
     missing = [c for c in [*inputs, output] if c not in recording.channels]
     if missing:
@@ -144,7 +150,8 @@ def generate_residuals(model: Any, recording: Recording, inputs: Sequence[str],
             sims = model.simulate([u[a:b] for a, b in runs], [y[a:a + k] for a, b in runs])
             for (a, b), s in zip(runs, sims, strict=True):
                 yhat[a + k:b] = s[k:]
-        inside = in_training_ranges(seg.data, output, seg.time, training_ranges, range_margin)
+        inside = in_training_ranges(seg.data, output, seg.time, training_ranges, range_margin,
+                                    lean_clamp)
         parts["time"].append(seg.time)
         parts["y"].append(y)
         parts["yhat"].append(yhat)

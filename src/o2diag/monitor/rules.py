@@ -28,9 +28,10 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from o2diag.exceptions import ParameterError
+from o2diag.faults.box import MUST_PASS
 from o2diag.monitor.analysis import TripAnalysis
 from o2diag.monitor.asymmetry import RiseShareTest
-from o2diag.monitor.config import RULES, MonitorConfig
+from o2diag.monitor.config import ACTIVE_HOLD_MAX, RULES, MonitorConfig
 from o2diag.monitor.decision import Maturity, SequentialTest, mature, sequential
 from o2diag.monitor.isolation import form_signatures
 from o2diag.monitor.reference import (
@@ -46,7 +47,6 @@ from o2diag.monitor.thresholds import (
     window_failures,
 )
 from o2diag.monitor.transitions import Transition
-from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["Decision", "DirectionDecision", "DirectionThresholds", "ResidualThresholds",
            "Rule", "make_rule", "rule_from_dict"]
@@ -333,8 +333,9 @@ class TransitionsRule(_DirectionalRule):
         record["budget_share"] = self.share
         # what each fault form does to the answers here: it names delay against slow
         detect = [(ws, p) for ws, p in zip(bad, patterns, strict=True) if p != MUST_PASS]
-        record["form_signatures"] = form_signatures(per_trip, [ws for ws, _ in detect],
-                                                    [p for _, p in detect])
+        record["form_signatures"] = form_signatures(
+            per_trip, [ws for ws, _ in detect], [p for _, p in detect],
+            (self.config.spread_floor_delay, self.config.spread_floor_factor))
         if self.config.decision == "sequential":
             try:
                 seq = sequential_thresholds(self.name, per_trip, self.config, bad, patterns,
@@ -432,10 +433,10 @@ class ActiveRule(TransitionsRule):
 
 
 def _typical_hold(per_trip: Sequence[Sequence[Transition]]) -> float | None:
-    """The median time between consecutive set-point steps of a test (steps at most 5 s
-    apart), None where no trip held two. [s]"""
+    """The median time between consecutive set-point steps of a test (steps at most
+    :data:`~o2diag.monitor.config.ACTIVE_HOLD_MAX` apart), None where no trip held two. [s]"""
     gaps = [b.time - a.time for steps in per_trip
-            for a, b in pairwise(steps) if 0 < b.time - a.time <= 5.0]
+            for a, b in pairwise(steps) if 0 < b.time - a.time <= ACTIVE_HOLD_MAX]
     return float(np.median(gaps)) if gaps else None
 
 

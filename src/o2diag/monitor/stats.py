@@ -6,10 +6,12 @@ from typing import Any
 
 from scipy.stats import beta
 
+from o2diag.monitor.config import CONFIDENCE
+
 __all__ = ["clopper_pearson", "rate"]
 
 
-def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+def clopper_pearson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """Exact (Clopper–Pearson) interval of a binomial proportion.
 
     Parameters
@@ -35,7 +37,7 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     return lo, hi
 
 
-def rate(k: int, n: int, confidence: float = 0.95) -> dict[str, Any]:
+def rate(k: int, n: int, confidence: float = CONFIDENCE) -> dict[str, Any]:
     """``{"count": k, "n": n, "rate": k/n, "interval": [lo, hi]}`` (rate None when n = 0).
 
     Parameters

@@ -30,7 +30,17 @@ from numpy.typing import NDArray
 from scipy.stats import norm
 
 from o2diag.exceptions import ParameterError
-from o2diag.monitor.config import MonitorConfig
+from o2diag.faults.box import MUST_PASS
+from o2diag.monitor.config import (
+    DETECT_QUANTILE,
+    MAD_TO_SD,
+    PASS_QUANTILE,
+    SHARE_GRID,
+    TAIL_BISECTIONS,
+    TAIL_SPAN,
+    WINDOW_BISECTIONS,
+    MonitorConfig,
+)
 from o2diag.monitor.decision import (
     SequentialTest,
     empirical_margins,
@@ -39,7 +49,6 @@ from o2diag.monitor.decision import (
     trip_false_alarm,
 )
 from o2diag.monitor.reference import DIRECTIONS, AnswerWindow, detect_factor
-from o2diag.prep.inject import MUST_PASS
 
 __all__ = ["MIN_SEQUENTIAL_TRIPS", "STATISTIC_SYMBOLS", "between_trip_variance",
            "directional_thresholds", "residual_thresholds", "sequential_thresholds",
@@ -74,7 +83,7 @@ class _Tail:
         dev = np.asarray(deviations, dtype=np.float64)
         self.center = float(np.median(dev)) if dev.size else 0.0
         mad = float(np.median(np.abs(dev - self.center))) if dev.size else 0.0
-        self.scale = max(1.4826 * mad, floor)
+        self.scale = max(MAD_TO_SD * mad, floor)
         self.sorted = np.sort(dev)
 
     def probability(self, threshold: float) -> float:
@@ -86,9 +95,9 @@ class _Tail:
     def threshold(self, p: float) -> float:
         """Smallest threshold with exceedance ≤ p (bisection)."""
         lo = self.center
-        hi = max(self.center + 12 * self.scale,
+        hi = max(self.center + TAIL_SPAN * self.scale,
                  float(self.sorted[-1]) + self.scale if self.sorted.size else lo + 1.0)
-        for _ in range(80):
+        for _ in range(TAIL_BISECTIONS):
             mid = 0.5 * (lo + hi)
             if self.probability(mid) > p:
                 lo = mid
@@ -106,7 +115,7 @@ def _solve_window_probability(alpha: float, windows: dict[str, int], m: int, n: 
         return 1.0 - keep
 
     lo, hi = 0.0, 1.0
-    for _ in range(60):
+    for _ in range(WINDOW_BISECTIONS):
         mid = 0.5 * (lo + hi)
         if trip(mid) > alpha:
             hi = mid
@@ -214,7 +223,8 @@ def directional_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]]
     for d in DIRECTIONS:
         e = [np.array([w.extra_delay for w in ws if w.direction == d]) for ws in per_trip]
         f = [np.array([w.tau_factor for w in ws if w.direction == d]) for ws in per_trip]
-        tails[d] = (_Tail(spread_of(e), 0.005), _Tail(spread_of(f), 0.02))
+        tails[d] = (_Tail(spread_of(e), config.tail_floor_delay),
+                    _Tail(spread_of(f), config.tail_floor_factor))
         counts[d] = max(max((v.size for v in e), default=0), 2 * n)
         meds_e = [float(np.median(v)) for v in e if v.size]
         meds_f = [float(np.median(v)) for v in f if v.size]
@@ -330,15 +340,15 @@ def _injected_levels(faulty: Sequence[Sequence[AnswerWindow]],
         return p is not None and p.endswith(kind) and (p.startswith("symmetric")
                                                        or p.startswith(d))
 
-    return _copy_levels(faulty, patterns, acts, 0.25)
+    return _copy_levels(faulty, patterns, acts, DETECT_QUANTILE)
 
 
 def _passing_levels(faulty: Sequence[Sequence[AnswerWindow]],
                     patterns: Sequence[str | None] | None) -> dict[str, dict[str, float]]:
     """Per direction and statistic, the upper quartile of the trip medians of the
-    worst-acceptable copies (:data:`~o2diag.prep.inject.MUST_PASS`): what a part the
+    worst-acceptable copies (:data:`~o2diag.faults.box.MUST_PASS`): what a part the
     monitor must pass reads on these trips."""
-    return _copy_levels(faulty, patterns, lambda p, d, kind: p == MUST_PASS, 0.75)
+    return _copy_levels(faulty, patterns, lambda p, d, kind: p == MUST_PASS, PASS_QUANTILE)
 
 
 def _must_detect(faulty: Sequence[Sequence[AnswerWindow]],
@@ -357,7 +367,7 @@ def _best_share(per_trip: Sequence[Sequence[AnswerWindow]], config: MonitorConfi
     faulty trips, then separates them most (the smallest failing share is largest)."""
     m, n = config.maturation_failing, config.maturation_last
     best: tuple[tuple[int, float], float] | None = None
-    for share in np.linspace(0.1, 0.9, 17):
+    for share in np.linspace(*SHARE_GRID):
         th = values(float(share))
         detected, margin = 0, np.inf
         for ws in per_trip:
@@ -403,9 +413,9 @@ def residual_thresholds(rule: str, wins: Sequence[Sequence[Any]], config: Monito
     # equal marginal quantiles: each statistic alone exceeds its threshold with p, so
     # the AND (eq. 5.4) fails a window with at most p
     signed = np.r_[mu, -mu]  # |μ| as a symmetric tail around 0
-    j_mu = _Tail(signed, 1e-4).threshold(p / 2)
+    j_mu = _Tail(signed, config.residual_floor_mean).threshold(p / 2)
     log_sd = np.log(np.maximum(sd, 1e-9))
-    j_sigma = float(np.exp(_Tail(log_sd, 0.02).threshold(p)))
+    j_sigma = float(np.exp(_Tail(log_sd, config.residual_floor_log_std).threshold(p)))
     return {"rule": rule, "values": {"J_mu": float(j_mu), "J_sigma": j_sigma},
             "window_failure_probability": p, "windows_per_trip": {"all": count},
             "maturation": [m, n], "false_alarm_target": config.false_alarm,
@@ -449,7 +459,7 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
     ``tau_scale`` (τ_nom / max(τ_ref, τ_nom): what one unit of k − 1 adds to f where the
     exhaust's own lag is part of the answer; 1 for the model's k̂), the same for both levels,
     so an aged sensor in specification reads at most μ0 whatever the sensor's nominal τ and the
-    exhaust's mixing lag. Where worst-acceptable copies (:data:`~o2diag.prep.inject.MUST_PASS`)
+    exhaust's mixing lag. Where worst-acceptable copies (:data:`~o2diag.faults.box.MUST_PASS`)
     read more (the upper quartile of their trip medians), μ0 is theirs; they are no faults to
     detect. σ_w is the healthy spread within a trip (a standard deviation, floored at half the
     estimator's grid step), σ_b what the trip medians scatter beyond it (also a standard
@@ -515,15 +525,17 @@ def sequential_thresholds(rule: str, per_trip: Sequence[Sequence[AnswerWindow]],
         # f of a must-pass and a must-detect sensor: (k − 1)·τ_nom / τ_ref above the healthy
         # answer's (one scale for both: the exhaust dilutes an aged sensor's lag as much as a
         # slow one's)
-        specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay, 0.01),
-                 "tau_factor": (pass_f[d] - 1.0, detect_f[d] - 1.0, 0.05)}
+        specs = {"extra_delay_s": (config.must_pass_delay, config.must_detect_delay,
+                                   config.spread_floor_delay),
+                 "tau_factor": (pass_f[d] - 1.0, detect_f[d] - 1.0, config.spread_floor_factor)}
         for key, (passing, detect, floor) in specs.items():
-            if detect <= 1.2 * passing:
+            if detect <= config.detect_margin * passing:
                 notes.append(f"{d.replace('_', '-')} {key}: a must-detect sensor reads "
                              f"{detect:+.3g} above the healthy answer, hardly more than the "
                              f"must-pass {passing:+.3g} (the exhaust's own lag dwarfs the "
-                             "sensor's); the test assumes 1.2 × the must-pass level")
-                detect = 1.2 * passing
+                             f"sensor's); the test assumes {config.detect_margin:g} × the "
+                             "must-pass level")
+                detect = config.detect_margin * passing
             trips = [np.array([w.extra_delay if key == "extra_delay_s" else w.tau_factor
                                for w in ws if w.direction == d]) for ws in per_trip]
             trips = [v for v in trips if v.size]

@@ -37,6 +37,25 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from o2diag.monitor.config import (
+    ANSWER_FIT_DIFF_STEP,
+    ANSWER_FIT_EVALUATIONS,
+    ANSWER_FIT_MIN_SAMPLES,
+    ANSWER_FIT_SCALE,
+    COARSE_LOG,
+    DEFAULT,
+    ENTRY_LEVEL_RANGE,
+    EXIT_FIT_REACH,
+    EXIT_LEAST_TAU,
+    EXIT_LEVEL_RANGE,
+    LEAN_NEAR,
+    LEAST_TAU_BOUND,
+    LEAST_TAU_SPAN,
+    LEAST_TAU_START,
+    REFRESH_LEAST_SHARE,
+    REFRESH_MOVE,
+    ROUNDING_VARIANCE_DIVISOR,
+)
 from o2diag.recording import Recording
 
 FloatArray = NDArray[np.float64]
@@ -164,7 +183,7 @@ def logger_kernel(raster: float, step: float | None = None, refresh: int = 1
     >>> round(float(lags @ w), 4)  # the hold lags by half a frame on average
     0.04
     """
-    step = raster if step is None or step < 1.5 * raster else float(step)
+    step = raster if step is None or step < COARSE_LOG * raster else float(step)
     h = min(raster, step) / 4.0
     hold = max(int(refresh) - 1, 0) * step
     box = np.ones(max(1, round(hold / h) + 1)) if hold > 0 else np.ones(1)
@@ -244,15 +263,17 @@ def fit_answer(t: FloatArray, phi: FloatArray, entry: bool, start: tuple[float, 
         lags, weights = np.zeros(1), np.ones(1)
     good = np.isfinite(phi)
     t, phi = t[good], phi[good]
-    if t.size < 6:
+    if t.size < ANSWER_FIT_MIN_SAMPLES:
         return nan, nan, nan, nan, nan
     td0, tau0, level0 = start
     span = float(t[-1] - t[0])
     # the level the answer heads for (exit) within 10 % below and 15 % above where the
     # reading settles (the purge and the controller's first steps move it); the level
     # before an entry is free
-    lo = [float(t[0]), 1e-3, 0.05 if entry else 0.9 * level0]
-    hi = [float(t[-1]), max(span, 0.01), 3.0 if entry else 1.15 * level0]
+    lo = [float(t[0]), LEAST_TAU_BOUND,
+          ENTRY_LEVEL_RANGE[0] if entry else EXIT_LEVEL_RANGE[0] * level0]
+    hi = [float(t[-1]), max(span, LEAST_TAU_SPAN),
+          ENTRY_LEVEL_RANGE[1] if entry else EXIT_LEVEL_RANGE[1] * level0]
     x0 = np.clip([td0, tau0, level0], np.add(lo, 1e-6), np.subtract(hi, 1e-6))
 
     def resid(theta: FloatArray) -> FloatArray:
@@ -260,8 +281,8 @@ def fit_answer(t: FloatArray, phi: FloatArray, entry: bool, start: tuple[float, 
         return out
 
     try:
-        res = least_squares(resid, x0, bounds=(lo, hi), x_scale=[0.05, 0.05, 0.1],
-                            diff_step=1e-4, max_nfev=200)
+        res = least_squares(resid, x0, bounds=(lo, hi), x_scale=list(ANSWER_FIT_SCALE),
+                            diff_step=ANSWER_FIT_DIFF_STEP, max_nfev=ANSWER_FIT_EVALUATIONS)
     except (ValueError, FloatingPointError):
         return nan, nan, nan, nan, nan
     if res.status <= 0:  # evaluations ran out before any tolerance was met: not an answer
@@ -294,7 +315,8 @@ def fit_errors(residuals: FloatArray, jacobian: FloatArray, quantum: float,
     n, k = jacobian.shape
     n_eff = max(n / max(samples_per_log, 1.0), k + 1.0)
     dof = max(n_eff - k, 1.0)
-    s2 = max(float(np.sum(residuals ** 2)) / n * n_eff / dof, quantum ** 2 / 12.0, 1e-10)
+    s2 = max(float(np.sum(residuals ** 2)) / n * n_eff / dof,
+             quantum ** 2 / ROUNDING_VARIANCE_DIVISOR, 1e-10)
     jtj = jacobian.T @ jacobian / max(samples_per_log, 1.0)
     try:
         cov = s2 * np.linalg.pinv(jtj)
@@ -311,11 +333,11 @@ def _refresh_frames(lam: FloatArray, raster: float, step: float) -> int:
     if lam.size < 4 * p + 2:
         return 1
     x = lam[::p] if p > 1 else lam
-    moving = np.abs(x[2:] - x[:-2]) > 0.02
+    moving = np.abs(x[2:] - x[:-2]) > REFRESH_MOVE
     if moving.sum() < 10:
         return 1
     flat = float(np.mean(np.diff(x)[1:][moving] == 0.0))
-    return max(1, min(4, round(1.0 / max(1.0 - flat, 0.25))))
+    return max(1, min(4, round(1.0 / max(1.0 - flat, REFRESH_LEAST_SHARE))))
 
 
 def log_step(recording: Recording, channel: str = "lambda_sensor") -> float:
@@ -335,10 +357,12 @@ def log_step(recording: Recording, channel: str = "lambda_sensor") -> float:
     return float(step)
 
 
-def find_transitions(recording: Recording, window: float = 5.0, min_cut: float = 1.5,
-                     settle: float = 2.0, levels: tuple[float, float] = (0.2, 0.8),
-                     min_span: float = 0.25, lambda_channel: str = "lambda_sensor",
-                     timing: str = "least_squares", pre: float = 1.0) -> list[Transition]:
+def find_transitions(recording: Recording, window: float = DEFAULT.event_window,
+                     min_cut: float = DEFAULT.min_cut, settle: float = DEFAULT.settle,
+                     levels: tuple[float, float] = DEFAULT.levels,
+                     min_span: float = DEFAULT.min_span, lambda_channel: str = "lambda_sensor",
+                     timing: str = DEFAULT.answer_timing,
+                     pre: float = DEFAULT.answer_pre) -> list[Transition]:
     """Every fuel cut-off entry and exit of a recording, with the sensor's T_d and τ.
 
     Parameters
@@ -419,18 +443,18 @@ def segment_timing(t: FloatArray, lam: FloatArray, raster: float, step: float, p
     pre : float
         Samples this long before an edge enter an answer's fit. [s]
     """
-    from o2diag.prep.inject import lambda_quantum, refresh_mask
+    from o2diag.faults.box import lambda_quantum, refresh_mask
 
     finite = lam[np.isfinite(lam) & (lam > 0)]
     quantum = lambda_quantum(finite)[0]
-    if step > 1.5 * raster:  # interpolated from a coarser log: its kernel, on average
+    if step > COARSE_LOG * raster:  # interpolated from a coarser log: its kernel, on average
         lags, weights = logger_kernel(raster, step, _refresh_frames(lam, raster, step))
         return _Fit(lags, weights, quantum, step / raster, pre, t)
     # the log's own samples: each holds the value of the frame that refreshed it
     held = refresh_mask(np.nan_to_num(lam))
     source = np.maximum.accumulate(np.where(held, np.arange(t.size), 0))
-    return _Fit(np.zeros(1), np.ones(1), quantum, 1.0 / max(float(held.mean()), 0.25), pre,
-                t[source])
+    return _Fit(np.zeros(1), np.ones(1), quantum,
+                1.0 / max(float(held.mean()), REFRESH_LEAST_SHARE), pre, t[source])
 
 
 @dataclass(frozen=True)
@@ -501,7 +525,7 @@ def _entry(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.boo
     if fit is None:
         return Transition(RICH_TO_LEAN, t0, float(speed[i0]), td, tau, lam0, clamp)
     td_f, tau_f, level, sd_td, sd_tau = fit(t, lam, t0, stop, True,
-                                            (td, max(tau, 0.01), phi_s), clamp)
+                                            (td, max(tau, LEAST_TAU_START), phi_s), clamp)
     if not (np.isfinite(td_f) and np.isfinite(tau_f)):
         return fail(_NO_FIT, lam0, clamp)
     return Transition(RICH_TO_LEAN, t0, float(speed[i0]), td_f, tau_f, 1.0 / level, clamp,
@@ -561,15 +585,17 @@ def _exit(t: NDArray[np.float64], lam: NDArray[np.float64], cut: NDArray[np.bool
         return Transition(LEAN_TO_RICH, t1, float(speed[i1]), td, tau, clamp, lam_end)
     # the answer up to where it has come most of the way (the purge and the controller
     # move the level afterwards)
-    t90 = crossing(t[during], 1.0 / seg_lam, phi_c + 0.9 * (phi_e - phi_c), rising=True)
-    stop = min(t1 + late, (t90 if np.isfinite(t90) else t1 + late) + 3.0 * max(tau, 0.05))
+    t90 = crossing(t[during], 1.0 / seg_lam, phi_c + EXIT_FIT_REACH * (phi_e - phi_c),
+                   rising=True)
+    stop = min(t1 + late, (t90 if np.isfinite(t90) else t1 + late) + 3.0 * max(tau, EXIT_LEAST_TAU))
     # the fit starts where the reading last stood at its lean limit (an ECU that ramps the
     # fuel back in over cylinders starts the answer before the flag), at most ``pre`` early
     lean = float(np.max(lam[inside]))
-    near = np.flatnonzero(inside & (1.0 / lam <= 1.0 / lean + 0.05 * (phi_e - 1.0 / lean)))
+    near = np.flatnonzero(inside & (1.0 / lam <= 1.0 / lean
+                                    + LEAN_NEAR * (phi_e - 1.0 / lean)))
     first = max(float(t[i0]), min(t1 - fit.pre, float(t[near[-1]]) if near.size else t1))
     td_f, tau_f, level, sd_td, sd_tau = fit(t, lam, t1, stop, False,
-                                            (td, max(tau, 0.01), phi_e), lean, first)
+                                            (td, max(tau, LEAST_TAU_START), phi_e), lean, first)
     if not (np.isfinite(td_f) and np.isfinite(tau_f)):
         return fail(_NO_FIT, clamp, lam_end)
     return Transition(LEAN_TO_RICH, t1, float(speed[i1]), td_f, tau_f, clamp, 1.0 / level,

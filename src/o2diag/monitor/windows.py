@@ -16,10 +16,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from o2diag.monitor.config import DEFAULT, LAMBDA_STEP_GAP
 from o2diag.monitor.residuals import ResidualTrace
 from o2diag.monitor.transitions import LEAN_TO_RICH, RICH_TO_LEAN
-from o2diag.prep.segments import mask_runs
-from o2diag.recording import Recording
+from o2diag.recording import Recording, mask_runs
 
 __all__ = ["ResidualWindow", "event_windows", "lambda_steps", "steady_windows"]
 
@@ -103,8 +103,9 @@ def _runs(mask: NDArray[np.bool_], segment: NDArray[np.int64]) -> list[tuple[int
     return out
 
 
-def lambda_steps(trace: ResidualTrace, raster: float, threshold: float = 0.03,
-                 horizon: float = 0.5) -> list[tuple[float, str]]:
+def lambda_steps(trace: ResidualTrace, raster: float,
+                 threshold: float = DEFAULT.lambda_step,
+                 horizon: float = DEFAULT.lambda_step_time) -> list[tuple[float, str]]:
     """Steps of the model's λ̂ by more than ``threshold`` within ``horizon`` seconds.
 
     Parameters
@@ -131,7 +132,7 @@ def lambda_steps(trace: ResidualTrace, raster: float, threshold: float = 0.03,
             if np.isfinite(d[i]) and abs(d[i]) > threshold:
                 out.append((float(trace.time[idx[i]]),
                             RICH_TO_LEAN if d[i] > 0 else LEAN_TO_RICH))
-                i += 5 * h
+                i += LAMBDA_STEP_GAP * h
             else:
                 i += 1
     return out

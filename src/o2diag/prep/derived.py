@@ -149,13 +149,15 @@ def derive_from_map(recording: Recording, channel_map: Any) -> Recording:
     ----------
     recording : Recording
         A mapped recording.
-    channel_map : ChannelMap or path-like, optional
-        Its channel map.
+    channel_map : ChannelMap, optional
+        Its channel map, read (:func:`o2diag.io.channelmap.as_channel_map`).
     """
     if channel_map is None:
         return recording
-    from o2diag.io.channelmap import ChannelMap, load_channel_map
-
-    cmap = channel_map if isinstance(channel_map, ChannelMap) else load_channel_map(channel_map)
-    return add_derived_channels(recording, cmap.engine.displacement, cmap.engine.cylinders,
-                                cmap.engine.volumetric_efficiency)
+    engine = getattr(channel_map, "engine", None)
+    if engine is None:
+        raise ParameterError(f"derive_from_map: expected a read channel map (ChannelMap), got "
+                             f"{type(channel_map).__name__}; read a file with "
+                             "o2diag.io.channelmap.as_channel_map")
+    return add_derived_channels(recording, engine.displacement, engine.cylinders,
+                                engine.volumetric_efficiency)

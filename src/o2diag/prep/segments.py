@@ -14,10 +14,10 @@ from numpy.typing import NDArray
 from scipy.signal import detrend as _detrend
 
 from o2diag.exceptions import ParameterError
-from o2diag.recording import Recording, Segment
+from o2diag.recording import Recording, Segment, mask_runs
 
-__all__ = ["SPEED_BIN_EDGES", "block_split", "block_split_indices", "detrend", "mask_runs",
-           "select_runs", "split_by_speed", "valid_output_stretches"]
+__all__ = ["SPEED_BIN_EDGES", "block_split", "block_split_indices", "detrend", "select_runs",
+           "split_by_speed", "valid_output_stretches"]
 
 #: Midpoints between the thesis's operating points 1000 / 1500 / 2000 / 2600 / 3100 rpm.
 SPEED_BIN_EDGES = (1250.0, 1750.0, 2300.0, 2850.0)
@@ -97,24 +97,6 @@ def block_split(recording: Recording, fractions: tuple[float, float, float] = (0
     out = tuple(Recording(p, recording.units, recording.metadata, recording.raster,
                           recording.origin) if p else None for p in parts)
     return out[0], out[1], out[2]
-
-
-def mask_runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
-    """The ``(start, stop)`` index pairs (stop exclusive) of the runs where ``mask`` holds.
-
-    Parameters
-    ----------
-    mask : bool array
-        One flag per sample.
-
-    Examples
-    --------
-    >>> mask_runs(np.array([True, True, False, True]))
-    [(0, 2), (3, 4)]
-    """
-    edges = np.diff(np.r_[0, np.asarray(mask).astype(np.int8), 0])
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
-                    strict=True))
 
 
 def select_runs(recording: Recording, mask: NDArray[np.bool_] | list[NDArray[np.bool_]],

@@ -18,11 +18,10 @@ from typing import Any
 import numpy as np
 
 from o2diag.exceptions import ParameterError
-from o2diag.prep.segments import mask_runs
-from o2diag.recording import Recording, Segment
+from o2diag.recording import Recording, Segment, mask_runs
 
 __all__ = ["CALIBRATION_PIECE", "ENGINE_OFF_SPEED", "Trip", "TripRule", "fuel_cut_events",
-           "load_trips", "slice_recording", "split_trips", "trip_name"]
+           "slice_recording", "split_trips", "trip_name"]
 
 #: Below this engine speed the engine is off (cranking runs at ≈ 150–300 rpm) [rpm].
 ENGINE_OFF_SPEED = 250.0
@@ -229,52 +228,4 @@ def fuel_cut_events(recording: Recording) -> list[dict[str, Any]]:
             out.append({"start": float(seg.time[a]), "end": float(seg.time[b - 1]),
                         "duration": float(seg.time[b - 1] - seg.time[a]),
                         "complete": bool(a > 0 and b < seg.n_samples)})
-    return out
-
-
-def load_trips(path: Any, channel_map: Any = None, rasters: tuple[float | None, ...] = (None,),
-               rule: TripRule | None = None, native: str | None = None
-               ) -> list[tuple[Trip, list[Recording]]]:
-    """Read a measurement once, onto each raster, and cut it into its trips.
-
-    Each trip's recordings carry ``trip`` (index, start, stop, piece) in their metadata, and
-    derived channels (the map's ``[engine]``) where the map asks for them.
-
-    Parameters
-    ----------
-    path : path-like
-        Any file :func:`o2diag.io.load_measurement` reads.
-    channel_map : ChannelMap or path-like, optional
-        The file's channel map.
-    rasters : tuple of float or None
-        Target rasters [s] (None: the map's, else 0.1 s); the trips are found on the first.
-    rule : TripRule, optional
-        Default the map's (``trip_pause``, ``trip_length``), else :class:`TripRule`'s.
-    native : str, optional
-        Also (last) the recording on this channel's own logging step
-        (:func:`o2diag.io.load_measurements`).
-
-    Raises
-    ------
-    ParameterError
-        Where the engine never runs long enough for a trip.
-    """
-    from o2diag.io import load_measurements
-    from o2diag.io.channelmap import as_channel_map
-    from o2diag.prep.derived import derive_from_map
-
-    cmap = as_channel_map(channel_map)
-    rule = rule or TripRule.from_map(cmap)
-    recs = [derive_from_map(r, cmap) for r in load_measurements(path, rasters, cmap,
-                                                                native=native)]
-    trips = split_trips(recs[0], rule)
-    if not trips:
-        raise ParameterError(f"{path}: no trip: the engine never runs for "
-                             f"{rule.min_duration:g} s (engine_speed ≥ "
-                             f"{rule.engine_off_speed:g} rpm)")
-    out = []
-    for trip in trips:
-        info = {"trip": {"index": trip.index, "start": trip.start, "stop": trip.stop,
-                         "piece": trip.piece, "of": len(trips)}}
-        out.append((trip, [slice_recording(r, trip.start, trip.stop, info) for r in recs]))
     return out

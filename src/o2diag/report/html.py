@@ -487,12 +487,10 @@ def _monitor_sections(workdir: Path, diagnoses: list[dict[str, Any]], cal: Any, 
         out += _table(["trip", "share", "steps", "blocks", "R→L deviation", "R→L boundary",
                        "L→R deviation", "L→R boundary", "fails"], share_rows, left=1)
     for a, d in zip(analyses, diagnoses, strict=True):
-        img = plot_trip_timeline(a, d, cal.transition_windows(a),
-                                 cal.thresholds["transitions"]["values"],
-                                 tmp / f"{d['record']}.png")
-        out += _figure(img, f"{a.name}: λ, λ̂, residual and the fuel cut-off answers; "
-                            f"{d['verdict']} — {d['reason']} — look for answers in red and "
-                            "for λ leaving λ̂")
+        img = plot_trip_timeline(a, d, tmp / f"{d['record']}.png")
+        out += _figure(img, f"{a.name}: λ, λ̂, residual and the answers the decision judged "
+                            f"(red: flagged by it); {d['verdict']} — {d['reason']} — look "
+                            "for answers in red and for λ leaving λ̂")
     return out
 
 
@@ -512,7 +510,7 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         The training data's channel map (to draw it); default the one stored in the model.
     """
     from o2diag.io import load_measurement
-    from o2diag.io.channelmap import stored_channel_map
+    from o2diag.io.channelmap import as_channel_map, stored_channel_map
     from o2diag.monitor.calibration import Calibration
     from o2diag.narx import load
     from o2diag.narx.modelfile import model_document
@@ -544,7 +542,8 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
                     if (workdir / f).is_file()]
         if training:
             for i, path in enumerate(training[:3]):
-                rec = derive_from_map(load_measurement(path, channel_map, 0.1), channel_map)
+                cmap = as_channel_map(channel_map)
+                rec = derive_from_map(load_measurement(path, cmap, 0.1), cmap)
                 parts.append(_figure(plot_drive_traces(rec, tmp / f"train{i}.png",
                                                        f"Training data {path.name}"),
                                      f"Figs 4.2–4.4: training data {path.name} — it "

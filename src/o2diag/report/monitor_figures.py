@@ -199,10 +199,13 @@ def plot_transition_plane(windows: Mapping[str, Sequence[TransitionWindow]],
 
 
 def plot_trip_timeline(analysis: TripAnalysis, diagnosis: Mapping[str, Any],
-                       windows: Sequence[TransitionWindow], thresholds: Mapping[str, Any] | None,
                        path: str | os.PathLike[str]) -> Path:
-    """λ, λ̂, residual with its evaluable samples, and the fuel cut-off answers over one
-    trip, with the verdict.
+    """λ, λ̂, residual with its evaluable samples, and the answers the decision judged over
+    one trip, in red where the decision flagged them, with the verdict.
+
+    The flags are the diagnosis's own (``windows``, :func:`~o2diag.monitor.diagnose.
+    decided_windows`), never recomputed from a model file's current thresholds; a diagnosis
+    that stored none shows its answers without flags.
 
     Parameters
     ----------
@@ -210,10 +213,6 @@ def plot_trip_timeline(analysis: TripAnalysis, diagnosis: Mapping[str, Any],
         The trip.
     diagnosis : mapping
         Its :func:`~o2diag.monitor.diagnose.diagnose` object.
-    windows : sequence of TransitionWindow
-        Its evaluated answers.
-    thresholds : mapping or None
-        The default rule's thresholds per direction.
     path : path-like
         Target image.
     """
@@ -237,26 +236,30 @@ def plot_trip_timeline(analysis: TripAnalysis, diagnosis: Mapping[str, Any],
                      color="0.85", lw=0, label="not evaluated")
     ax2.set_ylabel("r = λ − λ̂ [-]")
     ax2.legend(fontsize=7, loc="upper right")
+    stored = diagnosis.get("windows")
+    answers = [w for w in stored or [] if w.get("tau_factor") is not None
+               and w.get("extra_delay_s") is not None]
     for d, marker in zip(DIRECTIONS, ("^", "v"), strict=True):
-        mine = [w for w in windows if w.direction == d]
+        mine = [w for w in answers if w["direction"] == d]
         if not mine:
             continue
-        j = thresholds[d] if thresholds else None
-        fail = [j is not None and (w.extra_delay >= j["extra_delay_s"]
-                                   or w.tau_factor >= j["tau_factor"]) for w in mine]
-        ax3.scatter([w.time for w in mine], [w.tau_factor for w in mine], marker=marker, s=14,
-                    c=["C3" if f else "C0" for f in fail], label=f"k̂ {d.replace('_', '-')}")
-        ax3.scatter([w.time for w in mine], [1 + w.extra_delay / 0.1 for w in mine],
+        fail = [bool(w["failed"]) for w in mine]
+        times = [w["time"] for w in mine]
+        ax3.scatter(times, [w["tau_factor"] for w in mine], marker=marker, s=14,
+                    c=["C3" if f else "C0" for f in fail], label=f"f {d.replace('_', '-')}")
+        ax3.scatter(times, [1 + w["extra_delay_s"] / 0.1 for w in mine],
                     marker=marker, s=14, facecolors="none",
                     edgecolors=["C3" if f else "0.4" for f in fail])
-    ax3.set_ylabel("k̂ (filled), 1 + ΔT̂/0.1 s (open)", fontsize=8)
+    ax3.set_ylabel("f (filled), 1 + e/0.1 s (open)", fontsize=8)
     ax3.set_xlabel("time [s]")
-    if windows:
+    if answers:
         ax3.legend(fontsize=7, loc="upper right")
     else:
-        ax3.text(0.5, 0.5, "no evaluated fuel cut-off answer", transform=ax3.transAxes,
+        ax3.text(0.5, 0.5, "no judged answer" if stored is not None
+                 else "the diagnosis stored no judged answers", transform=ax3.transAxes,
                  ha="center", va="center", fontsize=8, color="0.4")
     verdict = diagnosis["verdict"] + (f", {diagnosis['pattern']}" if diagnosis.get("pattern")
                                       else "")
-    ax1.set_title(f"{analysis.name}: {verdict} (red: failing answers)", fontsize=10)
+    ax1.set_title(f"{analysis.name}: {verdict} (red: answers the decision flagged)",
+                  fontsize=10)
     return _save(fig, path)

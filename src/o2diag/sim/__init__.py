@@ -7,16 +7,15 @@ Stages (each a module): :mod:`~o2diag.sim.cycles` (drive programmes), :mod:`~o2d
 their response metrics).
 """
 
+from o2diag.faults.fault import Fault, parse_fault
 from o2diag.sim.cycles import CYCLE_NAMES, DriveProgramme, get_cycle
 from o2diag.sim.params import (
     EcuParams,
     EngineParams,
     Environment,
-    Fault,
     SensorParams,
     VehicleParams,
     parse_active_test,
-    parse_fault,
 )
 from o2diag.sim.simulate import EXTRA_CHANNELS, simulate
 

@@ -13,13 +13,13 @@ import numpy as np
 from o2diag import __version__
 from o2diag.conventions import CANONICAL_CHANNELS, is_flag
 from o2diag.exceptions import ParameterError
+from o2diag.faults.fault import Fault
 from o2diag.recording import Recording, Segment
 from o2diag.sim.cycles import DriveProgramme, get_cycle
 from o2diag.sim.params import (
     EcuParams,
     EngineParams,
     Environment,
-    Fault,
     SensorParams,
     VehicleParams,
     as_kernel_tuple,

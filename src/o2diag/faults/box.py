@@ -37,10 +37,10 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from o2diag.conventions import TAU_NOMINAL
 from o2diag.exceptions import ParameterError
-from o2diag.prep.segments import mask_runs
-from o2diag.recording import Recording, Segment
-from o2diag.sim.params import Fault
+from o2diag.faults.fault import Fault
+from o2diag.recording import Recording, Segment, mask_runs
 
 __all__ = ["MUST_PASS", "faulted_phi", "faulted_phi_rows", "inject_fault", "inject_must_pass",
            "inject_slow", "lambda_quantum", "lean_clamp", "refresh_mask", "unclamped_phi"]
@@ -225,7 +225,7 @@ def _direction(pattern: str) -> bool | None:
 
 
 def faulted_phi(phi: FloatArray, time: FloatArray, raster: float, pattern: str,
-                severity: float, tau_nominal: float = 0.075) -> FloatArray:
+                severity: float, tau_nominal: float = TAU_NOMINAL) -> FloatArray:
     """The fault-simulation box on one stretch of φ = 1/λ: an extra dead time ΔT
     (``*_delay``) or an extra first-order lag of (k − 1)·τ_nom (``*_slow``), on both
     directions or on one (lean-to-rich: φ rising; rich-to-lean: φ falling).
@@ -334,7 +334,7 @@ def _delayed(phi: FloatArray, time: FloatArray, values: FloatArray,
     return np.asarray(late, dtype=np.float64)
 
 
-def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
+def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = TAU_NOMINAL,
                  channel: str = "lambda_sensor") -> Recording:
     """A copy of ``recording`` with ``fault`` added to its λ reading.
 
@@ -394,7 +394,7 @@ def inject_fault(recording: Recording, fault: Fault, tau_nominal: float = 0.075,
 
 
 def inject_slow(recording: Recording, direction: str, factor: float,
-                tau_nominal: float = 0.075, channel: str = "lambda_sensor") -> Recording:
+                tau_nominal: float = TAU_NOMINAL, channel: str = "lambda_sensor") -> Recording:
     """A copy of a trip with its sensor slower in one direction: :func:`inject_fault` with
     that direction's slow pattern, for the stages after this one that measure what a slower
     part would do to a statistic of the trip's own reading.
@@ -416,7 +416,7 @@ def inject_slow(recording: Recording, direction: str, factor: float,
 
 
 def inject_must_pass(recording: Recording, delay: float, factor: float,
-                     tau_nominal: float = 0.075, channel: str = "lambda_sensor") -> Recording:
+                     tau_nominal: float = TAU_NOMINAL, channel: str = "lambda_sensor") -> Recording:
     """A worst-acceptable copy of a healthy trip: the sensor at the specification's
     must-pass limit in both directions at once, an extra dead time ``delay`` and a lag that
     makes its time constant ``factor`` · τ_nom (two :func:`inject_fault` passes), labelled
