@@ -4,7 +4,7 @@ pattern at must-detect severity, non-sensor faults, over a mix of trip types.
 
     python benchmarks/monitor_evaluation.py [--healthy 70] [--workers 2] [--out result.json]
         [--no-fuel-cut] [--active-test 0.03[:1.6[:10]]] [--decision m_of_n|sequential]
-        [--train-trips 7]
+        [--train-trips 7] [--lag-shape 0|1|2] [--flow-exponent 0.15]
 
 Trains Model 28 on a simulated steady-state map and sweep (as ``o2diag demo``; with
 ``--train-trips N`` on N healthy trips of the fleet's kind instead, as a user trains on their
@@ -13,7 +13,11 @@ evaluates every rule; prints each rate with its count and 95 % Clopper–Pearson
 ``--no-fuel-cut``: every car of the calibration and evaluation fleets has its overrun fuel
 cut-off disabled (issue 16's fleet); ``--active-test``: every car's ECU runs an active A/F
 test once per trip (``o2diag simulate --active-test``), in the calibration and evaluation
-fleets; ``--decision``: how the fuel cut-off rule decides.
+fleets; ``--decision``: how the fuel cut-off rule decides; ``--lag-shape`` and
+``--flow-exponent``: every car's sensor is physically another than the fault box's transform
+(a lag on λ, two cascaded lags, a lag that depends on the exhaust flow), while the model-based
+estimates fit the box's transform (a lag on φ) and the thresholds' must-detect levels assume
+it: detection judged on sensors the injector does not make.
 """
 
 from __future__ import annotations
@@ -38,6 +42,12 @@ def main() -> None:
     parser.add_argument("--active-test", default=None,
                         help="AMPLITUDE[:PERIOD[:SWITCHES[:AFTER]]] of an active test")
     parser.add_argument("--decision", default="sequential", choices=("m_of_n", "sequential"))
+    parser.add_argument("--lag-shape", type=int, default=None, choices=(0, 1, 2),
+                        help="every car's sensor element: 0 a lag on φ (as the fault box "
+                             "makes its copies), 1 a lag on λ, 2 two cascaded lags on φ")
+    parser.add_argument("--flow-exponent", type=float, default=None,
+                        help="every sensor's τ scales with (reference flow / exhaust "
+                             "flow)^this (default the simulator's 0.15)")
     parser.add_argument("--train-trips", type=int, default=0,
                         help="train on this many healthy fleet trips instead of map + sweep")
     parser.add_argument("--committee", type=int, default=0,
@@ -45,6 +55,13 @@ def main() -> None:
                              "--committee)")
     args = parser.parse_args()
     fuel_cut = not args.no_fuel_cut
+    car = {k: v for k, v in (("lag_shape", args.lag_shape),
+                             ("flow_exponent", args.flow_exponent)) if v is not None}
+
+    def on_car(specs: list[dict]) -> list[dict]:
+        """The specs on this benchmark's sensor (the same car for training, calibration and
+        the fleet: a user's car has one sensor type)."""
+        return [dict(s, car={**(s.get("car") or {}), **car}) for s in specs]
     from o2diag.sim import parse_active_test
 
     test = None if args.active_test is None else parse_active_test(args.active_test)
@@ -64,9 +81,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         files = []
         if args.train_trips:
-            for spec in simulated_specs(args.train_trips, args.seed + 50, n_aged=0,
-                                        per_pattern=0, non_sensor=0, fuel_cut=fuel_cut,
-                                        active_test=test):
+            for spec in on_car(simulated_specs(args.train_trips, args.seed + 50, n_aged=0,
+                                               per_pattern=0, non_sensor=0, fuel_cut=fuel_cut,
+                                               active_test=test)):
                 rec, _ = simulate_spec(spec, raster=0.02)
                 files.append(write_recording(rec, Path(tmp) / f"{spec['name']}.mf4"))
         for i, cycle in enumerate(() if args.train_trips else ("steady_map", "sweep")):
@@ -79,15 +96,16 @@ def main() -> None:
 
         model, meta = load(Path(tmp) / "model.o2m")
     t_train = time.perf_counter() - t0
-    cal_specs = simulated_specs(args.calibration, args.seed + 100, n_aged=0, per_pattern=0,
-                                non_sensor=0, fuel_cut=fuel_cut, active_test=test)
+    cal_specs = on_car(simulated_specs(args.calibration, args.seed + 100, n_aged=0,
+                                       per_pattern=0, non_sensor=0, fuel_cut=fuel_cut,
+                                       active_test=test))
     t0 = time.perf_counter()
     cal = calibrate_fleet(model, meta, cal_specs, MonitorConfig(decision=args.decision),
                           workers=args.workers)
     t_cal = time.perf_counter() - t0
-    specs = simulated_specs(args.healthy, args.seed + 200, per_pattern=args.per_pattern,
-                            non_sensor=max(2, args.healthy // 14), fuel_cut=fuel_cut,
-                            active_test=test)
+    specs = on_car(simulated_specs(args.healthy, args.seed + 200, per_pattern=args.per_pattern,
+                                   non_sensor=max(2, args.healthy // 14), fuel_cut=fuel_cut,
+                                   active_test=test))
     t0 = time.perf_counter()
     result = evaluate_fleet(model, meta, cal, specs, workers=args.workers)
     t_eval = time.perf_counter() - t0

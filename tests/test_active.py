@@ -307,3 +307,22 @@ def test_real_drives_without_a_test_give_no_active_answer(shared_dir, log, chann
     answers = find_active_answers(rec)
     assert answers and not any(a.evaluable for a in answers)
     assert all(a.reason for a in answers)
+
+
+def test_a_trip_without_the_test_on_a_car_it_decides_says_so(active_fleet, active_cal):
+    """A DFCO-off car whose monitor decides by its active test: a trip on which the test did
+    not run (and the model gives no estimate) is not evaluated, and the reason says the test
+    did not run (not that the car has no cut-offs, which its calibration already knows)."""
+    from o2diag.jobs.fleet import analyse_spec, simulated_specs
+    from o2diag.monitor import diagnose
+
+    _, _, (model, meta) = active_fleet
+    spec = simulated_specs(1, 77, n_aged=0, per_pattern=0, non_sensor=0, fuel_cut=False)[0]
+    analysis, _ = analyse_spec(dict(spec, start="warm"), model, meta, MonitorConfig())
+    assert not analysis.active
+    assert diagnose(analysis, active_cal)["verdict"] == "ok"  # the model-based estimates
+    analysis = dataclasses.replace(analysis, model_estimates=[], joint_estimates=[])
+    d = diagnose(analysis, active_cal)
+    assert d["verdict"] == "not_evaluated", d["reason"]
+    assert d["reason"].startswith("no active test ran in this trip"), d["reason"]
+    assert "diagnose with --rule" not in d["reason"]

@@ -69,9 +69,14 @@ def _healthy(n: int, seed: int = 0, stretches: int = 8) -> list[TripAnalysis]:
 
 
 def test_registry_builds_every_rule_and_refuses_others():
+    from o2diag.monitor.rules import REGISTRY, rule_from_dict
+
     config = MonitorConfig()
+    assert list(REGISTRY) == list(RULES)
     for name in RULES:
         assert make_rule(name, config).name == name
+    with pytest.raises(ParameterError, match="not restored on its own"):
+        rule_from_dict("combined", config, {})
     with pytest.raises(ParameterError, match="expected one of"):
         make_rule("nonsense", config)
 

@@ -215,7 +215,9 @@ def simulate_spec(spec: dict[str, Any], raster: float = 0.01) -> tuple[Any, Trip
     tau_nominal = float(car.pop("tau_nominal", SensorParams.tau_nominal))
     sensor = SensorParams(tau_nominal=tau_nominal, tau0=tau_nominal,
                           lean_limit=float(car.pop("lean_limit", SensorParams.lean_limit)),
-                          lag_shape=int(car.pop("lag_shape", 0))).sample(seed)
+                          lag_shape=int(car.pop("lag_shape", 0)),
+                          flow_exponent=float(car.pop("flow_exponent",
+                                                      SensorParams.flow_exponent))).sample(seed)
     ramp = float(car.pop("fuel_cut_ramp", 0.0))
     engine = replace(EngineParams(), **car).sample(seed + 1)
     if spec.get("aged"):

@@ -471,8 +471,8 @@ FOLLOW_SAMPLES = 300
 FOLLOW_MOVES = 0.005
 FOLLOW_CLIP = 3.0
 
-# in-use monitor performance (IUMPR): the general denominator's conditions, 40 CFR 86.1806 /
-# CARB 1968.2 and Regulation (EU) 2017/1151
+# in-use monitor performance (IUMPR): the general denominator's conditions, CARB 13 CCR
+# 1968.2 (d)(4.3.2) as commonly cited (o2diag.monitor.iumpr)
 #: Trip duration [s], ambient temperature [°C] and pressure (2440 m altitude) [hPa].
 IUMPR_MIN_DURATION = 600.0
 IUMPR_MIN_AMBIENT_TEMPERATURE = -7.0

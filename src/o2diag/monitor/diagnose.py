@@ -176,6 +176,9 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         elif rule in ("thesis", "residual_events") and not calibration.rule(rule).calibrated:
             reason = (f"the {rule} rule is not calibrated, so it cannot decide"
                       + "".join(f"; {n}" for n in th.get("notes", [])))
+        elif (rule == "combined" and calibration.rule("active").calibrated
+              and not active_answers and not cut_answers and not model_answers):
+            reason = _no_active_answer(analysis)
         elif not analysis.model_estimates and (rule == "model" or (
                 isinstance(combined := calibration.rule(rule), CombinedRule)
                 and combined.uses_model
@@ -265,6 +268,24 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                                           model_answers, joint_answers),
         "rise_share": _share_summary(calibration, rule, analysis),
     }
+
+
+def _no_active_answer(analysis: TripAnalysis) -> str:
+    """Why a trip of a car whose active test decides gave no answer to judge."""
+    steps = analysis.active
+    if not steps:
+        head = ("no active test ran in this trip (no step of the logged λ set point: its "
+                "enable conditions, warm, in closed loop at a held operating point, did not "
+                "hold long enough)")
+    else:
+        why: dict[str, int] = {}
+        for s in steps:
+            if s.reason:
+                why[s.reason] = why.get(s.reason, 0) + 1
+        most = max(why, key=lambda k: why[k]) if why else "not judged"
+        head = (f"the active test's {len(steps)} set-point steps gave no answer to judge "
+                f"(most: {most})")
+    return head + "; no fuel cut-off answer or model-based estimate decides instead"
 
 
 def _finite(x: float) -> float | None:

@@ -20,7 +20,7 @@ windows, their failures and the maturation per direction, from
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any, ClassVar, Protocol
@@ -48,8 +48,8 @@ from o2diag.monitor.thresholds import (
 )
 from o2diag.monitor.transitions import Transition
 
-__all__ = ["Decision", "DirectionDecision", "DirectionThresholds", "ResidualThresholds",
-           "Rule", "make_rule", "rule_from_dict"]
+__all__ = ["REGISTRY", "Decision", "DirectionDecision", "DirectionThresholds",
+           "ResidualThresholds", "Rule", "RuleType", "make_rule", "rule_from_dict"]
 
 
 @dataclass(frozen=True)
@@ -834,17 +834,9 @@ def make_rule(name: str, config: MonitorConfig, share: float = 1.0) -> Rule:
         An evidence source's share of the directional false-alarm budget (the directional
         rules ``transitions``, ``active`` and ``model``).
     """
-    if name == "transitions":
-        return TransitionsRule(config, share)
-    if name == "active":
-        return ActiveRule(config, share)
-    if name == "model":
-        return ModelRule(config, share)
-    if name == "combined":
-        return CombinedRule(config)
-    if name in ("thesis", "residual_events"):
-        return ResidualRule(config, name)
-    raise ParameterError(f"rule {name!r}; expected one of {', '.join(RULES)}")
+    if name not in REGISTRY:
+        raise ParameterError(f"rule {name!r}; expected one of {', '.join(RULES)}")
+    return REGISTRY[name].make(config, share)
 
 
 def rule_from_dict(name: str, config: MonitorConfig, data: dict[str, Any] | None,
@@ -863,17 +855,43 @@ def rule_from_dict(name: str, config: MonitorConfig, data: dict[str, Any] | None
     reference : dict, optional
         The fuel cut-off reference (for ``transitions``).
     """
-    if data is None and name != "combined":
-        rule = make_rule(name, config)
+    kind = REGISTRY.get(name)
+    if kind is None or kind.restore is None:
+        raise ParameterError(f"rule {name!r}: not restored on its own; expected one of "
+                             f"{', '.join(n for n, k in REGISTRY.items() if k.restore)}")
+    if data is None:
+        rule = kind.make(config, 1.0)
         rule.record.update(_uncalibrated(name, "this model file was calibrated before the "
                                          f"{name} rule existed; calibrate it again"))
         return rule
-    if name == "transitions":
-        return TransitionsRule.from_dict(config, data or {}, reference)
-    if name == "active":
-        return ActiveRule.from_dict(config, data or {})
-    if name == "model":
-        return ModelRule.from_dict(config, data or {})
-    if name in ("thesis", "residual_events"):
-        return ResidualRule.from_dict(config, data or {})
-    raise ParameterError(f"rule {name!r}; expected one of {', '.join(RULES)}")
+    return kind.restore(config, data, reference)
+
+
+@dataclass(frozen=True)
+class RuleType:
+    """How a rule of :data:`REGISTRY` is made and restored.
+
+    Attributes
+    ----------
+    make : a new, unfitted rule from the configuration and the rule's share of the
+        directional false-alarm budget
+    restore : the fitted rule from its model-file entry and the fuel cut-off reference; None
+        for the ``combined`` rule, which the calibration restores from its parts
+    """
+
+    make: Callable[[MonitorConfig, float], Rule]
+    restore: Callable[[MonitorConfig, dict[str, Any], dict[str, Any] | None], Rule] | None
+
+
+#: Every rule of :data:`~o2diag.monitor.config.RULES` by name: the one place a name becomes
+#: a rule.
+REGISTRY: dict[str, RuleType] = {
+    "transitions": RuleType(TransitionsRule, TransitionsRule.from_dict),
+    "thesis": RuleType(lambda c, s: ResidualRule(c, "thesis"),
+                       lambda c, d, r: ResidualRule.from_dict(c, d)),
+    "residual_events": RuleType(lambda c, s: ResidualRule(c, "residual_events"),
+                                lambda c, d, r: ResidualRule.from_dict(c, d)),
+    "model": RuleType(ModelRule, lambda c, d, r: ModelRule.from_dict(c, d)),
+    "active": RuleType(ActiveRule, lambda c, d, r: ActiveRule.from_dict(c, d)),
+    "combined": RuleType(lambda c, s: CombinedRule(c), None),
+}
