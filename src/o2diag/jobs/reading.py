@@ -101,7 +101,7 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
                  channel_map: Any = None, iumpr: IumprDefinition | None = None,
                  trips: TripRule | None = None) -> list[TripAnalysis]:
     """Analyse each trip of a measurement file, read once onto the model raster and the event
-    raster (:func:`o2diag.prep.trips.load_trips`).
+    raster (:func:`load_trips`).
 
     Parameters
     ----------

@@ -541,8 +541,8 @@ def build_report(workdir: str | Path, output: str | Path, model_path: str | Path
         training = [workdir / f for f in (meta or {}).get("training_files", [])
                     if (workdir / f).is_file()]
         if training:
+            cmap = as_channel_map(channel_map)  # read once for every training file
             for i, path in enumerate(training[:3]):
-                cmap = as_channel_map(channel_map)
                 rec = derive_from_map(load_measurement(path, cmap, 0.1), cmap)
                 parts.append(_figure(plot_drive_traces(rec, tmp / f"train{i}.png",
                                                        f"Training data {path.name}"),
