@@ -347,6 +347,12 @@ def test_verdicts_and_patterns(small_model, calibrated, fault, expected):
             else:
                 assert (est["tau_factor"] > 2.2) == acts, direction
         assert d["deciding_windows"] and d["detected_at_s"] is not None
+        # the reason's times are the trip's, from its start: a piece that starts 10 s later
+        # in its log reads 10 s less
+        late = diagnose(replace(analysis, trip_start=10.0), calibrated)
+        assert f"{d['detected_at_s']:.1f} s into the trip" in d["reason"]
+        assert f"{d['detected_at_s'] - 10.0:.1f} s into the trip" in late["reason"]
+        assert late["detected_after_s"] == pytest.approx(d["detected_after_s"] - 10.0)
 
 
 def test_non_sensor_fault_and_stuck_reading(small_model, calibrated):

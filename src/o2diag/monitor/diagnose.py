@@ -128,13 +128,15 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
             detected_at = t if detected_at is None else min(detected_at, t)
             what = "" if d == "all" else _label(d) + " "
             via = "" if dd.source == rule else f" ({_SOURCE[dd.source]})"
+            # the time as the trip's, from its start (a piece of a long log starts late)
+            into = t - float(analysis.trip_start or 0.0)
             if dd.method == "sequential":
                 unit = "stretches" if dd.source == "model" else "answers"
                 parts.append(f"the running median of {at + 1} {what}{unit}{via} crossed the "
-                             f"sequential test's boundary (t = {t:.1f} s)")
+                             f"sequential test's boundary ({into:.1f} s into the trip)")
             else:
                 parts.append(f"{m} of the last {n} {what}windows{via} failed (window {at}, "
-                             f"t = {t:.1f} s)")
+                             f"{into:.1f} s into the trip)")
         reason = "; ".join(parts)
         if pattern is None:
             reason += "; the answers do not name a pattern"
