@@ -134,6 +134,7 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
     with timed(reading, "reading"):
         parts = load_trips(path, channel_map, (raster, config.event_raster), trips,
                            native=output if least else None)
+    logged = max(sum(r[0].duration for _, r in parts), 1e-9)
     out = []
     for trip, recs in parts:
         coarse, fine = recs[0], recs[1]
@@ -142,7 +143,6 @@ def analyse_file(path: Any, model: Any, metadata: Mapping[str, Any], config: Mon
         analysis = analyse_trip(trip_name(file, trip, len(parts)), coarse, fine, model,
                                 metadata, config, iumpr, own)
         # each trip carries its share of the file's reading, by duration
-        share = analysis.duration / max(sum(r[0].duration for _, r in parts), 1e-9)
-        analysis.timings["reading"] = reading["reading"] * share
+        analysis.timings["reading"] = reading["reading"] * (analysis.duration / logged)
         out.append(analysis)
     return out

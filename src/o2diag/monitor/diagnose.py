@@ -3,6 +3,7 @@ with the pattern, the reason, the windows that decided and the per-direction est
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Collection, Sequence
 from dataclasses import replace
 from typing import Any
@@ -21,6 +22,7 @@ from o2diag.monitor.isolation import (
     pattern_of_directions,
     strongest_pattern,
 )
+from o2diag.monitor.reference import AnswerWindow
 from o2diag.monitor.rules import CombinedRule, Decision, ModelRule, TransitionsRule
 from o2diag.monitor.thresholds import STATISTIC_SYMBOLS
 
@@ -55,6 +57,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
                decision: Decision) -> dict[str, Any]:
     """:func:`diagnose` with the rule's decision on the trip already made."""
     config = calibration.config
+    start = float(analysis.trip_start or 0.0)  # times are the trip's, from its start
     decided = decision.directions
     cut_answers = calibration.answers(analysis, "transitions")
     model_answers = calibration.answers(analysis, "model")
@@ -128,8 +131,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
             detected_at = t if detected_at is None else min(detected_at, t)
             what = "" if d == "all" else _label(d) + " "
             via = "" if dd.source == rule else f" ({_SOURCE[dd.source]})"
-            # the time as the trip's, from its start (a piece of a long log starts late)
-            into = t - float(analysis.trip_start or 0.0)
+            into = t - start  # a piece of a long log starts late in it
             if dd.method == "sequential":
                 unit = "stretches" if dd.source == "model" else "answers"
                 parts.append(f"the running median of {at + 1} {what}{unit}{via} crossed the "
@@ -254,7 +256,7 @@ def _diagnosis(analysis: TripAnalysis, calibration: Calibration, rule: str,
         "directions": directions,
         "thresholds": th["values"], "detected_at_s": detected_at,
         "detected_after_s": (None if detected_at is None
-                             else detected_at - float(analysis.trip_start or 0.0)),
+                             else detected_at - start),
         "deciding_windows": deciding,
         "windows": decided_windows(decided),
         "mixture_bias": analysis.mixture_bias, "notes": notes,
@@ -280,11 +282,8 @@ def _no_active_answer(analysis: TripAnalysis) -> str:
                 "enable conditions, warm, in closed loop at a held operating point, did not "
                 "hold long enough)")
     else:
-        why: dict[str, int] = {}
-        for s in steps:
-            if s.reason:
-                why[s.reason] = why.get(s.reason, 0) + 1
-        most = max(why, key=lambda k: why[k]) if why else "not judged"
+        why = Counter(s.reason for s in steps if s.reason).most_common(1)
+        most = why[0][0] if why else "not judged"
         head = (f"the active test's {len(steps)} set-point steps gave no answer to judge "
                 f"(most: {most})")
     return head + "; no fuel cut-off answer or model-based estimate decides instead"
@@ -311,7 +310,7 @@ def decided_windows(directions: dict[str, Any]) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     for d, dd in directions.items():
         for w, failed in zip(dd.windows, dd.failed, strict=True):
-            if hasattr(w, "extra_delay"):
+            if isinstance(w, AnswerWindow):
                 out.append({"direction": d, "source": w.source, "time": float(w.time),
                             "extra_delay_s": _finite(w.extra_delay),
                             "tau_factor": _finite(w.tau_factor), "failed": bool(failed)})

@@ -205,7 +205,7 @@ def plot_trip_timeline(analysis: TripAnalysis, diagnosis: Mapping[str, Any],
 
     The flags are the diagnosis's own (``windows``, :func:`~o2diag.monitor.diagnose.
     decided_windows`), never recomputed from a model file's current thresholds; a diagnosis
-    that stored none shows its answers without flags.
+    that stored none shows no answers and says so.
 
     Parameters
     ----------
